@@ -42,7 +42,7 @@ from .lmi import (
     ssc_synthesis,
     ubs_analysis,
 )
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, ModeArrays
 from .moments import (
     MomentResponse,
     StabilityResult,
@@ -66,6 +66,7 @@ __all__ = [
     "InfeasibleError",
     "LQRResult",
     "MarkovJumpSystem",
+    "ModeArrays",
     "ModeKalmanFilter",
     "MomentResponse",
     "NoiseFit",

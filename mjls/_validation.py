@@ -239,3 +239,67 @@ def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
     return x
+
+
+def check_system(value: Any, name: str = "sys", *, time: str | None = None) -> Any:
+    """Return ``value`` if it is a :class:`~mjls.MarkovJumpSystem`, else raise ``ValueError``.
+
+    ``time`` is ``None`` (either domain), ``"continuous"`` (``dt = 0``) or ``"discrete"``
+    (``dt > 0`` or ``True``); ``why`` texts are the caller's business, the domain check is
+    here once.
+    """
+    from .model import MarkovJumpSystem
+
+    if not isinstance(value, MarkovJumpSystem):
+        raise ValueError(f"{name} must be a MarkovJumpSystem, got {type(value).__name__}")
+    if time == "continuous" and not value.isctime():
+        raise ValueError(
+            f"{name} must be a continuous-time system (dt = 0), got dt = {value.dt!r}"
+        )
+    if time == "discrete" and not value.isdtime():
+        raise ValueError(
+            f"{name} must be a discrete-time system (dt > 0), got dt = {value.dt!r}"
+        )
+    if time not in (None, "continuous", "discrete"):
+        raise ValueError(f"time must be None, 'continuous' or 'discrete', got {time!r}")
+    return value
+
+
+#: The two measurement models: ``"white"`` (the SDE: white noise of intensity D D^T, the
+#: default everywhere) and ``"sampled"`` (a sensor that draws N(0, D D^T) per sample).
+MEASUREMENTS = ("white", "sampled")
+
+
+def check_measurement(value: Any, name: str = "measurement") -> str:
+    """Return ``value`` if it names a measurement model of :data:`MEASUREMENTS`."""
+    if not isinstance(value, str) or value not in MEASUREMENTS:
+        raise ValueError(f"{name} must be 'white' or 'sampled', got {value!r}")
+    return value
+
+
+def disturbance_function(disturbance: Any, t: np.ndarray, l: int):
+    """Normalise a known input: ``None``, a callable ``d(t) -> (l,)`` or an (l, T) array.
+
+    Returns ``None``, a callable that checks each value, or the finite (l, T) array.
+    """
+    if disturbance is None:
+        return None
+    if callable(disturbance):
+        def call(s: float) -> np.ndarray:
+            return as_vector(disturbance(s), "disturbance(t)", l)
+        return call
+    arr = np.asarray(disturbance)
+    if np.iscomplexobj(arr) or not (np.issubdtype(arr.dtype, np.number)
+                                    or np.issubdtype(arr.dtype, np.bool_)):
+        raise ValueError(f"disturbance must be a real numeric array, got dtype {arr.dtype}")
+    arr = arr.astype(float)
+    if arr.ndim == 1 and l == 1:
+        arr = arr[None, :]
+    if arr.shape != (l, t.size):
+        raise ValueError(
+            f"disturbance must be a callable or an array of shape ({l}, {t.size}) sampled "
+            f"on timepts, got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("disturbance must have finite entries")
+    return arr

@@ -100,7 +100,6 @@ import html
 import itertools
 import math
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -109,6 +108,17 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from ._linalg import readonly, sym
+from ._sdp import (
+    EIG_RTOL,
+    Checks,
+    definite_slack,
+    norm2,
+    require_cvxpy,
+    require_optimal,
+    resolve_solver,
+    solve,
+)
 from ._validation import as_vector, check_generator, check_mode, check_positive
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem
@@ -127,10 +137,6 @@ __all__ = [
     "ubs_analysis",
 ]
 
-#: Solver used when ``solver=None``; ``FALLBACK_SOLVER`` if it is not installed.
-DEFAULT_SOLVER = "CLARABEL"
-FALLBACK_SOLVER = "SCS"
-
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
 #: :math:`P_i \ge I` (any positive value gives the same feasibility verdict).
 ANALYSIS_MARGIN = 1.0
@@ -145,10 +151,6 @@ SSC_MARGIN = 1e-3
 #: solver's tolerance.
 PGC_MARGIN = 1e-6
 
-#: A matrix that must be definite passes when its extreme eigenvalue clears zero by this
-#: fraction of the size of the terms that form it (floating-point roundoff is ~1e-16).
-EIG_RTOL = 1e-9
-
 #: Relative tolerance on the non-strict design constraints of problem 39 (eigenvalue bounds
 #: on S_i and the decay rate gamma1_bar) as returned by the solver.
 FEAS_RTOL = 1e-6
@@ -157,59 +159,6 @@ FEAS_RTOL = 1e-6
 STRUCT_RTOL = 1e-6
 
 _OBJECTIVES = ("bound", "gamma3")
-
-
-# -- plumbing ----------------------------------------------------------------------------------
-def _require_cvxpy(caller: str):
-    try:
-        import cvxpy
-    except ImportError as exc:
-        raise ImportError(
-            f"mjls.{caller} needs cvxpy, which is not installed; install the LMI extra with "
-            'pip install "mjls[lmi]"'
-        ) from exc
-    return cvxpy
-
-
-def _sdp_solvers(cp) -> list[str]:
-    """Installed cvxpy solvers that accept semidefinite constraints."""
-    from cvxpy.constraints import PSD, SvecPSD
-    from cvxpy.reductions.solvers.defines import SOLVER_MAP_CONIC
-
-    installed = set(cp.installed_solvers())
-    return [name for name, solver in SOLVER_MAP_CONIC.items()
-            if name in installed
-            and any(c in solver.SUPPORTED_CONSTRAINTS for c in (PSD, SvecPSD))]
-
-
-def _resolve_solver(cp, solver: str | None) -> str:
-    available = _sdp_solvers(cp)
-    if solver is None:
-        for name in (DEFAULT_SOLVER, FALLBACK_SOLVER):
-            if name in available:
-                return name
-        raise ImportError(
-            "no semidefinite solver for cvxpy is installed (mjls uses "
-            f"{DEFAULT_SOLVER}, or {FALLBACK_SOLVER}); install the LMI extra with "
-            'pip install "mjls[lmi]"'
-        )
-    if not isinstance(solver, str):
-        raise ValueError(
-            f"solver must be None or the name of a cvxpy SDP solver, got {solver!r}"
-        )
-    name = solver.upper()
-    if name in available:
-        return name
-    if name not in cp.settings.SOLVERS:
-        reason = "is not a cvxpy solver name"
-    elif name not in cp.installed_solvers():
-        reason = "is not installed"
-    else:
-        reason = "cannot solve semidefinite programs"
-    raise ValueError(
-        f"solver {solver!r} {reason}; expected one of the installed SDP solvers "
-        f"{available} (or None for {DEFAULT_SOLVER})"
-    )
 
 
 def _check_continuous(sys: Any, name: str) -> MarkovJumpSystem:
@@ -255,71 +204,7 @@ def _check_margin(margin: Any) -> float:
     return check_positive(margin, "margin")
 
 
-def _sym(M: np.ndarray) -> np.ndarray:
-    return 0.5 * (M + np.swapaxes(M, -1, -2))
-
-
-def _norm2(M: np.ndarray) -> float:
-    return float(np.linalg.norm(M, 2)) if M.size else 0.0
-
-
-class _Checks:
-    """Floating-point verification: named slacks, positive when satisfied."""
-
-    def __init__(self) -> None:
-        self.failures: list[tuple[str, float]] = []
-        self.worst = np.inf
-
-    def require(self, label: str, slack: float, threshold: float = 0.0) -> None:
-        """Record a check that passes when ``slack > threshold``; keep ``slack - threshold``."""
-        excess = float(slack) - threshold
-        self.worst = min(self.worst, excess)
-        if not excess > 0:
-            self.failures.append((label, excess))
-
-    def raise_if_failed(self, what: str, status: str) -> None:
-        if self.failures:
-            worst = min(self.failures, key=lambda item: item[1])
-            listed = "; ".join(f"{label} (margin {s:.3g})" for label, s in self.failures[:4])
-            more = f" and {len(self.failures) - 4} more" if len(self.failures) > 4 else ""
-            raise InfeasibleError(
-                f"{what} failed floating-point verification: {listed}{more}",
-                status=status, margin=worst[1],
-            )
-
-
-def _definite_slack(M: np.ndarray, negative: bool) -> tuple[float, float]:
-    """Slack of ``M > 0`` (or ``M < 0``) as an eigenvalue, and its roundoff scale."""
-    eig = np.linalg.eigvalsh(_sym(M))
-    slack = -eig[-1] if negative else eig[0]
-    return float(slack), EIG_RTOL * max(_norm2(M), np.finfo(float).tiny)
-
-
-def _solve(problem, solver: str, solver_options: dict | None, what: str, cp) -> tuple[str, float]:
-    """Solve; return (status, wall time).  A solver crash becomes InfeasibleError."""
-    # cvxpy's default warm start hands the previous solution to the solver; for re-solved
-    # parametrised problems that makes the answer depend on the order of the solves (and
-    # was slower here), so it is off unless solver_options asks for it.
-    options = {"warm_start": False, **(solver_options or {})}
-    start = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            # an inaccurate status is raised as InfeasibleError by the caller
-            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            problem.solve(solver=solver, **options)
-    except cp.error.SolverError as exc:
-        raise InfeasibleError(f"{what}: the solver {solver} failed: {exc}",
-                              status="solver_error") from None
-    return str(problem.status), time.perf_counter() - start
-
-
-def _require_optimal(status: str, what: str, solver: str) -> None:
-    if status != "optimal":
-        raise InfeasibleError(
-            f"{what}: solver {solver} did not return an optimal solution", status=status
-        )
-
-
+# -- plumbing (verification and solving live in mjls._sdp) ---------------------------------
 def _conservatism(bound: float, exact: float) -> float:
     if exact > 0:
         return bound / exact
@@ -337,19 +222,13 @@ def _html_matrix(M: np.ndarray) -> str:
     return f"<table style='display:inline-table'>{rows}</table>"
 
 
-def _readonly(M: np.ndarray) -> np.ndarray:
-    M = np.array(M, dtype=float)
-    M.setflags(write=False)
-    return M
-
-
 # -- the coupled Lyapunov expression (Proposition 1) ------------------------------------------
 def _lyapunov(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Stack of Qcal_i = Acl_i^T P_i + P_i Acl_i + sum_j q_ij P_j and the size of its terms."""
     AP = np.swapaxes(Acl, 1, 2) @ P
-    Qcal = _sym(AP + np.swapaxes(AP, 1, 2) + np.einsum("ij,jab->iab", Q, P))
-    norms_P = np.array([_norm2(Pi) for Pi in P])
-    scale = np.array([2 * _norm2(AP[i]) + np.abs(Q[i]) @ norms_P for i in range(len(P))])
+    Qcal = sym(AP + np.swapaxes(AP, 1, 2) + np.einsum("ij,jab->iab", Q, P))
+    norms_P = np.array([norm2(Pi) for Pi in P])
+    scale = np.array([2 * norm2(AP[i]) + np.abs(Q[i]) @ norms_P for i in range(len(P))])
     return Qcal, scale
 
 
@@ -359,12 +238,12 @@ def _decay_rate(Qcal: np.ndarray, P: np.ndarray) -> float:
                      for i in range(len(P))))
 
 
-def _check_certificate(checks: _Checks, Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
+def _check_certificate(checks: Checks, Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
                        label: str) -> tuple[np.ndarray, float]:
     """Record P_i > 0 and Qcal_i < 0; return Qcal and the decay rate (nan if P is not > 0)."""
     positive = True
     for i, Pi in enumerate(P):
-        slack, tol = _definite_slack(Pi, negative=False)
+        slack, tol = definite_slack(Pi, negative=False)
         checks.require(f"P[{i}] > 0", slack, tol)
         positive &= slack > tol
     Qcal, scale = _lyapunov(Acl, P, Q)
@@ -540,8 +419,8 @@ def _make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, ma
 
     ``verdict`` is the loop's exact stability result if it has been computed already.
     """
-    checks = _Checks()
-    P = _sym(np.asarray(P, dtype=float))
+    checks = Checks()
+    P = sym(np.asarray(P, dtype=float))
     Qcal, rho = _check_certificate(checks, cl._A, P, cl.generator, "")
     verdict = ms_stability(cl) if verdict is None else verdict
     checks.require("exact mean-square test (abscissa < 0)", -verdict.abscissa)
@@ -555,7 +434,7 @@ def _make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, ma
     # The loop is mean-square stable (checked above), so the stationary moment exists.
     exact = float(np.trace(_solve_stationary(cl, cl.stationary_distribution()).sum(axis=0)))
     return UBSCertificate(
-        P=[_readonly(Pi) for Pi in P], gamma1=gamma1, gamma2=gamma2, gamma3=gamma3, c1=c1,
+        P=[readonly(Pi) for Pi in P], gamma1=gamma1, gamma2=gamma2, gamma3=gamma3, c1=c1,
         bound=bound, rate=gamma1 / gamma3, decay_rate=rho, exact=exact,
         conservatism=_conservatism(bound, exact), abscissa=verdict.abscissa,
         objective=objective, margin=margin, status=status, solver=solver,
@@ -565,7 +444,7 @@ def _make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, ma
 
 def _bound_of(cl: MarkovJumpSystem, P: np.ndarray) -> float:
     """Eq. 16 for a candidate P (inf unless P > 0 and Qcal < 0)."""
-    P = _sym(P)
+    P = sym(P)
     if np.linalg.eigvalsh(P)[:, 0].min() <= 0:
         return np.inf
     Qcal, _ = _lyapunov(cl._A, P, cl.generator)
@@ -654,12 +533,12 @@ def ubs_analysis(
     >>> print(f"exact {cert.exact:.4f}")
     exact 0.5455
     """
-    cp = _require_cvxpy("ubs_analysis")
+    cp = require_cvxpy("ubs_analysis")
     cl = _check_continuous(cl, "cl")
     margin = _check_margin(margin)
     if objective not in _OBJECTIVES:
         raise ValueError(f"objective must be one of {_OBJECTIVES}, got {objective!r}")
-    solver = _resolve_solver(cp, solver)
+    solver = resolve_solver(cp, solver)
     N, n = cl.nmodes, cl.nstates
     Acl, Q, eye = cl._A, cl.generator, np.eye(n)
     noise = cl._G @ np.swapaxes(cl._G, 1, 2)
@@ -676,7 +555,7 @@ def ubs_analysis(
     t = cp.Variable(name="gamma3")
     problem = cp.Problem(cp.Minimize(t), lyapunov_lmis(P)
                          + [c for Pi in P for c in (Pi >> eye, Pi << t * eye)])
-    status, elapsed = _solve(problem, solver, solver_options, what, cp)
+    status, elapsed = solve(problem, solver, solver_options, what, cp)
     verdict = ms_stability(cl)
     if status != "optimal":
         raise InfeasibleError(
@@ -700,7 +579,7 @@ def ubs_analysis(
             nonlocal elapsed
             kappa.value = math.exp(log_kappa)
             try:
-                s, dt_ = _solve(search, solver, solver_options, what, cp)
+                s, dt_ = solve(search, solver, solver_options, what, cp)
             except InfeasibleError:
                 return np.inf
             elapsed += dt_
@@ -968,18 +847,18 @@ def _verify_synthesis(lmi: _SynthesisLMI, status: str, solver: str, solve_time: 
     """Recover the gains, re-check everything in floating point, build the result."""
     method = "PGC" if lmi.kind == "pgc" else "SSC"
     what = f"{method} synthesis"
-    _require_optimal(status, what, solver)
+    require_optimal(status, what, solver)
     values = lmi.values()
     if values is None:
         raise InfeasibleError(f"{what}: the solver returned no values", status=status)
-    S, Y, F = _sym(values[0]), _sym(values[1]), values[2]
+    S, Y, F = sym(values[0]), sym(values[1]), values[2]
     sys, vertices, N = lmi.sys, lmi.vertices, lmi.sys.nmodes
-    checks = _Checks()
+    checks = Checks()
     lower = 1.0 if design is None else 1.0 / design[2]
     for i in range(N):
-        slack, tol = _definite_slack(S[i], negative=False)
+        slack, tol = definite_slack(S[i], negative=False)
         checks.require(f"S[{i}] > 0", slack, tol)
-        slack, tol = _definite_slack(Y[i], negative=False)
+        slack, tol = definite_slack(Y[i], negative=False)
         checks.require(f"Y[{i}] > 0", slack, tol)
         C = sys._C[i]
         residual = np.linalg.norm(C @ S[i] - Y[i] @ C)
@@ -997,7 +876,7 @@ def _verify_synthesis(lmi: _SynthesisLMI, status: str, solver: str, solve_time: 
         at = f" at generator {v}" if len(vertices) > 1 else ""
         for i in range(N):
             M = _lmi_block(np.block, S, F, sys, Q, i, rate)
-            slack, tol = _definite_slack(M, negative=True)
+            slack, tol = definite_slack(M, negative=True)
             if design is None:
                 checks.require(f"LMI block of mode {i}{at} < 0", slack, tol)
             else:
@@ -1008,7 +887,7 @@ def _verify_synthesis(lmi: _SynthesisLMI, status: str, solver: str, solve_time: 
 
     gains = np.stack([np.linalg.solve(Y[i].T, F[i].T).T for i in range(N)])
     cl = sys.feedback(gains)
-    P = _sym(np.linalg.inv(S))
+    P = sym(np.linalg.inv(S))
     rhos, verdicts = [], []
     for v, Q in enumerate(vertices):
         at = f" at generator {v}" if len(vertices) > 1 else ""
@@ -1038,13 +917,13 @@ def _verify_synthesis(lmi: _SynthesisLMI, status: str, solver: str, solve_time: 
         g1 = g2 = g3 = gamma4 = None
         bound = certificate.bound
     return SynthesisResult(
-        method=method, gains=[_readonly(K) for K in gains], S=[_readonly(M) for M in S],
-        Y=[_readonly(M) for M in Y], F=[_readonly(M) for M in F],
+        method=method, gains=[readonly(K) for K in gains], S=[readonly(M) for M in S],
+        Y=[readonly(M) for M in Y], F=[readonly(M) for M in F],
         P=certificate.P, gamma1=g1, gamma2=g2, gamma3=g3, gamma4=gamma4, bound=bound,
         proven_bound=proven, exact=certificate.exact,
         conservatism=_conservatism(proven, certificate.exact), decay_rate=rho,
         certificate=certificate, abscissa=abscissae[0], vertex_abscissae=tuple(abscissae),
-        generators=tuple(_readonly(Q) for Q in vertices), closed_loop=cl,
+        generators=tuple(readonly(Q) for Q in vertices), closed_loop=cl,
         margin=lmi.margin, status=status, solver=solver, solve_time=solve_time,
     )
 
@@ -1123,13 +1002,13 @@ def ssc_synthesis(
     >>> res.abscissa < 0, res.proven_bound >= res.exact
     (True, True)
     """
-    cp = _require_cvxpy("ssc_synthesis")
+    cp = require_cvxpy("ssc_synthesis")
     sys = _check_continuous(sys, "sys")
     margin = _check_margin(margin)
-    solver = _resolve_solver(cp, solver)
+    solver = resolve_solver(cp, solver)
     vertices = _check_vertices(sys, generators)
     lmi = _SynthesisLMI(cp, sys, vertices, "ssc", margin)
-    status, elapsed = _solve(lmi.problem, solver, solver_options, "SSC synthesis", cp)
+    status, elapsed = solve(lmi.problem, solver, solver_options, "SSC synthesis", cp)
     return _verify_synthesis(lmi, status, solver, elapsed, None)
 
 
@@ -1212,15 +1091,15 @@ def pgc_synthesis(
     ...       f"exact: {res.exact:.3f}")
     eq. 41: 50.3, proven: 34.0, exact: 0.545
     """
-    cp = _require_cvxpy("pgc_synthesis")
+    cp = require_cvxpy("pgc_synthesis")
     sys = _check_continuous(sys, "sys")
     design = _check_design(gamma1, gamma2, gamma3)
     margin = _check_margin(margin)
-    solver = _resolve_solver(cp, solver)
+    solver = resolve_solver(cp, solver)
     vertices = _check_vertices(sys, generators)
     lmi = _SynthesisLMI(cp, sys, vertices, "pgc", margin)
     lmi.set_design(*design)
-    status, elapsed = _solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
+    status, elapsed = solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
     return _verify_synthesis(lmi, status, solver, elapsed, design)
 
 
@@ -1419,11 +1298,11 @@ def pgc_sweep(
     >>> [round(row["exact"], 3) for row in sweep.table[:2]]
     [0.178, 0.545]
     """
-    cp = _require_cvxpy("pgc_sweep")
+    cp = require_cvxpy("pgc_sweep")
     sys = _check_continuous(sys, "sys")
     g1s, g2s, g3s = _grid(gamma1, "gamma1"), _grid(gamma2, "gamma2"), _grid(gamma3, "gamma3")
     margin = _check_margin(margin)
-    solver = _resolve_solver(cp, solver)
+    solver = resolve_solver(cp, solver)
     vertices = _check_vertices(sys, generators)
     start = time.perf_counter()
     lmi = _SynthesisLMI(cp, sys, vertices, "pgc", margin)
@@ -1437,7 +1316,7 @@ def pgc_sweep(
         else:
             lmi.set_design(g1, g2, g3)
             try:
-                status, elapsed = _solve(lmi.problem, solver, solver_options,
+                status, elapsed = solve(lmi.problem, solver, solver_options,
                                          "PGC synthesis", cp)
                 result = _verify_synthesis(lmi, status, solver, elapsed, (g1, g2, g3))
             except InfeasibleError as exc:

@@ -28,7 +28,7 @@ Modes are numbered from 0.  Per-mode matrices are stored stacked, shape (N, r, c
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -38,9 +38,32 @@ from ._validation import as_mode_stack, check_generator, check_labels, check_mod
 if TYPE_CHECKING:
     import control
 
-__all__ = ["MarkovJumpSystem"]
+__all__ = ["MarkovJumpSystem", "ModeArrays"]
 
 ArrayLike = Any
+
+
+class ModeArrays(NamedTuple):
+    """The per-mode matrices of a :class:`MarkovJumpSystem`, stacked along the first axis.
+
+    Every field is a read-only array of shape (N, rows, cols): ``A`` (N, n, n), ``B``
+    (N, n, m), ``C`` (N, p, n), ``noise`` (N, p, q), ``process_noise`` (N, n, g) and
+    ``disturbance`` (N, n, l).  Absent gains have zero columns.
+
+    Examples
+    --------
+    >>> import mjls
+    >>> sys = mjls.MarkovJumpSystem(-1, 1, 1, [[-1, 1], [1, -1]])
+    >>> sys.stacked.A.shape, sys.stacked.noise.shape
+    ((2, 1, 1), (2, 1, 0))
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    noise: np.ndarray
+    process_noise: np.ndarray
+    disturbance: np.ndarray
 
 
 def _is_discrete(dt: Any) -> bool:
@@ -98,6 +121,9 @@ class MarkovJumpSystem:
         Sample period (0 for continuous time).
     A, B, C, noise, process_noise, disturbance : tuple of ndarray
         Per-mode matrices (read-only views).
+    stacked : ModeArrays
+        The same matrices stacked, each a read-only array of shape (N, rows, cols): the
+        form every computation in mjls works on.
     gains : tuple of ndarray or None
         For a closed loop made by :meth:`feedback`, the gains ``K_i`` that closed it.
 
@@ -193,6 +219,20 @@ class MarkovJumpSystem:
     noise = property(lambda self: tuple(self._D), doc="Per-mode measurement-noise gains D_i.")
     process_noise = property(lambda self: tuple(self._G), doc="Per-mode process-noise gains G_i.")
     disturbance = property(lambda self: tuple(self._E), doc="Per-mode disturbance gains E_i.")
+
+    @property
+    def stacked(self) -> ModeArrays:
+        """The per-mode matrices stacked, read-only arrays of shape (N, rows, cols).
+
+        Examples
+        --------
+        >>> import mjls
+        >>> sys = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]], [[1, 0]],
+        ...                             [[-1, 1], [1, -1]])
+        >>> sys.stacked.B.shape
+        (2, 2, 1)
+        """
+        return ModeArrays(self._A, self._B, self._C, self._D, self._G, self._E)
 
     def isctime(self) -> bool:
         """True for a continuous-time system (``dt == 0``)."""

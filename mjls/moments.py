@@ -37,7 +37,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._validation import as_vector, check_distribution, check_timepts
+from ._validation import as_vector, check_distribution, check_timepts, disturbance_function
 from .model import MarkovJumpSystem
 
 __all__ = [
@@ -484,7 +484,7 @@ def moment_response(
     P0 = np.zeros((n, n)) if initial_cov is None else _check_cov(initial_cov, n)
     pi0 = (cl.stationary_distribution() if initial_mode is None
            else check_distribution(initial_mode, N, "initial_mode"))
-    dist = _disturbance_function(disturbance, t, l)
+    dist = disturbance_function(disturbance, t, l)
     if dist is not None and l == 0:
         raise ValueError("disturbance was given but cl has no disturbance inputs (l = 0)")
     m0 = pi0[:, None] * x0
@@ -507,27 +507,6 @@ def _check_cov(value: Any, n: int) -> np.ndarray:
     if not np.allclose(P, P.T, atol=1e-12) or np.linalg.eigvalsh(0.5 * (P + P.T)).min() < -1e-12:
         raise ValueError("initial_cov must be symmetric positive semidefinite")
     return P
-
-
-def _disturbance_function(disturbance: Any, t: np.ndarray, l: int):
-    """None, or (callable d(t) -> (l,), array (l, T) or None) normalised to a callable."""
-    if disturbance is None:
-        return None
-    if callable(disturbance):
-        def call(s: float) -> np.ndarray:
-            return as_vector(disturbance(s), "disturbance(t)", l)
-        return call
-    arr = np.asarray(disturbance, dtype=float)
-    if arr.ndim == 1 and l == 1:
-        arr = arr[None, :]
-    if arr.shape != (l, t.size):
-        raise ValueError(
-            f"disturbance must be a callable or an array of shape ({l}, {t.size}) sampled "
-            f"on timepts, got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("disturbance must have finite entries")
-    return arr
 
 
 def _augmented_matrix(cl: MarkovJumpSystem, d: np.ndarray | None, sparse: bool):

@@ -95,9 +95,10 @@ from ._validation import (
     check_distribution,
     check_positive,
     check_timepts,
+    disturbance_function,
 )
 from .model import MarkovJumpSystem
-from .moments import _check_system, _disturbance_function
+from .moments import _check_system
 
 if TYPE_CHECKING:
     import control
@@ -698,7 +699,7 @@ def _disturbance_grid(disturbance: Any, t: np.ndarray, l: int, steps: np.ndarray
     """The known input at every sample time (continuous) or every step (discrete)."""
     if disturbance is not None and l == 0:
         raise ValueError("disturbance was given but sys has no disturbance inputs (l = 0)")
-    dist = _disturbance_function(disturbance, t, l)
+    dist = disturbance_function(disturbance, t, l)
     if steps is None:
         if dist is None:
             return np.zeros((l, t.size))

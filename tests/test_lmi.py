@@ -475,12 +475,12 @@ class TestSolverChoice:
         assert cert.bound == pytest.approx(0.125, rel=1e-3)
 
     def test_fallback_to_scs_without_clarabel(self, monkeypatch):
-        import mjls.lmi
+        import mjls._sdp
 
-        monkeypatch.setattr(mjls.lmi, "_sdp_solvers", lambda cp: ["SCS"])
+        monkeypatch.setattr(mjls._sdp, "sdp_solvers", lambda cp: ["SCS"])
         cl = mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[-1, 1], [1, -1]], process_noise=0.5)
         assert mjls.ubs_analysis(cl).solver == "SCS"
-        monkeypatch.setattr(mjls.lmi, "_sdp_solvers", lambda cp: [])
+        monkeypatch.setattr(mjls._sdp, "sdp_solvers", lambda cp: [])
         with pytest.raises(ImportError, match="no semidefinite solver"):
             mjls.ubs_analysis(cl)
 
