@@ -138,6 +138,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.stats
 
+from ._chain import sample_on_grid, sample_path
 from ._validation import (
     as_matrix,
     as_mode_stack,
@@ -146,7 +147,7 @@ from ._validation import (
     check_positive,
 )
 from .model import MarkovJumpSystem
-from .simulation import SimulationResult, simulate
+from .simulation import SimulationResult
 
 __all__ = [
     "GeneratorBox",
@@ -576,28 +577,6 @@ def _check_ctime(sys: Any, name: str = "sys") -> MarkovJumpSystem:
     return sys
 
 
-def _sample_path(
-    Q: np.ndarray, t0: float, t1: float, start: np.ndarray, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """Exact path of the chain on [t0, t1): jump times (from t0) and the modes entered."""
-    N = Q.shape[0]
-    rates = -np.diag(Q)
-    jump = Q / np.where(rates > 0, rates, 1.0)[:, None]  # rows of absorbing modes are 0
-    np.fill_diagonal(jump, 0.0)
-    cum = np.cumsum(jump, axis=1)
-    mode = int(rng.choice(N, p=start))
-    times, modes = [t0], [mode]
-    t = t0
-    while rates[mode] > 0:
-        t += rng.exponential(1.0 / rates[mode])
-        if t >= t1:
-            break
-        mode = int(np.searchsorted(cum[mode], rng.random() * cum[mode, -1], side="right"))
-        times.append(t)
-        modes.append(mode)
-    return np.array(times), np.array(modes, dtype=int)
-
-
 def _start_distribution(sys: MarkovJumpSystem, initial_mode: Any) -> np.ndarray:
     if initial_mode is None:
         return sys.stationary_distribution()
@@ -646,7 +625,7 @@ def simulate_jumps(
     sys = _check_ctime(sys)
     duration = check_positive(duration, "duration")
     rng = np.random.default_rng(rng)
-    times, modes = _sample_path(sys.generator, 0.0, duration, _start_distribution(
+    times, modes = sample_path(sys.generator, 0.0, duration, _start_distribution(
         sys, initial_mode), rng)
     return PerceptionLog(
         np.append(times, duration), np.append(modes, modes[-1]), mode_names=sys.mode_names
@@ -1014,16 +993,15 @@ def _bootstrap(log, Q, observation, h, n_boot, rng) -> np.ndarray:
     reps = np.empty((n_boot, len(pairs)))
     if observation == "continuous":
         for b in range(n_boot):
-            times, modes = _sample_path(Q, 0.0, log.duration, start, rng)
+            times, modes = sample_path(Q, 0.0, log.duration, start, rng)
             counts, held = _continuous_stats(PerceptionLog(
                 np.append(times, log.duration), np.append(modes, modes[-1]),
                 mode_names=log.mode_names))
             _check_replicate(held)
             reps[b] = counts[rows, cols] / held[rows]
         return reps
-    # The sampled chain is the skeleton of the continuous one: simulate it exactly.
-    chain = MarkovJumpSystem(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), Q)
-    modes = simulate(chain, log.time, [0.0], int(log.mode[0]), n_paths=n_boot, rng=rng).modes
+    # The sampled chain is the skeleton of the continuous one: sample it exactly.
+    modes = sample_on_grid(Q, log.time, int(log.mode[0]), n_boot, rng)
     for b in range(n_boot):
         c = _sampled_counts(modes[b], N)
         _check_replicate(c.sum(axis=1))
