@@ -17,6 +17,28 @@ import numpy as np
 ROW_SUM_RTOL = 1e-9
 
 
+def real_array(value: Any, name: str) -> np.ndarray:
+    """``value`` as a real float array; complex, text and object input is refused.
+
+    numpy would cast a complex array to its real part with only a warning and parse strings
+    of digits; neither is a number the caller meant, so both are errors here.
+    """
+    if isinstance(value, (str, bytes)):
+        raise ValueError(f"{name} must be a real number or array, got the string {value!r}")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real numeric array; could not convert it: {exc}"
+                         ) from None
+    if np.iscomplexobj(arr):
+        raise ValueError(f"{name} must be real, got a complex array")
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+    ):
+        raise ValueError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    return arr.astype(float)
+
+
 def _describe(value: Any) -> str:
     arr = np.asarray(value) if not isinstance(value, np.ndarray) else value
     return f"an array of shape {arr.shape}"
@@ -187,7 +209,7 @@ def check_distribution(value: Any, nmodes: int, name: str) -> np.ndarray:
         out = np.zeros(nmodes)
         out[check_mode(value, nmodes, name)] = 1.0
         return out
-    arr = np.asarray(value, dtype=float)
+    arr = real_array(value, name)
     if arr.shape != (nmodes,):
         raise ValueError(
             f"{name} must be a mode index or a probability vector of shape ({nmodes},), "
@@ -203,9 +225,7 @@ def check_distribution(value: Any, nmodes: int, name: str) -> np.ndarray:
 
 def as_vector(value: Any, name: str, length: int) -> np.ndarray:
     """A finite real vector of the given length (a (length, 1) column is accepted)."""
-    arr = np.asarray(value, dtype=float) if not np.iscomplexobj(value) else None
-    if arr is None:
-        raise ValueError(f"{name} must be real")
+    arr = real_array(value, name)
     if arr.shape == (length, 1):
         arr = arr[:, 0]
     if arr.ndim == 0 and length == 1:
@@ -219,7 +239,7 @@ def as_vector(value: Any, name: str, length: int) -> np.ndarray:
 
 def check_timepts(value: Any, name: str = "timepts") -> np.ndarray:
     """Strictly increasing finite sample times (at least one)."""
-    t = np.asarray(value, dtype=float)
+    t = real_array(value, name)
     if t.ndim != 1 or t.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D array of times, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
@@ -230,7 +250,9 @@ def check_timepts(value: Any, name: str = "timepts") -> np.ndarray:
 
 
 def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
-    """A finite positive (or non-negative) real number."""
+    """A finite positive (or non-negative) real number (not a string, a bool or complex)."""
+    if isinstance(value, (str, bytes, bool, np.bool_, complex, np.complexfloating)):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
     try:
         x = float(value)
     except (TypeError, ValueError):
@@ -288,11 +310,7 @@ def disturbance_function(disturbance: Any, t: np.ndarray, l: int):
         def call(s: float) -> np.ndarray:
             return as_vector(disturbance(s), "disturbance(t)", l)
         return call
-    arr = np.asarray(disturbance)
-    if np.iscomplexobj(arr) or not (np.issubdtype(arr.dtype, np.number)
-                                    or np.issubdtype(arr.dtype, np.bool_)):
-        raise ValueError(f"disturbance must be a real numeric array, got dtype {arr.dtype}")
-    arr = arr.astype(float)
+    arr = real_array(disturbance, "disturbance")
     if arr.ndim == 1 and l == 1:
         arr = arr[None, :]
     if arr.shape != (l, t.size):

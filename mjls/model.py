@@ -69,8 +69,10 @@ class ModeArrays(NamedTuple):
 def _is_discrete(dt: Any) -> bool:
     if dt is True:
         return True
-    if dt is None or dt is False:
-        raise ValueError("dt must be 0 (continuous time), a positive sample period or True")
+    if dt is None or dt is False or isinstance(dt, (str, bytes, complex, np.complexfloating)):
+        raise ValueError(
+            f"dt must be 0 (continuous time), a positive sample period or True, got {dt!r}"
+        )
     try:
         value = float(dt)
     except (TypeError, ValueError):
@@ -177,8 +179,10 @@ class MarkovJumpSystem:
         N = self.generator.shape[0]
         self._A = as_mode_stack(A, "A", N)
         n = self._A.shape[1]
-        if self._A.shape[2] != n:
-            raise ValueError(f"A must be square (n, n), got shape {self._A.shape[1:]}")
+        if self._A.shape[2] != n or n == 0:
+            raise ValueError(
+                f"A must be square (n, n) with n >= 1, got shape {self._A.shape[1:]}"
+            )
         self._B = as_mode_stack(B, "B", N, (n, None))
         self._C = as_mode_stack(C, "C", N, (None, n))
         p = self._C.shape[1]
