@@ -68,7 +68,7 @@ def main() -> None:
     x0 = [-5.0, -4.0]
     bands = mjls.moment_response(loop, t, x0, initial_mode=1)
     runs = mjls.simulate(loop, t, x0, 1, n_paths=args.paths, rng=1)
-    err = np.abs(runs.std()[:, -100:] - bands.std[:, -100:]).max()
+    err = np.abs(runs.std[:, -100:] - bands.std[:, -100:]).max()
     print(f"Monte Carlo ({args.paths} paths) vs exact std over the last 5 s: largest "
           f"difference {err:.3f}")
 
@@ -81,7 +81,7 @@ def main() -> None:
     except mjls.InfeasibleError as err_:
         print(f"re-design with the same gamma_bar at high misdetection: {err_}")
 
-    ax = runs.plot(exact=bands)
+    ax = runs.plot(exact=bands).axes[:, 0]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ax[0].figure.savefig(out / "acc_design.png", dpi=110)

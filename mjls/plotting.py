@@ -7,7 +7,10 @@ deviations, optionally overlaid with the exact mean and band from
 estimate and the theory agree.  Passing the axes of a first call to a second one overlays
 several simulations (for example several controllers) on one figure.
 
-Matplotlib is imported only when a plot is drawn (install the ``plot`` extra).
+Both functions return a :class:`control.ControlPlot` (python-control's return type for its
+plots: ``.lines``, ``.axes``, ``.figure``, ``.legend``), which a notebook does not echo as an
+array of axes.  Matplotlib is imported only when a plot is drawn (install the ``plot``
+extra).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from matplotlib.axes import Axes
+    import control
 
 __all__ = ["plot_bands", "plot_modes"]
 
@@ -30,7 +33,7 @@ def _signal_moments(result: Any, signal: str):
     labels = {"states": result.state_labels, "outputs": result.output_labels,
               "inputs": result.input_labels}[signal]
     if signal == "states":
-        return result.mean(), result.std(), labels
+        return result.mean, result.std, labels
     data = getattr(result, signal)
     if data is None:
         raise ValueError(f"plotting {signal} needs the sample paths: simulate with "
@@ -51,7 +54,7 @@ def plot_bands(
     color: Any = None,
     alpha: float = 0.25,
     title: str | None = None,
-) -> np.ndarray:
+) -> control.ControlPlot:
     """Sample mean with plus/minus ``nstd`` standard-deviation bands, one axis per signal.
 
     Parameters
@@ -65,8 +68,8 @@ def plot_bands(
         Which signals to plot; outputs and inputs need the sample paths.
     nstd : float
         Half-width of the bands in standard deviations (default 1).
-    ax : sequence of matplotlib Axes, optional
-        One axis per signal, e.g. the return value of an earlier call (to overlay several
+    ax : ControlPlot or sequence of matplotlib Axes, optional
+        One axis per signal, or the return value of an earlier call (to overlay several
         results).  Default: a new figure with stacked axes sharing the time axis.
     label : str, optional
         Legend label of the Monte Carlo curves (default ``'Monte Carlo'``).
@@ -79,8 +82,9 @@ def plot_bands(
 
     Returns
     -------
-    ndarray of matplotlib Axes
-        The axes, one per signal.
+    control.ControlPlot
+        ``.axes`` (k, 1), one per signal; ``.lines`` (k, 1) lists of the lines drawn;
+        ``.figure`` and ``.legend``.
 
     Raises
     ------
@@ -95,10 +99,12 @@ def plot_bands(
     ...                             states=["position"])
     >>> t = np.linspace(0, 2, 21)
     >>> res = mjls.simulate(sys, t, [1.0], 0, n_paths=50, rng=0)
-    >>> axes = mjls.plot_bands(res, mjls.moment_response(sys, t, [1.0], 0))
-    >>> axes[0].get_ylabel()
+    >>> cplt = mjls.plot_bands(res, mjls.moment_response(sys, t, [1.0], 0))
+    >>> cplt.axes[0, 0].get_ylabel()
     'position'
+    >>> again = mjls.plot_bands(res, ax=cplt, label="again", color="C1")   # overlay
     """
+    import control
     import matplotlib.pyplot as plt
 
     mean, std, labels = _signal_moments(result, signal)
@@ -118,6 +124,8 @@ def plot_bands(
         axes = axes[:, 0]
         fig.suptitle(title if title is not None else (result.sysname or ""))
     else:
+        if isinstance(ax, control.ControlPlot):
+            ax = ax.axes
         axes = np.atleast_1d(np.asarray(ax, dtype=object)).ravel()
         if axes.size != k:
             raise ValueError(f"ax must hold {k} axes (one per signal), got {axes.size}")
@@ -125,22 +133,26 @@ def plot_bands(
             axes[0].figure.suptitle(title)
     t = result.time
     name = label if label is not None else "Monte Carlo"
+    lines = np.empty((k, 1), dtype=object)
     for i, a in enumerate(axes):
         (line,) = a.plot(t, mean[i], color=color, label=f"{name} mean")
+        lines[i, 0] = [line]
         a.fill_between(t, mean[i] - nstd * std[i], mean[i] + nstd * std[i],
                        color=line.get_color(), alpha=alpha, linewidth=0,
                        label=f"{name} ±{nstd:g} std")
         if exact is not None:
             ex_std = exact.std[i]
-            a.plot(exact.time, exact.mean[i], "--", color="k", linewidth=1, label="exact mean")
-            a.plot(exact.time, exact.mean[i] + nstd * ex_std, ":", color="k", linewidth=1,
-                   label=f"exact ±{nstd:g} std")
-            a.plot(exact.time, exact.mean[i] - nstd * ex_std, ":", color="k", linewidth=1)
+            lines[i, 0] += a.plot(exact.time, exact.mean[i], "--", color="k", linewidth=1,
+                                  label="exact mean")
+            lines[i, 0] += a.plot(exact.time, exact.mean[i] + nstd * ex_std, ":", color="k",
+                                  linewidth=1, label=f"exact ±{nstd:g} std")
+            lines[i, 0] += a.plot(exact.time, exact.mean[i] - nstd * ex_std, ":", color="k",
+                                  linewidth=1)
         a.set_ylabel(labels[i])
         a.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time")
-    axes[0].legend(loc="best", fontsize="small")
-    return axes
+    legend = axes[0].legend(loc="best", fontsize="small")
+    return control.ControlPlot(lines, axes.reshape(k, 1), axes[0].figure, legend)
 
 
 def plot_modes(
@@ -151,7 +163,7 @@ def plot_modes(
     color: Any = None,
     label: str | None = None,
     title: str | None = None,
-) -> Axes:
+) -> control.ControlPlot:
     """Step plot of the mode ``r(t)`` of one sample path.
 
     Parameters
@@ -170,7 +182,8 @@ def plot_modes(
 
     Returns
     -------
-    matplotlib Axes
+    control.ControlPlot
+        ``.axes`` (1, 1) holds the axis, ``.lines`` the step line.
 
     Raises
     ------
@@ -183,10 +196,11 @@ def plot_modes(
     >>> sys = mjls.MarkovJumpSystem(-1.0, 0.0, 1.0, [[-4, 4], [0.5, -0.5]],
     ...                             mode_names=["misdetected", "detected"])
     >>> res = mjls.simulate(sys, [0, 1, 2, 3], [1.0], 1, n_paths=2, rng=0)
-    >>> ax = mjls.plot_modes(res, path=1)
-    >>> [tick.get_text() for tick in ax.get_yticklabels()]
+    >>> cplt = mjls.plot_modes(res, path=1)
+    >>> [tick.get_text() for tick in cplt.axes[0, 0].get_yticklabels()]
     ['misdetected', 'detected']
     """
+    import control
     import matplotlib.pyplot as plt
 
     if result.modes is None:
@@ -197,7 +211,7 @@ def plot_modes(
         raise ValueError(f"path must be an integer in 0..{result.n_paths - 1}, got {path!r}")
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 2.2))
-    ax.step(result.time, result.modes[path], where="post", color=color, label=label)
+    lines = ax.step(result.time, result.modes[path], where="post", color=color, label=label)
     nmodes = len(result.mode_names)
     ax.set_yticks(range(nmodes))
     ax.set_yticklabels(result.mode_names)
@@ -205,6 +219,7 @@ def plot_modes(
     ax.set_ylabel("mode")
     ax.set_xlabel("time")
     ax.set_title(title if title is not None else f"mode of path {path}")
-    if label is not None:
-        ax.legend(loc="best", fontsize="small")
-    return ax
+    legend = ax.legend(loc="best", fontsize="small") if label is not None else None
+    out = np.empty((1, 1), dtype=object)
+    out[0, 0] = lines
+    return control.ControlPlot(out, np.array([[ax]], dtype=object), ax.figure, legend)

@@ -19,7 +19,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mjls
-from mjls.simulation import PATHS_PER_STREAM, _Block, _Flow, _generate_jumps, psd_factor
+from mjls._linalg import psd_factor
+from mjls.simulation import PATHS_PER_STREAM
+from mjls.simulation.chain import generate_jumps
+from mjls.simulation.flow import Flow
+from mjls.simulation.streams import Block
 
 K_REF = [np.array([[0.0, -2.52]]), np.array([[-2.61, -1.76]])]
 X0 = np.array([-5.0, -4.0])
@@ -86,9 +90,9 @@ def test_sin_disturbance_moves_the_mean_as_predicted():
     res = mjls.simulate(cl, t, X0, 1, n_paths=1000, rng=3, disturbance=d)
     with_d = mjls.moment_response(cl, t, X0, 1, disturbance=d).mean[:, -1]
     without = mjls.moment_response(cl, t, X0, 1).mean[:, -1]
-    se = res.std()[:, -1] / np.sqrt(1000)
-    assert np.all(np.abs(res.mean()[:, -1] - with_d) < 5 * se)
-    assert np.any(np.abs(res.mean()[:, -1] - without) > 10 * se)
+    se = res.std[:, -1] / np.sqrt(1000)
+    assert np.all(np.abs(res.mean[:, -1] - with_d) < 5 * se)
+    assert np.any(np.abs(res.mean[:, -1] - without) > 10 * se)
     np.testing.assert_array_equal(res.disturbance, d)
 
 
@@ -143,11 +147,12 @@ def test_flow_operators_match_closed_forms_for_defective_a():
     B = np.array([[[0.0], [1.0]], [[1.0], [1.0]]])
     E = np.zeros((2, 2, 0))
     W = np.array([np.diag([0.0, 1.0]), np.array([[1.0, 0.5], [0.5, 0.25]])])  # singular
-    flow = _Flow(A, B, E, W, h_max=0.7)
+    flow = Flow(A, np.concatenate([B, E], axis=2), W, 1, h_max=0.7)
     rng = np.random.default_rng(0)
     lengths = np.concatenate([[0.0, 0.7, 1e-12], rng.uniform(0, 0.7, 40)])
     modes = rng.integers(0, 2, lengths.size)
-    Phi, Gam, Sigma = flow.operators(modes, lengths)
+    maps = flow.maps(modes, lengths)
+    Phi, Gam, Sigma = maps.phi, maps.gam, maps.sig
     for k, (i, s) in enumerate(zip(modes, lengths, strict=True)):
         np.testing.assert_allclose(Phi[k], scipy.linalg.expm(A[i] * s), rtol=0, atol=1e-13)
         aug = scipy.linalg.expm(np.block([[A[i], B[i]], [np.zeros((1, 3))]]) * s)
@@ -156,7 +161,7 @@ def test_flow_operators_match_closed_forms_for_defective_a():
                                    atol=1e-12)
     s = lengths[5]
     double_integrator = np.array([[s**3 / 3, s**2 / 2], [s**2 / 2, s]])
-    one = flow.operators(np.array([0]), np.array([s]))[2][0]
+    one = flow.maps(np.array([0]), np.array([s])).sig[0]
     np.testing.assert_allclose(one, double_integrator, rtol=1e-12, atol=1e-15)
 
 
@@ -186,12 +191,12 @@ def test_holding_times_and_jump_frequencies_match_the_generator():
     Q = np.array([[-3.0, 1.0, 2.0], [0.5, -0.5, 0.0], [4.0, 4.0, -8.0]])
     N, c = 3, 3 * PATHS_PER_STREAM
     root = np.random.SeedSequence(7)
-    streams = [_Block(root, b, b * PATHS_PER_STREAM, PATHS_PER_STREAM) for b in range(3)]
+    streams = [Block(root, b, b * PATHS_PER_STREAM, PATHS_PER_STREAM) for b in range(3)]
     rates = -np.diag(Q)
     jump_cum = np.cumsum((Q - np.diag(np.diag(Q))) / rates[:, None], axis=1)
     mode = np.arange(c) % N
     first = np.random.default_rng(1).exponential(1 / rates[mode])
-    jp, jt, jfrom, jto = _generate_jumps(streams, mode, first, 60.0, rates, jump_cum)
+    jp, jt, jfrom, jto = generate_jumps(streams, mode, first, 60.0, rates, jump_cum)
     assert np.all(jt < 60.0) and np.all(np.diff(jt) >= 0)
     order = np.lexsort((jt, jp))
     jp, jt, jfrom, jto = jp[order], jt[order], jfrom[order], jto[order]
@@ -401,7 +406,7 @@ def test_results_do_not_depend_on_chunking():
     np.testing.assert_array_equal(seven.events["close"], one.events["close"])
     m_one = _noisy_run(return_paths=False)
     m_seven = _noisy_run(return_paths=False, chunk_size=2 * PATHS_PER_STREAM)
-    np.testing.assert_array_equal(m_seven.mean(), m_one.mean())
+    np.testing.assert_array_equal(m_seven.mean, m_one.mean)
     np.testing.assert_array_equal(m_seven.cov(), m_one.cov())
     np.testing.assert_array_equal(m_seven.events["close"], one.events["close"])
 
@@ -432,10 +437,10 @@ def test_moments_without_paths_equal_those_of_the_paths():
     paths = _noisy_run()
     moments = _noisy_run(return_paths=False)
     assert moments.states is None and moments.modes is None
-    np.testing.assert_allclose(moments.mean(), paths.mean(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(moments.mean, paths.mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(moments.cov(ddof=1), paths.cov(ddof=1), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(moments.std(), paths.std(), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(moments.mean_square(), paths.mean_square(), rtol=1e-12)
+    np.testing.assert_allclose(moments.std, paths.std, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(moments.mean_square, paths.mean_square, rtol=1e-12)
     np.testing.assert_array_equal(moments.mode_probabilities, paths.mode_probabilities)
     with pytest.raises(ValueError, match="return_paths=True"):
         moments.quantile(0.5)
@@ -462,7 +467,7 @@ def test_process_pool_gives_the_serial_result():
         moments = _noisy_run(executor=pool, return_paths=False)
     np.testing.assert_array_equal(pooled.states, serial.states)
     np.testing.assert_array_equal(pooled.events["close"], serial.events["close"])
-    np.testing.assert_array_equal(moments.mean(), _noisy_run(return_paths=False).mean())
+    np.testing.assert_array_equal(moments.mean, _noisy_run(return_paths=False).mean)
 
 
 @requires("distributed")
@@ -552,12 +557,16 @@ def test_band_and_mode_plots_use_the_signal_names():
     t = np.linspace(0.0, 2.0, 21)
     res = mjls.simulate(cl, t, X0, 1, n_paths=50, rng=0)
     exact = mjls.moment_response(cl, t, X0, 1)
-    axes = res.plot(exact)
+    cplt = res.plot(exact)
+    assert isinstance(cplt, control.ControlPlot) and cplt.axes.shape == (2, 1)
+    axes = cplt.axes[:, 0]
     assert [a.get_ylabel() for a in axes] == ["gap error", "relative speed"]
     assert len(axes[0].get_lines()) == 4                       # mean, exact mean, 2 bounds
-    again = mjls.plot_bands(res, ax=axes, label="second", color="C3")
-    assert len(again[0].get_lines()) == 5
-    ax = res.plot_modes(path=2)
+    assert len(cplt.lines[0, 0]) == 4 and cplt.figure is axes[0].figure
+    again = mjls.plot_bands(res, ax=cplt, label="second", color="C3")
+    assert len(again.axes[0, 0].get_lines()) == 5
+    assert len(mjls.plot_bands(res, ax=axes).axes[1, 0].get_lines()) == 6
+    ax = res.plot_modes(path=2).axes[0, 0]
     assert [tick.get_text() for tick in ax.get_yticklabels()] == ["misdetected", "detected"]
     np.testing.assert_array_equal(ax.get_lines()[0].get_ydata(), res.modes[2])
     with pytest.raises(ValueError, match="2 axes"):
@@ -634,4 +643,4 @@ def test_bad_input_raises_value_error_naming_the_argument(call, match):
 def test_result_rejects_bad_ddof():
     res = mjls.simulate(CL, T, X0, 1, n_paths=2, rng=0)
     with pytest.raises(ValueError, match="ddof"):
-        res.std(ddof=2)
+        res.cov(ddof=2)

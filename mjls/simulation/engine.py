@@ -1,0 +1,352 @@
+"""One chunk of paths: the step loop shared by both time domains, and what it records.
+
+Each step maps ``x_k`` to ``Phi_i x_k + Gamma_u,i u_k + o_k`` with ``i = r(t_k)``, where the
+offset ``o_k = Gamma_d,i d_k + L_i xi_k`` does not depend on the state: per window of
+:data:`~.streams.STEPS_PER_DRAW` grid points the modes at the grid points, the normal draws,
+the offsets of all steps (one batched product) and the exact maps of the steps in which a
+path's chain jumps are prepared before the window's steps are taken.  A step is then one
+product of ``[x_k, u_k]`` with the operators of all modes side by side, from which each
+path takes its own mode's columns, plus the offset; only the few paths whose chain jumps
+in the step take their own map instead.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .chain import ContinuousChain, DiscreteChain
+from .controller import Controller
+from .flow import Flow
+from .result import mode_counts
+from .streams import PATHS_PER_STREAM, STEPS_PER_DRAW, Block, fill_normals, stream
+
+#: Rows of the batched offset product per call (bounds its temporary, in floats).
+OFFSET_BATCH = 2**20
+
+
+@dataclass
+class StepOps:
+    """The operators of a step without jumps, all modes side by side.
+
+    ``xu`` (n + m, N n) maps ``[x, u]``; ``dn`` (l + nz, N n) maps ``[d, xi]``.
+    """
+
+    xu: np.ndarray
+    dn: np.ndarray
+
+
+@dataclass
+class Plan:
+    """Everything a chunk needs, validated and picklable."""
+
+    discrete: bool
+    dt: float                        # sample period in discrete time, 0 in continuous time
+    time: np.ndarray                 # (T,) sample times
+    steps: np.ndarray | None         # discrete time: step index of each sample time
+    dims: tuple[int, int, int, int, int]   # N, n, m, l, nz (noise columns)
+    C: np.ndarray                    # (N, p, n)
+    D: np.ndarray                    # (N, p, q)
+    generator: np.ndarray            # (N, N) rates or transition probabilities
+    x0: np.ndarray                   # (n,)
+    pi0: np.ndarray                  # (N,)
+    dist: np.ndarray                 # (l, K): d per interval (continuous) or per step
+    controller: Controller | None
+    meas_scale: float
+    flow: Flow | None                # continuous time: exact maps of pieces of steps
+    ops: list[StepOps]               # distinct step operators
+    op_of_step: np.ndarray           # (K,) index into ops of every step
+    events: dict[str, Callable[[float, np.ndarray], Any]] = field(default_factory=dict)
+    return_paths: bool = True
+
+
+@dataclass
+class ChunkOut:
+    states: np.ndarray | None        # (T, c, n), time-major
+    outputs: np.ndarray | None       # (T, c, p), with a controller only
+    inputs: np.ndarray | None        # (T, c, m), with a controller only
+    modes: np.ndarray | None         # (T, c)
+    block_mean: np.ndarray | None    # (nb, n, T), without paths only
+    block_m2: np.ndarray | None      # (nb, n, n, T)
+    block_sizes: list[int]
+    mode_counts: np.ndarray | None   # (N, T), without paths only
+    events: dict[str, np.ndarray]
+
+
+def side_by_side(M: np.ndarray) -> np.ndarray:
+    """``[M_0^T, ..., M_{N-1}^T]`` (a, N b) from a stack M (N, b, a): one product for all modes."""
+    return np.ascontiguousarray(np.concatenate(list(np.swapaxes(M, -1, -2)), axis=1))
+
+
+def read_only_view(a: np.ndarray) -> np.ndarray:
+    """A read-only view (no copy) of engine storage handed to user code."""
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
+def run_chunk(plan: Plan, root: np.random.SeedSequence, blocks: list[tuple[int, int]],
+              chunk_index: int) -> ChunkOut:
+    """Simulate the blocks ``(index, size)`` of one chunk."""
+    starts = np.cumsum([0] + [size for _, size in blocks])
+    streams = [Block(root, b, int(s), size)
+               for (b, size), s in zip(blocks, starts[:-1], strict=True)]
+    c = int(starts[-1])
+    controller = None
+    if plan.controller is not None:
+        controller = copy.deepcopy(plan.controller)
+        controller.reset(c, stream(root, 1, chunk_index))
+    chain = (DiscreteChain if plan.discrete else ContinuousChain)(plan, streams, c)
+    rec = Recorder(plan, streams, c)
+    Loop(plan, chain, streams, c, controller, rec).run()
+    return rec.output()
+
+
+def check_event(hit: Any, name: str, c: int) -> np.ndarray:
+    arr = np.asarray(hit)
+    if arr.shape != (c,) or arr.dtype != bool:
+        raise ValueError(
+            f"event {name!r} must return a boolean array of shape ({c},) (one per path in "
+            f"the chunk), got {arr.dtype} array of shape {arr.shape}"
+        )
+    return arr
+
+
+def check_input(u: Any, c: int, m: int) -> np.ndarray:
+    arr = np.asarray(u)
+    if arr.dtype.kind not in "fiu" or arr.shape != (c, m):
+        raise ValueError(
+            f"the controller must return a real array of shape ({c}, {m}) (n_paths, m), got "
+            f"{arr.dtype} array of shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("the controller returned NaN or infinite inputs")
+    return arr
+
+
+class Recorder:
+    """Stores the paths (time-major) or per-block moments, and the event times of a chunk."""
+
+    def __init__(self, plan: Plan, streams: list[Block], c: int) -> None:
+        N, n, m = plan.dims[:3]
+        p, T = plan.C.shape[1], plan.time.size
+        self.N = N
+        self.keep = plan.return_paths
+        self.sizes = [b.size for b in streams]
+        self.c = c
+        self.states = self.modes = self.outputs = self.inputs = None
+        self.mean = self.m2 = self.mode_counts = None
+        if self.keep:
+            self.states = np.empty((T, c, n))
+            self.modes = np.empty((T, c), dtype=np.int64)
+            if plan.controller is not None:
+                self.outputs = np.empty((T, c, p))
+                self.inputs = np.empty((T, c, m))
+        else:
+            self.nfull = sum(1 for s in self.sizes if s == PATHS_PER_STREAM)
+            self.mean = np.empty((len(self.sizes), n, T))
+            self.m2 = np.empty((len(self.sizes), n, n, T))
+            self.mode_counts = np.zeros((N, T), dtype=np.int64)
+        self.events = plan.events
+        self.first = {name: np.full(c, np.nan) for name in plan.events}
+
+    def check_events(self, t: float, x: np.ndarray) -> None:
+        view = read_only_view(x)
+        for name, pred in self.events.items():
+            hit = check_event(pred(t, view), name, self.c)
+            first = self.first[name]
+            first[hit & np.isnan(first)] = t
+
+    def record(self, j0: int, X: np.ndarray, Y: np.ndarray | None, U: np.ndarray | None,
+               modes: np.ndarray, in_place: bool) -> None:
+        """Store the sample times ``j0, j0 + 1, ...``: states X (k, c, n), modes (k, c).
+
+        ``in_place``: X, Y and U are already views of the storage.
+        """
+        k = X.shape[0]
+        j1 = j0 + k
+        if self.keep:
+            self.modes[j0:j1] = modes
+            if not in_place:
+                self.states[j0:j1] = X
+                if self.outputs is not None:
+                    self.outputs[j0:j1] = Y
+                    self.inputs[j0:j1] = U
+            return
+        self.mode_counts[:, j0:j1] = mode_counts(modes, self.N)
+        B, nf, n = PATHS_PER_STREAM, self.nfull, X.shape[2]
+        parts = [X[:, :nf * B].reshape(k, nf, B, n)] if nf else []
+        if nf < len(self.sizes):
+            parts.append(X[:, nf * B:].reshape(k, 1, self.sizes[-1], n))
+        b0 = 0
+        for xb in parts:
+            mb = xb.mean(axis=2)                                  # (k, nb, n)
+            dev = xb - mb[:, :, None, :]
+            m2 = np.swapaxes(dev, 2, 3) @ dev                      # (k, nb, n, n)
+            nb = xb.shape[1]
+            self.mean[b0:b0 + nb, :, j0:j1] = mb.transpose(1, 2, 0)
+            self.m2[b0:b0 + nb, :, :, j0:j1] = m2.transpose(1, 2, 3, 0)
+            b0 += nb
+
+    def record_window(self, chain: Any, s0: int, X, Y, U, modes, direct: bool) -> None:
+        """Store a window's grid points that are sample times (all but skipped steps)."""
+        record_at = getattr(chain, "record_at", None)
+        if direct or record_at is None:
+            self.record(s0, X, Y, U, modes, direct)
+            return
+        at = record_at[s0:s0 + X.shape[0]]
+        sel = np.flatnonzero(at >= 0)
+        if sel.size:
+            self.record(int(at[sel[0]]), X[sel], None if Y is None else Y[sel],
+                        None if U is None else U[sel], modes[sel], False)
+
+    def output(self) -> ChunkOut:
+        return ChunkOut(self.states, self.outputs, self.inputs, self.modes, self.mean,
+                        self.m2, self.sizes, self.mode_counts, self.first)
+
+
+class Offsets:
+    """``out[i, p] = [Gamma_d, L]_{mode} [d_i, xi_i]_p`` for a window, in batched products.
+
+    The work buffers are allocated once per chunk (fresh large temporaries per window would
+    cost page faults).
+    """
+
+    def __init__(self, ops: list[StepOps], W: int, c: int, n: int) -> None:
+        self.ops = ops
+        self.n = n
+        self.N = ops[0].dn.shape[1] // n
+        q = ops[0].dn.shape[0]
+        self.per = max(1, min(W, OFFSET_BATCH // max(1, c * self.N * n)))
+        self.prod = np.empty((self.per * c, self.N * n))
+        self.idx = np.empty((self.per, c), dtype=np.int64)
+        self.base = (np.arange(self.per) * (c * self.N))[:, None]
+        self.q = q
+
+    def __call__(self, dxi: np.ndarray, op_of_step: np.ndarray, flat: np.ndarray,
+                 out: np.ndarray) -> None:
+        """Fill ``out`` (k, c, n); ``flat[i, p] = p N + mode`` is each path's product row."""
+        k, c, q = dxi.shape
+        n = self.n
+        if q == 0:
+            out[...] = 0.0
+            return
+        for a in range(0, k, self.per):
+            b = min(a + self.per, k)
+            here = op_of_step[a:b]
+            if np.all(here == here[0]):
+                prod = self.prod[:(b - a) * c]
+                np.matmul(dxi[a:b].reshape(-1, q), self.ops[here[0]].dn, out=prod)
+                idx = self.idx[:b - a]
+                np.add(self.base[:b - a], flat[a:b], out=idx)
+                np.take(prod.reshape(-1, n), idx.ravel(), axis=0,
+                        out=out[a:b].reshape(-1, n))
+                continue
+            for op in np.unique(here):
+                sel = np.flatnonzero(here == op) + a
+                prod = dxi[sel].reshape(-1, q) @ self.ops[op].dn
+                out[sel] = prod.reshape(-1, n)[self.base[:sel.size] + flat[sel]]
+
+
+class Loop:
+    """The buffers of one chunk and its step loop."""
+
+    def __init__(self, plan: Plan, chain: Any, streams: list[Block], c: int,
+                 controller: Controller | None, rec: Recorder) -> None:
+        self.plan, self.chain, self.streams, self.c = plan, chain, streams, c
+        self.controller, self.rec = controller, rec
+        N, n, m, l, nz = plan.dims
+        self.total = chain.npoints
+        W = min(STEPS_PER_DRAW, self.total)
+        # Every grid point is a sample time (always in continuous time): store in place.
+        self.direct = rec.keep and chain.npoints == plan.time.size
+        self.dxi = np.empty((W, c, l + nz))
+        self.off = np.empty((W, c, n))
+        self.offsets = Offsets(plan.ops, W, c, n)
+        self.X = None if self.direct else np.empty((W + 1, c, n))
+        self.tmp = np.empty((c, N * n))
+        self.xu = np.empty((c, n + m)) if m else None
+        self.q = plan.D.shape[2] if controller is not None and np.any(plan.D) else 0
+        if controller is not None:
+            CD = np.concatenate([plan.C, plan.meas_scale * plan.D[:, :, :self.q]], 2)
+            self.cd = side_by_side(CD)
+            p = plan.C.shape[1]
+            self.meas = np.empty((W, c, n + self.q))          # [x_k, measurement noise]
+            self.Y = None if self.direct else np.empty((W, c, p))
+            self.U = None if self.direct else np.empty((W, c, m))
+            self.tmp_y = np.empty((c, N * p))
+
+    def run(self) -> None:
+        x = np.tile(self.plan.x0, (self.c, 1))
+        mode = self.chain.initial_modes()
+        for s0 in range(0, self.total, STEPS_PER_DRAW):
+            x, mode = self.window(s0, x, mode)
+
+    def window(self, s0: int, x: np.ndarray, mode: np.ndarray):
+        """Prepare and take the steps of the window starting at grid point ``s0``."""
+        plan, c = self.plan, self.c
+        N, n, l = plan.dims[0], plan.dims[1], plan.dims[3]
+        s1 = min(s0 + STEPS_PER_DRAW, self.total)
+        nint, npts = min(s1, self.total - 1) - s0, s1 - s0
+        dxi = self.dxi[:nint]
+        dxi[:, :, :l] = plan.dist[:, s0:s0 + nint].T[:, None, :]
+        fill_normals(dxi[:, :, l:], self.streams, "step")
+        mode_at, jumps = self.chain.window(s0, nint, mode, dxi)
+        flat = np.arange(c) * N + mode_at                   # row of each path's own mode
+        self.offsets(dxi, plan.op_of_step[s0:s0 + nint], flat[:nint], self.off[:nint])
+        rec = self.rec
+        X = rec.states[s0:s0 + nint + 1] if self.direct else self.X[:nint + 1]
+        X[0] = x
+        Y = U = None
+        if self.controller is not None:
+            Y = rec.outputs[s0:s1] if self.direct else self.Y[:npts]
+            U = rec.inputs[s0:s1] if self.direct else self.U[:npts]
+            fill_normals(self.meas[:npts, :, n:], self.streams, "meas")
+        self.steps(s0, npts, nint, X, Y, U, mode_at, flat, jumps)
+        rec.record_window(self.chain, s0, X[:npts], Y, U, mode_at[:npts], self.direct)
+        return (X[nint] if self.direct else X[nint].copy()), mode_at[nint]
+
+    def steps(self, s0: int, npts: int, nint: int, X, Y, U, mode_at, flat, jumps) -> None:
+        """The step loop: the only per-step Python code of the engine."""
+        plan, chain, rec, controller = self.plan, self.chain, self.rec, self.controller
+        n, m = plan.dims[1], plan.dims[2]
+        ops = [plan.ops[k].xu for k in plan.op_of_step[s0:s0 + nint]]
+        tmp, xu, off = self.tmp, self.xu, self.off
+        rows = tmp.reshape(-1, n)
+        t_of = chain.times
+        ptr = None if jumps is None else jumps.ptr
+        for i in range(npts):
+            s = s0 + i
+            x = X[i]
+            u = None
+            if controller is not None:
+                u = self.control(i, float(t_of[s]), x, mode_at[i], flat[i], Y[i])
+                U[i] = u
+            if rec.events and chain.recorded(s):
+                rec.check_events(float(t_of[s]), x)
+            if i == nint:
+                break
+            if m:
+                xu[:, :n] = x
+                xu[:, n:] = u
+                np.matmul(xu, ops[i], out=tmp)
+            else:
+                np.matmul(x, ops[i], out=tmp)
+            x_next = rows.take(flat[i], axis=0, out=X[i + 1])
+            x_next += off[i]
+            if ptr is not None and ptr[i + 1] > ptr[i]:
+                jumps.apply(i, x, u, x_next)
+
+    def control(self, i: int, t: float, x: np.ndarray, mode: np.ndarray, flat: np.ndarray,
+                y_out: np.ndarray) -> np.ndarray:
+        """Measure ``y = C x + D xi`` into ``y_out`` and call the controller."""
+        meas = self.meas[i]
+        meas[:, :self.plan.dims[1]] = x
+        np.matmul(meas, self.cd, out=self.tmp_y)
+        y = np.take(self.tmp_y.reshape(-1, y_out.shape[1]), flat, axis=0, out=y_out)
+        u = self.controller(t, read_only_view(y), read_only_view(mode))
+        return check_input(u, self.c, self.plan.dims[2])
