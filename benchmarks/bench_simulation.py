@@ -11,8 +11,15 @@ output grid of 0.01 s (2001 times, the resolution a band plot of a 20 s run need
 * The reference, written here: Euler-Maruyama with step 1e-3, the mode switched by a
   per-step draw from the rows of I + Q dt, vectorised over paths with per-path gathers of
   the mode's matrices.
+* The floor, written here: what any exact grid simulator must do and nothing else.  It
+  draws the same normals as the engine (the same streams, blocks and batches) and per grid
+  step makes the one product of ``[x, xi]`` with the per-mode one-step maps side by side
+  and the per-path pick, on one BLAS thread as the engine; the modes stay at their initial
+  values (no chain, no jumps).
 
-Reported: wall-clock and CPU time for 500 paths (best of five) and their ratios; the estimate of
+Reported: engine against floor and against the reference, as min and median over the
+repetitions of runs interleaved in one process (the ratios are what is meaningful on a
+shared machine); the estimate of
 E|x(20)|^2 from 2000 paths against the exact value from ``mjls.moment_response``, with its
 Monte Carlo standard error; peak traced memory (``tracemalloc``) of each 500-path run;
 and 100 000 paths through a two-worker ``ProcessPoolExecutor`` with
@@ -27,6 +34,8 @@ import tracemalloc
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+import scipy.linalg
+import threadpoolctl
 
 import mjls
 
@@ -49,7 +58,7 @@ def acc_loop() -> mjls.MarkovJumpSystem:
 def euler_maruyama(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
     """Reference: states (n_paths, n, T) on the output grid by Euler-Maruyama."""
     rng = np.random.default_rng(seed)
-    A, W = np.asarray(cl._A), np.asarray(cl._G)
+    A, W = cl.stacked.A, cl.stacked.process_noise
     n, q = A.shape[1], W.shape[2]
     steps = round(HORIZON / EULER_STEP)
     every = round(GRID / EULER_STEP)
@@ -73,15 +82,55 @@ def exact_simulate(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.nda
     return mjls.simulate(cl, t, X0, MODE0, n_paths=n_paths, rng=seed).states
 
 
-def best_time(func, *args, repeat: int = 3) -> tuple[float, float]:
-    """Best wall-clock and best CPU time (this process) over ``repeat`` runs."""
-    wall = cpu = np.inf
+def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
+    """The floor: the engine's normal draws and per-step products, without the chain."""
+    arrays = cl.stacked
+    N, n = cl.nmodes, cl.nstates
+    steps = round(HORIZON / GRID)
+    # exact one-step maps of each mode (Van Loan): x -> Phi x + L xi, side by side
+    parts = []
+    for A, G in zip(arrays.A, arrays.process_noise, strict=True):
+        F = scipy.linalg.expm(np.block([[A, G @ G.T], [np.zeros((n, n)), -A.T]]) * GRID)
+        parts.append(np.vstack([F[:n, :n].T, np.linalg.cholesky(F[:n, n:] @ F[:n, :n].T).T]))
+    ops = np.concatenate(parts, axis=1)                            # (2n, N n)
+    root = np.random.SeedSequence(seed)
+    per, window = 100, 64
+    gens = [np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=(0, b, 1)))
+            for b in range(-(-n_paths // per))]
+    flat = np.arange(n_paths) * N + MODE0
+    out = np.empty((steps + 1, n_paths, n))
+    out[0] = X0
+    tmp = np.empty((n_paths, N * n))
+    rows = tmp.reshape(-1, n)
+    Z = np.empty((window, n_paths, 2 * n))
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):   # as the engine
+        for s0 in range(0, steps, window):
+            k = min(window, steps - s0)
+            for b, g in enumerate(gens):
+                sl = slice(b * per, min((b + 1) * per, n_paths))
+                Z[:k, sl, n:] = g.standard_normal((k, sl.stop - sl.start, n))
+            for i in range(k):
+                z = Z[i]
+                z[:, :n] = out[s0 + i]
+                np.matmul(z, ops, out=tmp)
+                rows.take(flat, axis=0, out=out[s0 + i + 1])
+    return out
+
+
+def timings(funcs, args, repeat: int) -> dict[str, np.ndarray]:
+    """Wall-clock times of each function, runs interleaved, ``repeat`` rounds."""
+    out = {name: [] for name in funcs}
     for _ in range(repeat):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        func(*args)
-        wall = min(wall, time.perf_counter() - start)
-        cpu = min(cpu, time.process_time() - start_cpu)
-    return wall, cpu
+        for name, func in funcs.items():
+            start = time.perf_counter()
+            func(*args)
+            out[name].append(time.perf_counter() - start)
+    return {name: np.array(v) for name, v in out.items()}
+
+
+def ratio_line(label: str, num: np.ndarray, den: np.ndarray) -> str:
+    return (f"  {label}: {np.min(num) / np.min(den):.2f}x (min/min), "
+            f"{np.median(num) / np.median(den):.2f}x (median/median)")
 
 
 def peak_mb(func, *args) -> float:
@@ -100,26 +149,40 @@ def mean_square_end(states: np.ndarray) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one repetition, 20 000 paths")
+    parser.add_argument("--repeat", type=int, default=7, help="interleaved runs (default 7)")
+    parser.add_argument("--no-euler", action="store_true", help="skip the slow reference")
+    parser.add_argument("--no-pool", action="store_true", help="skip the process-pool run")
     args = parser.parse_args()
-    repeat = 1 if args.quick else 5
+    repeat = 1 if args.quick else args.repeat
     cl = acc_loop()
     exact = mjls.moment_response(cl, [0.0, HORIZON], X0, MODE0).mean_square[-1]
 
-    ours, ours_cpu = best_time(exact_simulate, cl, 500, 1, repeat=repeat)
-    ref, ref_cpu = best_time(euler_maruyama, cl, 500, 1, repeat=repeat)
-    print(f"500 paths, 20 s, output grid {GRID} s (best of {repeat}):\n"
-          f"  mjls.simulate            wall {ours:.3f} s, CPU {ours_cpu:.3f} s\n"
-          f"  Euler-Maruyama, h={EULER_STEP}  wall {ref:.3f} s, CPU {ref_cpu:.3f} s\n"
-          f"  speed-up: {ref / ours:.1f}x wall, {ref_cpu / ours_cpu:.1f}x CPU")
+    funcs = {"engine": exact_simulate, "floor": floor, "euler": euler_maruyama}
+    if args.no_euler:
+        funcs.pop("euler")
+    runs = timings(funcs, (cl, 500, 1), repeat)
+    print(f"500 paths, 20 s, output grid {GRID} s, {repeat} interleaved runs:")
+    for name, v in runs.items():
+        print(f"  {name:7s} min {v.min():.3f} s, median {np.median(v):.3f} s")
+    print(ratio_line("engine / floor", runs["engine"], runs["floor"]))
+    if "euler" in runs:
+        print(ratio_line(f"Euler-Maruyama (h={EULER_STEP}) / engine", runs["euler"],
+                         runs["engine"]))
+        print(ratio_line("Euler-Maruyama / floor", runs["euler"], runs["floor"]))
 
-    for name, func in (("mjls.simulate", exact_simulate), ("Euler-Maruyama", euler_maruyama)):
+    checks = [("mjls.simulate", exact_simulate)]
+    if not args.no_euler:
+        checks.append(("Euler-Maruyama", euler_maruyama))
+    for name, func in checks:
         est, se = mean_square_end(func(cl, 2000, 2))
         print(f"E|x(20)|^2 from 2000 paths, {name}: {est:.4f} +/- {se:.4f} (1 s.e.), exact "
               f"{exact:.4f}: estimate / exact = {est / exact:.4f} "
               f"(error {100 * abs(est / exact - 1):.2f} %, s.e. {100 * se / exact:.2f} %)")
 
     print(f"peak traced memory, 500 paths: mjls.simulate {peak_mb(exact_simulate, cl, 500, 1):.1f}"
-          f" MB, Euler-Maruyama {peak_mb(euler_maruyama, cl, 500, 1):.1f} MB")
+          f" MB, floor {peak_mb(floor, cl, 500, 1):.1f} MB")
+    if args.no_pool:
+        return
 
     n_big = 20_000 if args.quick else 100_000
     t = np.linspace(0.0, HORIZON, round(HORIZON / GRID) + 1)
@@ -131,7 +194,7 @@ def main() -> None:
         elapsed = time.perf_counter() - start
     print(f"{n_big} paths through a 2-worker ProcessPoolExecutor (return_paths=False): "
           f"{elapsed:.2f} s, {n_big / elapsed:.0f} paths/s; E|x(20)|^2 = "
-          f"{res.mean_square()[-1]:.4f} (exact {exact:.4f})")
+          f"{res.mean_square[-1]:.4f} (exact {exact:.4f})")
 
 
 if __name__ == "__main__":

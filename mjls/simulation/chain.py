@@ -101,7 +101,7 @@ class JumpMaps:
         gk, gp, gmode = kj[last], jp[last], jto[last]     # one per (path, step) group
         pieces = flow.maps(np.concatenate([jfrom, gmode]),
                            np.concatenate([jt - start, t[gk + 1] - jt[last]]))
-        total = _compose_groups(pieces, group, rank, gk.size, flow)
+        total = _compose_groups(pieces, group, rank)
         o = np.lexsort((gp, gk))                          # by step, then path
         self.step, self.path, self.mode = gk[o], gp[o], gmode[o]
         m = flow.m
@@ -113,14 +113,12 @@ class JumpMaps:
         self.noise = np.concatenate(parts, axis=2)
 
 
-def _compose_groups(pieces: Triple, group: np.ndarray, rank: np.ndarray, G: int,
-                    flow: Flow) -> Triple:
+def _compose_groups(pieces: Triple, group: np.ndarray, rank: np.ndarray) -> Triple:
     """Compose the pieces of each group in time order: pieces[:J] by rank, then pieces[J:]."""
-    n, r = flow.n, flow.r
-    acc = Triple(np.broadcast_to(np.eye(n), (G, n, n)).copy(), np.zeros((G, n, r)),
-                 np.zeros((G, n, n)) if pieces.sig is not None else None)
     J = group.size
-    for k in range(int(rank.max()) + 1 if J else 0):
+    first = np.flatnonzero(rank == 0)          # every group has its first piece, in order
+    acc = pieces.take(first)
+    for k in range(1, int(rank.max()) + 1):
         idx = np.flatnonzero(rank == k)
         g = group[idx]
         step = then(acc.take(g), pieces.take(idx))
@@ -149,10 +147,13 @@ class WindowJumps:
         """Modes at the window's grid points (nint + 1, c), starting from ``mode``."""
         # Index of the latest jumping step ending at or before each grid point; the steps
         # are sorted by time, so for every path the index grows with time.
-        latest = np.full((nint + 1, mode.size), -1, dtype=np.int64)
-        latest[self.step + 1, self.path] = np.arange(self.path.size)
-        latest = np.maximum.accumulate(latest, axis=0)
-        return np.where(latest >= 0, self.mode[latest], mode[None, :])
+        cols, col = np.unique(self.path, return_inverse=True)   # the paths that jump
+        latest = np.full((nint + 1, cols.size), -1, dtype=np.int64)
+        latest[self.step + 1, col] = np.arange(self.path.size)
+        np.maximum.accumulate(latest, axis=0, out=latest)
+        out = np.repeat(mode[None, :], nint + 1, axis=0)
+        out[:, cols] = np.where(latest >= 0, self.mode[latest], mode[cols])
+        return out
 
     def apply(self, i: int, x: np.ndarray, u: np.ndarray | None, x_next: np.ndarray) -> None:
         """Overwrite ``x_next`` for the paths whose chain jumps during window step ``i``."""

@@ -20,7 +20,7 @@ from .._validation import (
 )
 from ..model import MarkovJumpSystem
 from .controller import Controller
-from .engine import Plan, StepOps, run_chunk, side_by_side
+from .engine import Plan, run_chunk, side_by_side
 from .flow import Flow
 from .result import SimulationResult
 from .streams import PATHS_PER_STREAM
@@ -215,8 +215,7 @@ def _plan(sys: MarkovJumpSystem, t: np.ndarray, initial_state: Any, initial_mode
     if discrete:
         G = arrays.process_noise
         g = G.shape[2] if np.any(G) else 0
-        ops = [StepOps(side_by_side(np.concatenate([arrays.A, B], 2)),
-                       side_by_side(np.concatenate([arrays.disturbance, G[:, :, :g]], 2)))]
+        ops = [side_by_side(np.concatenate([arrays.A, B, arrays.disturbance, G[:, :, :g]], 2))]
         op_of_step = np.zeros(dist.shape[1], dtype=np.int64)
         nz = g
     else:
@@ -233,22 +232,20 @@ def _plan(sys: MarkovJumpSystem, t: np.ndarray, initial_state: Any, initial_mode
     )
 
 
-def _step_ops(flow: Flow, t: np.ndarray) -> tuple[list[StepOps], np.ndarray]:
+def _step_ops(flow: Flow, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
     """Operators of the distinct step lengths of the grid (equal to ``STEP_RTOL``)."""
     h = np.diff(t)
     order = np.argsort(h, kind="stable")
+    hs = h[order]
+    new = np.ones(hs.size, dtype=bool)
+    new[1:] = hs[1:] > hs[:-1] * (1 + STEP_RTOL)
     op_of_step = np.empty(h.size, dtype=np.int64)
-    ops: list[StepOps] = []
-    first = -np.inf
-    for k in order:
-        if h[k] > first * (1 + STEP_RTOL):
-            first = h[k]
-            phi, gam, L = flow.step(first)
-            m = flow.m
-            dn = gam[:, :, m:] if L is None else np.concatenate([gam[:, :, m:], L], 2)
-            ops.append(StepOps(side_by_side(np.concatenate([phi, gam[:, :, :m]], 2)),
-                               side_by_side(dn)))
-        op_of_step[k] = len(ops) - 1
+    op_of_step[order] = np.cumsum(new) - 1
+    ops = []
+    for length in hs[new]:
+        phi, gam, L = flow.step(float(length))
+        parts = [phi, gam] if L is None else [phi, gam, L]
+        ops.append(side_by_side(np.concatenate(parts, 2)))
     return ops, op_of_step
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import threadpoolctl
 
 from .chain import ContinuousChain, DiscreteChain
 from .controller import Controller
@@ -25,19 +26,10 @@ from .flow import Flow
 from .result import mode_counts
 from .streams import PATHS_PER_STREAM, STEPS_PER_DRAW, Block, fill_normals, stream
 
-#: Rows of the batched offset product per call (bounds its temporary, in floats).
-OFFSET_BATCH = 2**20
-
-
-@dataclass
-class StepOps:
-    """The operators of a step without jumps, all modes side by side.
-
-    ``xu`` (n + m, N n) maps ``[x, u]``; ``dn`` (l + nz, N n) maps ``[d, xi]``.
-    """
-
-    xu: np.ndarray
-    dn: np.ndarray
+#: BLAS threads inside a chunk.  Its products are small; on more threads OpenBLAS spends
+#: more time waking and synchronising workers than computing (20x slower products measured
+#: on a loaded two-core machine).  Parallelism comes from chunks on an executor instead.
+ENGINE_BLAS_THREADS = 1
 
 
 @dataclass
@@ -58,7 +50,7 @@ class Plan:
     controller: Controller | None
     meas_scale: float
     flow: Flow | None                # continuous time: exact maps of pieces of steps
-    ops: list[StepOps]               # distinct step operators
+    ops: list[np.ndarray]            # distinct step operators (n+m+l+nz, N n)
     op_of_step: np.ndarray           # (K,) index into ops of every step
     events: dict[str, Callable[[float, np.ndarray], Any]] = field(default_factory=dict)
     return_paths: bool = True
@@ -102,7 +94,8 @@ def run_chunk(plan: Plan, root: np.random.SeedSequence, blocks: list[tuple[int, 
         controller.reset(c, stream(root, 1, chunk_index))
     chain = (DiscreteChain if plan.discrete else ContinuousChain)(plan, streams, c)
     rec = Recorder(plan, streams, c)
-    Loop(plan, chain, streams, c, controller, rec).run()
+    with threadpoolctl.threadpool_limits(limits=ENGINE_BLAS_THREADS, user_api="blas"):
+        Loop(plan, chain, streams, c, controller, rec).run()
     return rec.output()
 
 
@@ -209,49 +202,6 @@ class Recorder:
                         self.m2, self.sizes, self.mode_counts, self.first)
 
 
-class Offsets:
-    """``out[i, p] = [Gamma_d, L]_{mode} [d_i, xi_i]_p`` for a window, in batched products.
-
-    The work buffers are allocated once per chunk (fresh large temporaries per window would
-    cost page faults).
-    """
-
-    def __init__(self, ops: list[StepOps], W: int, c: int, n: int) -> None:
-        self.ops = ops
-        self.n = n
-        self.N = ops[0].dn.shape[1] // n
-        q = ops[0].dn.shape[0]
-        self.per = max(1, min(W, OFFSET_BATCH // max(1, c * self.N * n)))
-        self.prod = np.empty((self.per * c, self.N * n))
-        self.idx = np.empty((self.per, c), dtype=np.int64)
-        self.base = (np.arange(self.per) * (c * self.N))[:, None]
-        self.q = q
-
-    def __call__(self, dxi: np.ndarray, op_of_step: np.ndarray, flat: np.ndarray,
-                 out: np.ndarray) -> None:
-        """Fill ``out`` (k, c, n); ``flat[i, p] = p N + mode`` is each path's product row."""
-        k, c, q = dxi.shape
-        n = self.n
-        if q == 0:
-            out[...] = 0.0
-            return
-        for a in range(0, k, self.per):
-            b = min(a + self.per, k)
-            here = op_of_step[a:b]
-            if np.all(here == here[0]):
-                prod = self.prod[:(b - a) * c]
-                np.matmul(dxi[a:b].reshape(-1, q), self.ops[here[0]].dn, out=prod)
-                idx = self.idx[:b - a]
-                np.add(self.base[:b - a], flat[a:b], out=idx)
-                np.take(prod.reshape(-1, n), idx.ravel(), axis=0,
-                        out=out[a:b].reshape(-1, n))
-                continue
-            for op in np.unique(here):
-                sel = np.flatnonzero(here == op) + a
-                prod = dxi[sel].reshape(-1, q) @ self.ops[op].dn
-                out[sel] = prod.reshape(-1, n)[self.base[:sel.size] + flat[sel]]
-
-
 class Loop:
     """The buffers of one chunk and its step loop."""
 
@@ -264,12 +214,9 @@ class Loop:
         W = min(STEPS_PER_DRAW, self.total)
         # Every grid point is a sample time (always in continuous time): store in place.
         self.direct = rec.keep and chain.npoints == plan.time.size
-        self.dxi = np.empty((W, c, l + nz))
-        self.off = np.empty((W, c, n))
-        self.offsets = Offsets(plan.ops, W, c, n)
+        self.Z = np.empty((W, c, n + m + l + nz))            # z_k = [x_k, u_k, d_k, xi_k]
         self.X = None if self.direct else np.empty((W + 1, c, n))
         self.tmp = np.empty((c, N * n))
-        self.xu = np.empty((c, n + m)) if m else None
         self.q = plan.D.shape[2] if controller is not None and np.any(plan.D) else 0
         if controller is not None:
             CD = np.concatenate([plan.C, plan.meas_scale * plan.D[:, :, :self.q]], 2)
@@ -288,17 +235,15 @@ class Loop:
 
     def window(self, s0: int, x: np.ndarray, mode: np.ndarray):
         """Prepare and take the steps of the window starting at grid point ``s0``."""
-        plan, c = self.plan, self.c
-        N, n, l = plan.dims[0], plan.dims[1], plan.dims[3]
+        plan, c, rec = self.plan, self.c, self.rec
+        N, n, m, l = plan.dims[:4]
         s1 = min(s0 + STEPS_PER_DRAW, self.total)
         nint, npts = min(s1, self.total - 1) - s0, s1 - s0
-        dxi = self.dxi[:nint]
-        dxi[:, :, :l] = plan.dist[:, s0:s0 + nint].T[:, None, :]
-        fill_normals(dxi[:, :, l:], self.streams, "step")
-        mode_at, jumps = self.chain.window(s0, nint, mode, dxi)
+        Z = self.Z[:nint]
+        Z[:, :, n + m:n + m + l] = plan.dist[:, s0:s0 + nint].T[:, None, :]
+        fill_normals(Z[:, :, n + m + l:], self.streams, "step")
+        mode_at, jumps = self.chain.window(s0, nint, mode, Z[:, :, n + m:])
         flat = np.arange(c) * N + mode_at                   # row of each path's own mode
-        self.offsets(dxi, plan.op_of_step[s0:s0 + nint], flat[:nint], self.off[:nint])
-        rec = self.rec
         X = rec.states[s0:s0 + nint + 1] if self.direct else self.X[:nint + 1]
         X[0] = x
         Y = U = None
@@ -314,8 +259,8 @@ class Loop:
         """The step loop: the only per-step Python code of the engine."""
         plan, chain, rec, controller = self.plan, self.chain, self.rec, self.controller
         n, m = plan.dims[1], plan.dims[2]
-        ops = [plan.ops[k].xu for k in plan.op_of_step[s0:s0 + nint]]
-        tmp, xu, off = self.tmp, self.xu, self.off
+        ops = [plan.ops[k] for k in plan.op_of_step[s0:s0 + nint]]
+        tmp, Z = self.tmp, self.Z
         rows = tmp.reshape(-1, n)
         t_of = chain.times
         ptr = None if jumps is None else jumps.ptr
@@ -330,14 +275,12 @@ class Loop:
                 rec.check_events(float(t_of[s]), x)
             if i == nint:
                 break
+            z = Z[i]
+            z[:, :n] = x
             if m:
-                xu[:, :n] = x
-                xu[:, n:] = u
-                np.matmul(xu, ops[i], out=tmp)
-            else:
-                np.matmul(x, ops[i], out=tmp)
+                z[:, n:n + m] = u
+            np.matmul(z, ops[i], out=tmp)
             x_next = rows.take(flat[i], axis=0, out=X[i + 1])
-            x_next += off[i]
             if ptr is not None and ptr[i + 1] > ptr[i]:
                 jumps.apply(i, x, u, x_next)
 
