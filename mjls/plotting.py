@@ -107,10 +107,13 @@ def plot_bands(
     import control
     import matplotlib.pyplot as plt
 
+    from ._validation import check_positive
+
     mean, std, labels = _signal_moments(result, signal)
-    nstd = float(nstd)
-    if not np.isfinite(nstd) or nstd < 0:
-        raise ValueError(f"nstd must be a finite non-negative number, got {nstd!r}")
+    nstd = check_positive(nstd, "nstd", allow_zero=True)
+    alpha = check_positive(alpha, "alpha", allow_zero=True)
+    if alpha > 1:
+        raise ValueError(f"alpha must be an opacity in [0, 1], got {alpha!r}")
     if exact is not None:
         if signal != "states":
             raise ValueError("exact moments can only be drawn for signal='states'")

@@ -164,7 +164,7 @@ def simulate(
     (50, 1, 201)
     """
     sys = check_system(sys, "sys")
-    t = check_timepts(timepts)
+    t = check_timepts(_not_boolean(timepts, "timepts"))
     n_paths = _check_count(n_paths, "n_paths")
     root = _root_seed(rng)
     check_measurement(measurement)
@@ -193,7 +193,7 @@ def _plan(sys: MarkovJumpSystem, t: np.ndarray, initial_state: Any, initial_mode
           return_paths: bool) -> Plan:
     """Validate the rest of the arguments and gather what every chunk needs."""
     N, n, l = sys.nmodes, sys.nstates, sys.ndisturbances
-    x0 = as_vector(initial_state, "initial_state", n)
+    x0 = as_vector(_not_boolean(initial_state, "initial_state"), "initial_state", n)
     pi0 = (sys.stationary_distribution() if initial_mode is None
            else check_distribution(initial_mode, N, "initial_mode"))
     discrete = sys.isdtime()
@@ -279,6 +279,23 @@ def _run_on(executor: Executor, plan: Plan, root: np.random.SeedSequence,
 
 
 # -- argument checks -------------------------------------------------------------------------
+def _not_boolean(value: Any, name: str) -> Any:
+    """Refuse booleans where numbers are meant (numpy would read True as 1.0)."""
+    if isinstance(value, np.ndarray):
+        bad = value.dtype == bool
+    elif isinstance(value, (list, tuple)):
+        try:
+            flat = np.asarray(value, dtype=object).flat
+        except ValueError:            # ragged: the number check that follows says so
+            flat = []
+        bad = any(isinstance(v, (bool, np.bool_)) for v in flat)
+    else:
+        bad = isinstance(value, (bool, np.bool_))
+    if bad:
+        raise ValueError(f"{name} must hold numbers, got booleans: {value!r}")
+    return value
+
+
 def _check_count(value: Any, name: str) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
         raise ValueError(f"{name} must be a positive integer, got {value!r}")

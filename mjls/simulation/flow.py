@@ -39,6 +39,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.linalg
+import threadpoolctl
 
 from .._linalg import psd_factor, sym
 
@@ -119,7 +121,9 @@ class Flow:
         for k in range(1, TAYLOR_DEGREE + 1):
             powers.append(powers[-1] @ H / k)
         self.taylor = np.stack(powers, axis=1)                  # (N, degree + 1, K, K)
-        self.table = [self._level(j) for j in range(self.levels)]
+        # small dense products: more BLAS threads only wait for each other
+        with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+            self.table = [self._level(j) for j in range(self.levels)]
 
     # -- building blocks ---------------------------------------------------------------------
     def _short(self, modes: np.ndarray, lengths: np.ndarray) -> Triple:
@@ -130,6 +134,10 @@ class Flow:
         for i in np.unique(modes):                 # one product per mode
             sel = modes == i
             F[sel] = (coef[sel] @ self.taylor[i].reshape(TAYLOR_DEGREE + 1, -1)).reshape(-1, K, K)
+        return self._triple(F)
+
+    def _triple(self, F: np.ndarray) -> Triple:
+        """The maps in a stack of block exponentials of bounded norm (Van Loan's blocks)."""
         n, r = self.n, self.r
         phi = F[:, :n, :n]
         gam = F[:, :n, F.shape[2] - r:]
@@ -137,10 +145,12 @@ class Flow:
         return Triple(phi, gam, sig)
 
     def _long(self, modes: np.ndarray, s: float) -> Triple:
-        """Maps over one length ``s`` of any size: a short map, doubled ``k`` times."""
+        """Maps over one length ``s`` of any size: the block exponential over ``s / 2^k``
+        with ``||H||_1 s / 2^k <= 1`` (:func:`scipy.linalg.expm`), doubled ``k`` times."""
         norm = float(np.abs(self.H[modes]).sum(axis=1).max()) * s
-        k = max(0, math.ceil(math.log2(norm / TAYLOR_THETA))) if norm > 0 else 0
-        T = self._short(modes, np.full(modes.size, s / 2.0**k))
+        k = max(0, math.ceil(math.log2(norm))) if norm > 0 else 0
+        F = scipy.linalg.expm(self.H[modes] * (s / 2.0**k))
+        T = self._triple(F)
         for _ in range(k):
             T = then(T, T)
         return T
