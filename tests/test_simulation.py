@@ -644,3 +644,45 @@ def test_result_rejects_bad_ddof():
     res = mjls.simulate(CL, T, X0, 1, n_paths=2, rng=0)
     with pytest.raises(ValueError, match="ddof"):
         res.cov(ddof=2)
+
+
+# -- regression: the rebuilt engine draws the same paths as before ---------------------------
+def test_paths_for_a_seed_are_those_of_the_engine_before_its_rebuild():
+    # Reference numbers computed once by running the previous engine (one module, before the
+    # jump steps were rebuilt) on these calls; a regression check only, the statistical
+    # tests above are the proof of correctness.  The random streams are unchanged, so the
+    # paths agree to rounding (the operators are now composed differently).
+    cl = acc_open().feedback(K_REF)
+    t = np.linspace(0, 2, 41)
+    res = mjls.simulate(cl, t, [-5, -4], 1, n_paths=250, rng=7,
+                        disturbance=lambda s: [np.sin(s)])
+    np.testing.assert_allclose(res.states[[0, 123, 249], :, -1], [
+        [-0.00455284097858038, 0.758910254506093],
+        [0.03365054207159809, 1.409016012710241],
+        [-0.03500726381748184, 1.4840848525163017]], rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(res.states[:, :, 20].sum(axis=0),
+                               [-813.1083819789659, 1015.1107866722532], rtol=1e-11)
+    assert res.modes[:, -1].sum() == 216
+    ctrl = mjls.StaticGain(K_REF, 0.05)
+    res = mjls.simulate(acc_open(), t, [-5, -4], None, n_paths=150, rng=11, controller=ctrl)
+    np.testing.assert_allclose(res.states[[0, 77, 149], :, -1], [
+        [0.14320580517311332, 1.62407650115355],
+        [0.5368943807590506, 2.248559127585621],
+        [0.2144571991241288, 1.7530279195208949]], rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(res.inputs[:, 0, 10].sum(), 1105.441972077102, rtol=1e-11)
+    np.testing.assert_allclose(res.outputs[3, :, 5], [-4.945511795136649, 2.131727704970894],
+                               rtol=1e-11)
+    res = mjls.simulate(cl, t, [-5, -4], 1, n_paths=300, rng=3, return_paths=False)
+    np.testing.assert_allclose(res.mean[:, -1], [-0.173377693949629, 1.6230215658909393],
+                               rtol=1e-9)
+    np.testing.assert_allclose(res.cov()[:, :, -1], [[0.9744018845211834, -0.25420826747864683],
+                                                     [-0.25420826747864683, 0.771971739945043]],
+                               rtol=1e-9)
+    d = mjls.MarkovJumpSystem([[[0.9, 0.1], [0, 0.8]], [[1.1, 0], [0.2, 0.5]]], [[0], [1]],
+                              np.eye(2), [[0.9, 0.1], [0.3, 0.7]],
+                              process_noise=np.eye(2) * 0.1, dt=0.1)
+    res = mjls.simulate(d, np.arange(30) * 0.1, [1, 1], 0, n_paths=120, rng=5)
+    np.testing.assert_allclose(res.states[[0, 119], :, -1], [
+        [0.26819470315418553, 0.17902422126665718],
+        [0.28235259651281336, 0.0201146488265191]], rtol=1e-12)
+    assert res.modes.sum() == 811
