@@ -117,15 +117,22 @@ def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
     return out
 
 
-def timings(funcs, args, repeat: int) -> dict[str, np.ndarray]:
-    """Wall-clock times of each function, runs interleaved, ``repeat`` rounds."""
-    out = {name: [] for name in funcs}
+def timings(funcs, args, repeat: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Wall-clock and CPU times of each function, runs interleaved, ``repeat`` rounds.
+
+    On a shared machine the CPU time of this process (``time.process_time``) is the steadier
+    of the two: it leaves out the time spent waiting for a core.
+    """
+    wall = {name: [] for name in funcs}
+    cpu = {name: [] for name in funcs}
     for _ in range(repeat):
         for name, func in funcs.items():
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             func(*args)
-            out[name].append(time.perf_counter() - start)
-    return {name: np.array(v) for name, v in out.items()}
+            wall[name].append(time.perf_counter() - start)
+            cpu[name].append(time.process_time() - start_cpu)
+    return ({name: np.array(v) for name, v in wall.items()},
+            {name: np.array(v) for name, v in cpu.items()})
 
 
 def ratio_line(label: str, num: np.ndarray, den: np.ndarray) -> str:
@@ -160,15 +167,16 @@ def main() -> None:
     funcs = {"engine": exact_simulate, "floor": floor, "euler": euler_maruyama}
     if args.no_euler:
         funcs.pop("euler")
-    runs = timings(funcs, (cl, 500, 1), repeat)
+    wall, cpu = timings(funcs, (cl, 500, 1), repeat)
     print(f"500 paths, 20 s, output grid {GRID} s, {repeat} interleaved runs:")
-    for name, v in runs.items():
-        print(f"  {name:7s} min {v.min():.3f} s, median {np.median(v):.3f} s")
-    print(ratio_line("engine / floor", runs["engine"], runs["floor"]))
-    if "euler" in runs:
-        print(ratio_line(f"Euler-Maruyama (h={EULER_STEP}) / engine", runs["euler"],
-                         runs["engine"]))
-        print(ratio_line("Euler-Maruyama / floor", runs["euler"], runs["floor"]))
+    for kind, runs in (("wall", wall), ("CPU", cpu)):
+        for name, v in runs.items():
+            print(f"  {kind:4s} {name:7s} min {v.min():.3f} s, median {np.median(v):.3f} s")
+        print(ratio_line(f"{kind} engine / floor", runs["engine"], runs["floor"]))
+        if "euler" in runs:
+            print(ratio_line(f"{kind} Euler-Maruyama (h={EULER_STEP}) / engine",
+                             runs["euler"], runs["engine"]))
+            print(ratio_line(f"{kind} Euler-Maruyama / floor", runs["euler"], runs["floor"]))
 
     checks = [("mjls.simulate", exact_simulate)]
     if not args.no_euler:

@@ -87,9 +87,9 @@ class JumpMaps:
     """
 
     def __init__(self, flow: Flow, t: np.ndarray, jp, jt, jfrom, jto) -> None:
-        order = np.lexsort((jt, jp))
-        jp, jt, jfrom, jto = jp[order], jt[order], jfrom[order], jto[order]
         kj = np.searchsorted(t, jt, side="right") - 1
+        order = np.lexsort((jt, jp, kj))                  # by step, path, then time
+        jp, jt, jfrom, jto, kj = jp[order], jt[order], jfrom[order], jto[order], kj[order]
         J = jp.size
         new = np.ones(J, dtype=bool)
         new[1:] = (jp[1:] != jp[:-1]) | (kj[1:] != kj[:-1])
@@ -102,14 +102,13 @@ class JumpMaps:
         pieces = flow.maps(np.concatenate([jfrom, gmode]),
                            np.concatenate([jt - start, t[gk + 1] - jt[last]]))
         total = _compose_groups(pieces, group, rank)
-        o = np.lexsort((gp, gk))                          # by step, then path
-        self.step, self.path, self.mode = gk[o], gp[o], gmode[o]
+        self.step, self.path, self.mode = gk, gp, gmode
         m = flow.m
-        self.phi = total.phi[o]
-        self.gam_u = total.gam[o][:, :, :m]
-        parts = [total.gam[o][:, :, m:]]
+        self.phi = total.phi
+        self.gam_u = total.gam[:, :, :m]
+        parts = [total.gam[:, :, m:]]
         if total.sig is not None:
-            parts.append(psd_factor(total.sig[o]))
+            parts.append(psd_factor(total.sig))
         self.noise = np.concatenate(parts, axis=2)
 
 

@@ -128,7 +128,10 @@ class Flow:
     # -- building blocks ---------------------------------------------------------------------
     def _short(self, modes: np.ndarray, lengths: np.ndarray) -> Triple:
         """Maps over lengths with ``||H||_1 s <= TAYLOR_THETA``, from the Taylor polynomial."""
-        coef = lengths[:, None] ** np.arange(TAYLOR_DEGREE + 1)
+        coef = np.empty((lengths.size, TAYLOR_DEGREE + 1))     # powers of the lengths
+        coef[:, 0] = 1.0
+        for k in range(1, TAYLOR_DEGREE + 1):
+            np.multiply(coef[:, k - 1], lengths, out=coef[:, k])
         K = self.H.shape[1]
         F = np.empty((lengths.size, K, K))
         for i in np.unique(modes):                 # one product per mode
