@@ -285,3 +285,16 @@ def test_result_and_controller_refuse_malformed_arguments(call, match):
     res = mjls.simulate(_SYS, _T, [1.0], 0, n_paths=3, rng=0)
     with pytest.raises(ValueError, match=match):
         call(res)
+
+
+def test_the_blas_thread_limit_is_restored_after_a_threaded_run():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpoolctl.threadpool_info()
+                if lib["user_api"] == "blas"]
+
+    before = blas_threads()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
+        mjls.simulate(_SYS, _T, [1.0], 0, n_paths=800, rng=0, executor=pool, chunk_size=100)
+    assert blas_threads() == before

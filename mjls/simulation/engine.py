@@ -18,18 +18,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import threadpoolctl
 
 from .chain import ContinuousChain, DiscreteChain
 from .controller import Controller
 from .flow import Flow
 from .result import mode_counts
 from .streams import PATHS_PER_STREAM, STEPS_PER_DRAW, Block, fill_normals, stream
-
-#: BLAS threads inside a chunk.  Its products are small; on more threads OpenBLAS spends
-#: more time waking and synchronising workers than computing (20x slower products measured
-#: on a loaded two-core machine).  Parallelism comes from chunks on an executor instead.
-ENGINE_BLAS_THREADS = 1
+from .threads import engine_blas_threads
 
 
 @dataclass
@@ -94,7 +89,7 @@ def run_chunk(plan: Plan, root: np.random.SeedSequence, blocks: list[tuple[int, 
         controller.reset(c, stream(root, 1, chunk_index))
     chain = (DiscreteChain if plan.discrete else ContinuousChain)(plan, streams, c)
     rec = Recorder(plan, streams, c)
-    with threadpoolctl.threadpool_limits(limits=ENGINE_BLAS_THREADS, user_api="blas"):
+    with engine_blas_threads():
         Loop(plan, chain, streams, c, controller, rec).run()
     return rec.output()
 

@@ -40,9 +40,9 @@ import math
 
 import numpy as np
 import scipy.linalg
-import threadpoolctl
 
 from .._linalg import psd_factor, sym
+from .threads import engine_blas_threads
 
 #: Base of the digits of interval lengths in the table of maps.
 RADIX = 256
@@ -122,7 +122,7 @@ class Flow:
             powers.append(powers[-1] @ H / k)
         self.taylor = np.stack(powers, axis=1)                  # (N, degree + 1, K, K)
         # small dense products: more BLAS threads only wait for each other
-        with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+        with engine_blas_threads():
             self.table = [self._level(j) for j in range(self.levels)]
 
     # -- building blocks ---------------------------------------------------------------------
