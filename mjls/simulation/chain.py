@@ -142,18 +142,6 @@ class WindowJumps:
         self.offset = np.einsum("gij,gj->gi", maps.noise[lo:hi], known)
         self.ptr = np.searchsorted(self.step, np.arange(nint + 1)).tolist()
 
-    def modes_at(self, mode: np.ndarray, nint: int) -> np.ndarray:
-        """Modes at the window's grid points (nint + 1, c), starting from ``mode``."""
-        # Index of the latest jumping step ending at or before each grid point; the steps
-        # are sorted by time, so for every path the index grows with time.
-        cols, col = np.unique(self.path, return_inverse=True)   # the paths that jump
-        latest = np.full((nint + 1, cols.size), -1, dtype=np.int64)
-        latest[self.step + 1, col] = np.arange(self.path.size)
-        np.maximum.accumulate(latest, axis=0, out=latest)
-        out = np.repeat(mode[None, :], nint + 1, axis=0)
-        out[:, cols] = np.where(latest >= 0, self.mode[latest], mode[cols])
-        return out
-
     def apply(self, i: int, x: np.ndarray, u: np.ndarray | None, x_next: np.ndarray) -> None:
         """Overwrite ``x_next`` for the paths whose chain jumps during window step ``i``."""
         lo, hi = self.ptr[i], self.ptr[i + 1]
@@ -213,7 +201,19 @@ class ContinuousChain:
         maps = self._maps
         a, b = np.searchsorted(maps.step, [s0, s0 + nint])
         pieces = WindowJumps(maps, int(a), int(b), s0, nint, dxi)
-        return pieces.modes_at(mode, nint), pieces
+        return self._modes(lo, hi, s0, nint, mode), pieces
+
+    def _modes(self, lo: int, hi: int, s0: int, nint: int, mode: np.ndarray) -> np.ndarray:
+        """Modes at the window's grid points (nint + 1, c) from its jumps ``lo:hi``.
+
+        Each jump changes its path's mode by ``to - from`` from the next grid point on;
+        the changes of a path telescope, so a cumulative sum gives the modes.
+        """
+        jp, jt, jfrom, jto = (a[lo:hi] for a in self.jumps)
+        k = np.searchsorted(self.times, jt, side="right") - s0        # next grid point
+        change = np.bincount(k * self.c + jp, weights=jto - jfrom,
+                             minlength=(nint + 1) * self.c).reshape(nint + 1, self.c)
+        return np.cumsum(change, axis=0).astype(np.int64) + mode
 
     def recorded(self, s: int) -> bool:
         return True

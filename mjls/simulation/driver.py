@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Generator, Mapping
 from concurrent.futures import Executor, Future
 from typing import Any
 
@@ -181,11 +181,14 @@ def simulate(
     plan = _plan(sys, t, initial_state, initial_mode, disturbance, controller, measurement,
                  events, bool(return_paths))
     chunks = _chunks(n_paths, chunk_size, executor is not None)
-    if executor is None:
-        outs = [run_chunk(plan, root, blocks, c) for c, blocks in enumerate(chunks)]
-    else:
-        outs = _run_on(executor, plan, root, chunks)
-    return _merge(outs, plan, n_paths, sys)
+    if executor is None:       # chunk by chunk: merged as they come (bounded memory)
+        return _merge((run_chunk(plan, root, blocks, c) for c, blocks in enumerate(chunks)),
+                      plan, n_paths, sys)
+    outs = _run_on(executor, plan, root, chunks)
+    try:
+        return _merge(outs, plan, n_paths, sys)
+    finally:
+        outs.close()           # on any error: cancel the chunks not yet started
 
 
 def _plan(sys: MarkovJumpSystem, t: np.ndarray, initial_state: Any, initial_mode: Any,
@@ -265,13 +268,19 @@ def _check_jump_budget(sys: MarkovJumpSystem, t: np.ndarray, n_paths: int,
 
 
 def _run_on(executor: Executor, plan: Plan, root: np.random.SeedSequence,
-            chunks: list[list[tuple[int, int]]]) -> list:
-    """Run the chunks on ``executor``; on any error or interrupt cancel what has not run."""
+            chunks: list[list[tuple[int, int]]]) -> Generator[Any, None, None]:
+    """The chunks' outputs in order from ``executor``.
+
+    On any error or interrupt (also one raised while the outputs are merged, which closes
+    this generator) the chunks not yet started are cancelled.  Running chunks cannot be
+    stopped from here; the executor, which the caller owns, is left open.
+    """
     futures: list[Future] = []
     try:
         for c, blocks in enumerate(chunks):
             futures.append(executor.submit(run_chunk, plan, root, blocks, c))
-        return [f.result() for f in futures]
+        for f in futures:
+            yield f.result()
     except BaseException:
         for f in futures:
             f.cancel()

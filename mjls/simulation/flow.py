@@ -77,8 +77,8 @@ def then(first: Triple, second: Triple) -> Triple:
     """The map ``first`` followed by ``second`` (stacks broadcast against each other)."""
     P = second.phi
     sig = None
-    if first.sig is not None:
-        sig = sym(P @ first.sig @ np.swapaxes(P, -1, -2) + second.sig)
+    if first.sig is not None:        # symmetric up to rounding; factors symmetrise
+        sig = P @ first.sig @ np.swapaxes(P, -1, -2) + second.sig
     return Triple(P @ first.phi, P @ first.gam + second.gam, sig)
 
 
