@@ -686,3 +686,16 @@ def test_paths_for_a_seed_are_those_of_the_engine_before_its_rebuild():
         [0.26819470315418553, 0.17902422126665718],
         [0.28235259651281336, 0.0201146488265191]], rtol=1e-12)
     assert res.modes.sum() == 811
+
+
+def test_results_print_a_short_summary_in_text_and_html():
+    t = np.linspace(0.0, 20.0, 2001)
+    res = mjls.simulate(CL, t, X0, 1, n_paths=300, rng=0)
+    text = repr(res)
+    assert text.startswith("SimulationResult of 'acc-closed-loop': 300 paths, 2 states, 2001")
+    assert len(text) < 120 and "[" not in text                 # no arrays echoed
+    page = res._repr_html_()
+    assert len(page) < 1000 and page.count("<tr>") == 3         # header + one row per state
+    assert f"{res.mean[0, -1]:.4g}" in page
+    moments = mjls.simulate(CL, t, X0, 1, n_paths=300, rng=0, return_paths=False)
+    assert repr(moments).endswith("(moments only)")

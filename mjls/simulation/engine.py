@@ -1,13 +1,13 @@
 """One chunk of paths: the step loop shared by both time domains, and what it records.
 
-Each step maps ``x_k`` to ``Phi_i x_k + Gamma_u,i u_k + o_k`` with ``i = r(t_k)``, where the
-offset ``o_k = Gamma_d,i d_k + L_i xi_k`` does not depend on the state: per window of
-:data:`~.streams.STEPS_PER_DRAW` grid points the modes at the grid points, the normal draws,
-the offsets of all steps (one batched product) and the exact maps of the steps in which a
-path's chain jumps are prepared before the window's steps are taken.  A step is then one
-product of ``[x_k, u_k]`` with the operators of all modes side by side, from which each
-path takes its own mode's columns, plus the offset; only the few paths whose chain jumps
-in the step take their own map instead.
+Each step maps ``x_k`` to ``Phi_i x_k + Gamma_i [u_k, d_k] + L_i xi_k`` with ``i = r(t_k)``:
+one product of ``z_k = [x_k, u_k, d_k, xi_k]`` for all paths with the operators of all
+modes side by side, from which each path takes its own mode's columns.  The chain does not
+depend on the state, so per window of :data:`~.streams.STEPS_PER_DRAW` grid points the
+normal draws, the modes at the grid points and the exact maps of the steps in which a
+path's chain jumps (:mod:`.chain`) are prepared before the window's steps are taken; in a
+step, only the few paths whose chain jumps in it take their own map instead.  The loop
+runs on one BLAS thread (:mod:`.threads`).
 """
 
 from __future__ import annotations

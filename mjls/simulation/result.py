@@ -115,8 +115,9 @@ class SimulationResult:
         kept = "paths kept" if self.states is not None else "moments only"
         label = f" of {self.sysname!r}" if self.sysname else ""
         span = (f" from {self.time[0]:.4g} to {self.time[-1]:.4g}" if self.time.size else "")
+        T = self.time.size
         return (f"SimulationResult{label}: {self.n_paths} path{'s' * (self.n_paths != 1)}, "
-                f"{n} state{'s' * (n != 1)}, {self.time.size} times{span} ({kept})")
+                f"{n} state{'s' * (n != 1)}, {T} time{'s' * (T != 1)}{span} ({kept})")
 
     def __repr__(self) -> str:
         return self._summary()
