@@ -176,8 +176,9 @@ def simulate(
             "executor must be a concurrent.futures.Executor (an object with a submit "
             f"method), got {type(executor).__name__}"
         )
+    limit = check_positive(max_jumps, "max_jumps")
     if not sys.isdtime():
-        _check_jump_budget(sys, t, n_paths, max_jumps)
+        _check_jump_budget(sys, t, n_paths, limit)
     plan = _plan(sys, t, initial_state, initial_mode, disturbance, controller, measurement,
                  events, bool(return_paths))
     chunks = _chunks(n_paths, chunk_size, executor is not None)
@@ -253,8 +254,7 @@ def _step_ops(flow: Flow, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
 
 
 def _check_jump_budget(sys: MarkovJumpSystem, t: np.ndarray, n_paths: int,
-                       max_jumps: Any) -> None:
-    limit = check_positive(max_jumps, "max_jumps")
+                       limit: float) -> None:
     rate = float(np.max(-np.diag(sys.generator)))
     span = float(t[-1] - t[0]) if t.size else 0.0
     expected = n_paths * rate * span
