@@ -120,7 +120,8 @@ class Flow:
         powers = [np.broadcast_to(np.eye(K), H.shape)]
         for k in range(1, TAYLOR_DEGREE + 1):
             powers.append(powers[-1] @ H / k)
-        self.taylor = np.stack(powers, axis=1)                  # (N, degree + 1, K, K)
+        # first block rows of H_i^k / k!, flattened: (N, degree + 1, n K)
+        self.taylor_rows = np.stack(powers, axis=1)[:, :, :n, :].reshape(N, TAYLOR_DEGREE + 1, -1)
         # small dense products: more BLAS threads only wait for each other
         with engine_blas_threads():
             self.table = [self._level(j) for j in range(self.levels)]
@@ -132,18 +133,18 @@ class Flow:
         coef[:, 0] = 1.0
         for k in range(1, TAYLOR_DEGREE + 1):
             np.multiply(coef[:, k - 1], lengths, out=coef[:, k])
-        K = self.H.shape[1]
-        F = np.empty((lengths.size, K, K))
-        for i in np.unique(modes):                 # one product per mode
+        K, n = self.H.shape[1], self.n
+        F = np.empty((lengths.size, n, K))          # the first block row holds every map
+        for i in np.unique(modes):                  # one product per mode
             sel = modes == i
-            F[sel] = (coef[sel] @ self.taylor[i].reshape(TAYLOR_DEGREE + 1, -1)).reshape(-1, K, K)
+            F[sel] = (coef[sel] @ self.taylor_rows[i]).reshape(-1, n, K)
         return self._triple(F)
 
     def _triple(self, F: np.ndarray) -> Triple:
-        """The maps in a stack of block exponentials of bounded norm (Van Loan's blocks)."""
+        """The maps in (the first block rows of) block exponentials of bounded norm."""
         n, r = self.n, self.r
-        phi = F[:, :n, :n]
-        gam = F[:, :n, F.shape[2] - r:]
+        phi = np.ascontiguousarray(F[:, :n, :n])          # contiguous stacks multiply faster
+        gam = np.ascontiguousarray(F[:, :n, F.shape[2] - r:])
         sig = sym(F[:, :n, n:2 * n] @ np.swapaxes(phi, 1, 2)) if self.noisy else None
         return Triple(phi, gam, sig)
 
