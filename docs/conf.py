@@ -19,6 +19,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+# The notebook kernels are separate processes: they import the same checkout as autodoc.
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    filter(None, [str(HERE.parent), os.environ.get("PYTHONPATH")]))
 
 import mjls  # noqa: E402
 
@@ -94,6 +97,32 @@ nb_merge_streams = True
 # Markdown outputs (e.g. metric tables) are parsed as MyST, which has tables.
 nb_render_markdown_format = "myst"
 nb_execution_excludepatterns: list[str] = []
+# A warning or any other text a cell writes to stderr is an error of the build: a page
+# whose code warns (a 0/0, a deprecation, a solver complaint) does not get published.
+nb_output_stderr = "error"
+
+
+def _encrypt_kernel_transport() -> None:
+    """Have the kernel manager provision CurveZMQ keys for the notebook kernels.
+
+    The kernels talk to the build over local TCP sockets.  jupyter_client leaves them
+    unencrypted unless its ``KernelManager.transport_encryption`` policy says otherwise,
+    and each kernel then logs a warning that the channel is plain text.  myst-nb creates
+    its kernel managers with no configuration of ours, so the policy is set as the class
+    default: ``"auto"`` provisions keys whenever the kernelspec declares CurveZMQ support
+    (ipykernel's does) and changes nothing for a kernel that does not.
+    """
+    try:
+        import zmq
+        from jupyter_client.manager import KernelManager
+    except ImportError:  # no kernel machinery installed: nothing is executed anyway
+        return
+    trait = KernelManager.class_traits().get("transport_encryption")
+    if trait is not None and zmq.has("curve"):
+        trait.default_value = "auto"
+
+
+_encrypt_kernel_transport()
 
 # -- HTML ----------------------------------------------------------------------------------------
 html_theme = "pydata_sphinx_theme"

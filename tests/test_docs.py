@@ -145,3 +145,193 @@ def test_every_page_is_an_executed_notebook(folder):
     assert pages
     plain = [p.name for p in pages if not _is_notebook(p)]
     assert not plain, f"pages in {folder} that the build would not execute: {plain}"
+
+
+# -- Autosummary summaries -----------------------------------------------------------------------
+# Autosummary shows the first sentence of a docstring, which it finds by splitting at a
+# period followed by white space; "e.g.", "i.e.", "vs." and "et al." are the only
+# abbreviations it steps over.  A period of any other abbreviation ("eq.", "cf.", "Fig.",
+# "i.i.d.") ends the summary mid-phrase.
+
+_ABBREVIATION = re.compile(
+    r"\b(?:eqs?|eqn|cf|figs?|props?|thm|lem|cor|def|sec|secs|ch|app|ref|refs|resp|approx"
+    r"|no|vol|pp|ex|viz|al|etc)\.$", re.IGNORECASE)
+
+
+def _cut_summary(docstring: str) -> str | None:
+    """The autosummary line of ``docstring`` if it ends mid-phrase, else None.
+
+    The summary is computed by :func:`sphinx.ext.autosummary.extract_summary`, the
+    function the directive itself calls.  It ends mid-phrase when its last word is an
+    abbreviation, or when the text of the first paragraph goes on after it with a lower-case
+    letter, a digit or an opening bracket (a new sentence starts with neither).
+    """
+    from docutils.frontend import get_default_settings
+    from docutils.parsers.rst import Parser
+    from sphinx.ext.autosummary import extract_summary
+
+    lines = inspect.cleandoc(docstring).splitlines()
+    summary = extract_summary(lines, get_default_settings(Parser))
+    paragraph = " ".join(line.strip() for line in
+                         "\n".join(lines).strip().split("\n\n", 1)[0].splitlines())
+    rest = paragraph[len(summary):].lstrip() if paragraph.startswith(summary) else ""
+    if _ABBREVIATION.search(summary) or re.match(r"[a-z0-9(\[]", rest):
+        return summary
+    return None
+
+
+@pytest.mark.parametrize(("docstring", "cut"), [
+    ("Certify boundedness (Proposition 1, eq. 8).", "Certify boundedness (Proposition 1, eq."),
+    ("Bounds for i.i.d. arrivals.", "Bounds for i.i.d."),
+    ("Compare two designs, cf. Figure 3.", "Compare two designs, cf."),
+    ("The bound of Eqs. (23)-(24).", "The bound of Eqs."),
+    ("Solve the LMIs, e.g. with Clarabel.", None),
+    ("Solve the LMIs, i.e. find P.\n\nMore text. And more.", None),
+    ("Return the gain.  The gain is stacked.", None),
+    ("Return the gain (see :func:`f`).", None),
+])
+def test_cut_summary_finds_summaries_that_end_mid_phrase(docstring, cut):
+    assert _cut_summary(docstring) == cut
+
+
+def _documented_objects() -> dict[str, object]:
+    """Every public function and class of mjls and mjls.acc, with their public members."""
+    found: dict[int, tuple[str, object]] = {}
+    for module in ["mjls", *ACC_MODULES]:
+        mod = importlib.import_module(module)
+        for name in mod.__all__:
+            obj = getattr(mod, name)
+            if not (inspect.isclass(obj) or inspect.isfunction(obj)):
+                continue
+            found.setdefault(id(obj), (f"{module}.{name}", obj))
+            if not inspect.isclass(obj):
+                continue
+            for attr, member in vars(obj).items():
+                if attr.startswith("_") and attr != "__call__":
+                    continue
+                if isinstance(member, property):
+                    member = member.fget
+                elif isinstance(member, (staticmethod, classmethod)):
+                    member = member.__func__
+                if inspect.isfunction(member) or inspect.isclass(member):
+                    found.setdefault(id(member), (f"{module}.{name}.{attr}", member))
+    return dict(found.values())
+
+
+# Summaries that end mid-phrase today; each is fixed in the module that owns it, and the
+# name is then removed here (the mark is strict: a fixed name left in the list fails).
+_KNOWN_CUT_SUMMARIES = {
+    "mjls.CovarianceBounds",
+    "mjls.PGCSweep.plot",
+    "mjls.ssc_synthesis",
+    "mjls.ubs_analysis",
+    "mjls.acc.controllers.idm_acceleration",
+}
+
+
+def _summary_cases() -> list:
+    cut = pytest.mark.xfail(strict=True, reason="summary ends mid-phrase")
+    return [pytest.param(qualified, marks=[cut] if qualified in _KNOWN_CUT_SUMMARIES else [],
+                         id=qualified)
+            for qualified in sorted(_documented_objects())]
+
+
+@pytest.mark.parametrize("qualified", _summary_cases())
+def test_autosummary_line_is_a_full_sentence(qualified):
+    doc = _documented_objects()[qualified].__doc__
+    cut = _cut_summary(doc) if doc else None
+    assert cut is None, f"the autosummary line of {qualified} stops mid-phrase: {cut!r}"
+
+
+# -- Notebook output -----------------------------------------------------------------------------
+# A cell that warns or writes to stderr fails the docs build (``nb_output_stderr`` in
+# docs/conf.py, with ``-W``).  The tests below check that setting, prove on a one-cell
+# notebook that the build does fail, and execute every page to name the cells that write
+# to stderr.
+
+ROOT = DOCS.parent
+
+
+def _conf_value(name: str):
+    """The literal value docs/conf.py assigns to ``name`` (the file is not executed)."""
+    import ast
+
+    for node in ast.parse((DOCS / "conf.py").read_text()).body:
+        targets = node.targets if isinstance(node, ast.Assign) else \
+            [node.target] if isinstance(node, ast.AnnAssign) else []
+        if any(isinstance(t, ast.Name) and t.id == name for t in targets):
+            return ast.literal_eval(node.value)
+    raise LookupError(f"docs/conf.py does not set {name}")
+
+
+def test_docs_build_treats_notebook_stderr_as_an_error():
+    assert _conf_value("nb_output_stderr") in ("error", "severe")
+    assert "sphinx-build -W" in (ROOT / ".ci" / "run").read_text()
+
+
+def _notebook_pages() -> list[Path]:
+    return sorted(p for folder in ("gallery", "user_guide") for p in (DOCS / folder).glob("*.md")
+                  if p.name != "index.md" and _is_notebook(p))
+
+
+def _kernel_env() -> dict[str, str]:
+    """The environment of a notebook kernel: this checkout's ``mjls`` comes first."""
+    import os
+
+    path = os.environ.get("PYTHONPATH")
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), path]))}
+
+
+def _stderr_of(page: Path) -> list[tuple[int, str]]:
+    """Execute one page as a notebook; the (cell number, text) of each stderr output."""
+    jupytext = pytest.importorskip("jupytext")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    from traitlets.config import Config
+
+    nb = jupytext.read(page)
+    config = Config({"KernelManager": {"transport_encryption": "auto"}})
+    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3", config=config,
+                                     resources={"metadata": {"path": str(page.parent)}})
+    client.execute(env=_kernel_env())
+    code = [cell for cell in nb.cells if cell.cell_type == "code"]
+    return [(k + 1, out.get("text", "")) for k, cell in enumerate(code)
+            for out in cell.get("outputs", [])
+            if out.get("output_type") == "stream" and out.get("name") == "stderr"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", _notebook_pages(), ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_notebook_writes_nothing_to_stderr(page):
+    found = _stderr_of(page)
+    assert not found, "\n".join(f"{page.name}, code cell {k}: {text.strip()}"
+                                for k, text in found)
+
+
+@pytest.mark.slow
+def test_docs_build_fails_on_a_cell_that_warns(tmp_path):
+    """A one-page build with the settings of docs/conf.py fails on a warning in a cell.
+
+    The kernel is started the way the real build starts it, so the build log also shows
+    that the kernel channel is encrypted (no plain-text TCP warning).
+    """
+    pytest.importorskip("myst_nb")
+    pytest.importorskip("ipykernel")
+    import subprocess
+    import sys
+
+    conf = str(DOCS / "conf.py")
+    (tmp_path / "conf.py").write_text("\n".join([
+        f"exec(compile(open({conf!r}).read(), {conf!r}, 'exec'))",
+        "extensions = ['myst_nb']", "html_theme = 'alabaster'", "html_theme_options = {}",
+        "html_static_path = []", "html_css_files = []", "templates_path = []", ""]))
+    (tmp_path / "index.md").write_text(
+        "---\nfile_format: mystnb\nkernelspec:\n  name: python3\n  display_name: Python 3\n"
+        "---\n\n# Page\n\n```{code-cell} ipython3\nimport warnings\n"
+        "warnings.warn('a warning from a cell')\n```\n")
+    run = subprocess.run([sys.executable, "-m", "sphinx", "-W", "-q", "-b", "html",
+                          str(tmp_path), str(tmp_path / "_build")],
+                         capture_output=True, text=True, env=_kernel_env(), timeout=300)
+    assert run.returncode != 0, run.stderr
+    assert "stderr was found in the cell outputs" in run.stderr
+    assert "without encryption" not in run.stderr + run.stdout
