@@ -415,23 +415,64 @@ class MarkovJumpSystem:
         return "$$" + r" \\ ".join(parts) + "$$"
 
     def _repr_html_(self) -> str:
-        import html
+        """The system as HTML: each matrix a bracketed table of right-aligned numbers.
 
-        def table(M: np.ndarray) -> str:
-            rows = "".join(
-                "<tr>" + "".join(f"<td>{v:.4g}</td>" for v in row) + "</tr>" for row in M
-            )
-            return f"<table style='display:inline-table'>{rows}</table>"
-
-        cells = [f"<p><b>{html.escape(self._header())}</b></p>",
-                 f"<p>{'generator' if self.isctime() else 'transition matrix'}: "
-                 f"{table(self.generator)}</p>"]
+        All styling is inline, so the layout is the same in Jupyter and in a documentation
+        theme; colours follow the surrounding text (``currentColor``) for dark themes.
+        """
+        kind = "generator" if self.isctime() else "transition matrix"
+        labels = "".join(
+            f"<div>{what}: {', '.join(_html_text(x) for x in names) or '(none)'}</div>"
+            for what, names in [("states", self.state_labels), ("inputs", self.input_labels),
+                                ("outputs", self.output_labels)]
+        )
+        rows = [_html_row([(kind, self.generator)])]
         for i in range(self.nmodes):
-            mats = " ".join(
-                f"{k} = {table(s[i])}" for k, s in self._matrices() if s.shape[2]
-            )
-            cells.append(f"<p>mode {i} ({html.escape(self.mode_names[i])}): {mats}</p>")
-        return "<div>" + "".join(cells) + "</div>"
+            mats = [(k, s[i]) for k, s in self._matrices() if s.shape[1] and s.shape[2]]
+            rows.append(f"<div style='margin-top:0.6em'>mode {i} "
+                        f"({_html_text(self.mode_names[i])})</div>" + _html_row(mats))
+        return (f"<div class='mjls-system' style='line-height:1.3'>"
+                f"<div style='font-weight:bold'>{_html_text(self._header())}</div>"
+                f"{labels}{''.join(rows)}</div>")
+
+
+def _html_text(text: object) -> str:
+    import html
+
+    return html.escape(str(text))
+
+
+_CELL = ("padding:0.05em 0.45em;text-align:right;border:none;background:transparent;"
+         "font-family:ui-monospace,SFMono-Regular,Menlo,Consolas,monospace;"
+         "white-space:nowrap")
+_BRACKET = "width:0.3em;padding:0;background:transparent;border:1.5px solid currentColor;"
+
+
+def _html_matrix(M: np.ndarray) -> str:
+    """A matrix as a table between square brackets, four significant digits."""
+    rows = len(M)
+    left = (f"<td rowspan='{rows}' style='{_BRACKET}border-right:none'></td>")
+    right = (f"<td rowspan='{rows}' style='{_BRACKET}border-left:none'></td>")
+    body = "".join(
+        "<tr style='background:transparent'>" + (left if k == 0 else "")
+        + "".join(f"<td style='{_CELL}'>{v + 0.0:.4g}</td>" for v in row)
+        + (right if k == 0 else "") + "</tr>"
+        for k, row in enumerate(M)
+    )
+    return ("<table style='display:inline-table;border-collapse:separate;border-spacing:0;"
+            "border:none;margin:0.15em 0;vertical-align:middle;width:auto'>"
+            f"<tbody>{body}</tbody></table>")
+
+
+def _html_row(named: list[tuple[str, np.ndarray]]) -> str:
+    """Matrices side by side, each after its name; the row wraps when it is too wide."""
+    items = "".join(
+        "<div style='display:flex;align-items:center;gap:0.4em'>"
+        f"<span>{_html_text(name)} =</span>{_html_matrix(M)}</div>"
+        for name, M in named
+    )
+    return ("<div style='display:flex;flex-wrap:wrap;align-items:center;"
+            f"gap:0.3em 1.5em;margin-left:1em'>{items}</div>")
 
 
 def _count(k: int, noun: str) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import os
 import re
 from pathlib import Path
 
@@ -245,9 +246,10 @@ def test_autosummary_line_is_a_full_sentence(qualified):
 
 # -- Notebook output -----------------------------------------------------------------------------
 # A cell that warns or writes to stderr fails the docs build (``nb_output_stderr`` in
-# docs/conf.py, with ``-W``).  The tests below check that setting, prove on a one-cell
-# notebook that the build does fail, and execute every page to name the cells that write
-# to stderr.
+# docs/conf.py, with ``-W``).  The tests below check that setting and prove on a one-cell
+# notebook that the build does fail.  Executing every page to name the cells that write to
+# stderr repeats the docs build (minutes), so it runs when MJLS_DOCS_NOTEBOOKS=1 is set;
+# the docs build of CI performs the same check on every page.
 
 ROOT = DOCS.parent
 
@@ -276,8 +278,6 @@ def _notebook_pages() -> list[Path]:
 
 def _kernel_env() -> dict[str, str]:
     """The environment of a notebook kernel: this checkout's ``mjls`` comes first."""
-    import os
-
     path = os.environ.get("PYTHONPATH")
     return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), path]))}
 
@@ -301,6 +301,9 @@ def _stderr_of(page: Path) -> list[tuple[int, str]]:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("MJLS_DOCS_NOTEBOOKS") != "1",
+                    reason="executes every notebook: set MJLS_DOCS_NOTEBOOKS=1 (the docs "
+                           "build checks the same)")
 @pytest.mark.parametrize("page", _notebook_pages(), ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_notebook_writes_nothing_to_stderr(page):
     found = _stderr_of(page)
@@ -335,3 +338,58 @@ def test_docs_build_fails_on_a_cell_that_warns(tmp_path):
     assert run.returncode != 0, run.stderr
     assert "stderr was found in the cell outputs" in run.stderr
     assert "without encryption" not in run.stderr + run.stdout
+
+
+# -- The notebook view of a system ---------------------------------------------------------------
+
+def _html_tables(markup: str) -> list[list[list[str]]]:
+    """The number cells of each table in ``markup``, row by row (checks tags are balanced)."""
+    from html.parser import HTMLParser
+
+    class Tables(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.tables, self.open, self.cell = [], [], None
+
+        def handle_starttag(self, tag, attrs):
+            self.open.append(tag)
+            if tag == "table":
+                self.tables.append([])
+            elif tag == "tr":
+                self.tables[-1].append([])
+            elif tag == "td":
+                self.cell = ""
+
+        def handle_endtag(self, tag):
+            assert self.open.pop() == tag, f"</{tag}> closes another element"
+            if tag == "td":
+                if self.cell:
+                    self.tables[-1][-1].append(self.cell)
+                self.cell = None
+
+        def handle_data(self, data):
+            if self.cell is not None:
+                self.cell += data
+
+    parser = Tables()
+    parser.feed(markup)
+    parser.close()
+    assert not parser.open, f"unclosed elements: {parser.open}"
+    return parser.tables
+
+
+def test_system_html_shows_each_matrix_as_a_table_with_escaped_labels():
+    sys = mjls.MarkovJumpSystem(
+        A=[[[0, 1], [-2 / 3, -1e-5]], [[0, 1], [-1, 12345.678]]], B=[[0], [1]],
+        C=[[1, 0]], generator=[[-4, 4], [0.5, -0.5]], noise=[[0.1]],
+        mode_names=["<miss>", "a & b"], states=["x<1>", "v"], name="<sys>")
+    markup = sys._repr_html_()
+    assert "&lt;miss&gt;" in markup and "a &amp; b" in markup and "x&lt;1&gt;" in markup
+    assert "<miss>" not in markup and "<sys>" not in markup
+    tables = _html_tables(markup)
+    # generator, then A, B, C, noise of each mode (no process noise, no disturbance)
+    assert len(tables) == 1 + 2 * 4
+    assert tables[0] == [["-4", "4"], ["0.5", "-0.5"]]
+    assert tables[1] == [["0", "1"], ["-0.6667", "-1e-05"]]
+    assert tables[5] == [["0", "1"], ["-1", "1.235e+04"]]
+    assert "text-align:right" in markup and "monospace" in markup
