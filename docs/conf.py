@@ -132,8 +132,9 @@ html_css_files = ["mjls.css"]
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
-    "header_links_before_dropdown": 7,
+    "header_links_before_dropdown": 8,
     "secondary_sidebar_items": ["page-toc", "sourcelink"],
 }
-html_sidebars = {"index": [], "installation": [], "getting_started": [], "bibliography": []}
+html_sidebars = {"index": [], "installation": [], "getting_started": [], "bibliography": [],
+                 "developer/architecture": []}
 html_show_sourcelink = True
