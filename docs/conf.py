@@ -132,7 +132,7 @@ html_css_files = ["mjls.css"]
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
-    "header_links_before_dropdown": 8,
+    "header_links_before_dropdown": 6,
     "secondary_sidebar_items": ["page-toc", "sourcelink"],
 }
 html_sidebars = {"index": [], "installation": [], "getting_started": [], "bibliography": [],
