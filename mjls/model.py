@@ -381,18 +381,17 @@ class MarkovJumpSystem:
         return f"MarkovJumpSystem{label}: {time}, " + ", ".join(counts)
 
     def __repr__(self) -> str:
+        kind = "generator" if self.isctime() else "transition matrix"
         with np.printoptions(precision=4, suppress=True):
-            kind = "generator" if self.isctime() else "transition matrix"
             lines = [self._header(), f"  states: {list(self.state_labels)}",
                      f"  inputs: {list(self.input_labels)}",
                      f"  outputs: {list(self.output_labels)}",
                      f"  {kind}:", _indent(str(self.generator), 4)]
             for i in range(self.nmodes):
                 lines.append(f"  mode {i} ({self.mode_names[i]!r}):")
-                for label, stack in self._matrices():
-                    if stack.shape[2]:
-                        lines.append(f"    {label} =")
-                        lines.append(_indent(str(stack[i]), 6))
+                blocks = [_text_block(f"{label} = ", stack[i]) for label, stack in
+                          self._matrices() if stack.shape[1] and stack.shape[2]]
+                lines.extend(_indent(row, 4) for row in _side_by_side(blocks, width=84))
         return "\n".join(lines)
 
     def _matrices(self):
@@ -477,6 +476,35 @@ def _html_row(named: list[tuple[str, np.ndarray]]) -> str:
 
 def _count(k: int, noun: str) -> str:
     return f"{k} {noun}{'' if k == 1 else 's'}"
+
+
+def _text_block(prefix: str, M: np.ndarray) -> list[str]:
+    """The lines of ``prefix`` followed by a printed matrix, later lines aligned under it."""
+    rows = str(M).splitlines()
+    return [prefix + rows[0]] + [" " * len(prefix) + row for row in rows[1:]]
+
+
+def _side_by_side(blocks: list[list[str]], width: int, gap: int = 3) -> list[str]:
+    """Text blocks next to each other, as many to a row as fit in ``width`` characters."""
+    rows: list[list[list[str]]] = []
+    used = width + 1
+    for block in blocks:
+        size = max(map(len, block))
+        if rows and used + gap + size <= width:
+            rows[-1].append(block)
+            used += gap + size
+        else:
+            rows.append([block])
+            used = size
+    out = []
+    for row in rows:
+        sizes = [max(map(len, block)) for block in row]
+        height = max(map(len, row))
+        for k in range(height):
+            parts = [(block[k] if k < len(block) else "").ljust(size)
+                     for block, size in zip(row, sizes, strict=True)]
+            out.append((" " * gap).join(parts).rstrip())
+    return out
 
 
 def _indent(text: str, spaces: int) -> str:

@@ -15,6 +15,7 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from numpydoc.docscrape import ClassDoc, FunctionDoc
 
@@ -196,7 +197,7 @@ def test_cut_summary_finds_summaries_that_end_mid_phrase(docstring, cut):
 
 
 def _documented_objects() -> dict[str, object]:
-    """Every public function and class of mjls and mjls.acc, with their public members."""
+    """Each public function and class of mjls and mjls.acc, with its methods and properties."""
     found: dict[int, tuple[str, object]] = {}
     for module in ["mjls", *ACC_MODULES]:
         mod = importlib.import_module(module)
@@ -210,11 +211,10 @@ def _documented_objects() -> dict[str, object]:
             for attr, member in vars(obj).items():
                 if attr.startswith("_") and attr != "__call__":
                     continue
-                if isinstance(member, property):
-                    member = member.fget
-                elif isinstance(member, (staticmethod, classmethod)):
+                if isinstance(member, (staticmethod, classmethod)):
                     member = member.__func__
-                if inspect.isfunction(member) or inspect.isclass(member):
+                if isinstance(member, property) or inspect.isfunction(member) \
+                        or inspect.isclass(member):
                     found.setdefault(id(member), (f"{module}.{name}.{attr}", member))
     return dict(found.values())
 
@@ -393,3 +393,19 @@ def test_system_html_shows_each_matrix_as_a_table_with_escaped_labels():
     assert tables[1] == [["0", "1"], ["-0.6667", "-1e-05"]]
     assert tables[5] == [["0", "1"], ["-1", "1.235e+04"]]
     assert "text-align:right" in markup and "monospace" in markup
+
+
+def test_system_text_puts_matrices_side_by_side_within_the_line_width():
+    rng = np.random.default_rng(3)
+    sys = mjls.MarkovJumpSystem(rng.standard_normal((6, 6)), np.ones((6, 2)), np.eye(6),
+                                [[-1, 1], [1, -1]], noise=0.1 * np.eye(6),
+                                mode_names=["missed", "detected"])
+    lines = repr(sys).splitlines()
+    assert max(map(len, lines)) <= 88
+    assert lines[0] == ("MarkovJumpSystem: continuous-time, 2 modes, 6 states, 2 inputs, "
+                        "6 outputs")
+    first = lines.index("  mode 0 ('missed'):")
+    # A (6 x 6) and B (6 x 2) share rows, C and noise the next ones
+    assert lines[first + 1].startswith("    A = [[") and "B = [[1. 1.]" in lines[first + 1]
+    assert lines[first + 7].startswith("    C = [[1. 0.") and "noise = [[0.1" in lines[first + 7]
+    assert lines[first + 13] == "  mode 1 ('detected'):"
