@@ -11,6 +11,15 @@ functions that need them.
 
 from __future__ import annotations
 
+from .detector import (
+    Detector,
+    DetectorGain,
+    DetectorSynthesisResult,
+    JointChain,
+    detector_feedback,
+    detector_pgc_synthesis,
+    detector_ssc_synthesis,
+)
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
@@ -100,4 +109,11 @@ __all__ = [
     "ssc_synthesis",
     "steady_state_moment",
     "ubs_analysis",
+    "Detector",
+    "DetectorGain",
+    "DetectorSynthesisResult",
+    "JointChain",
+    "detector_feedback",
+    "detector_pgc_synthesis",
+    "detector_ssc_synthesis",
 ]
