@@ -906,15 +906,14 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
 
     Examples
     --------
-    One gain for both ACC modes (no flag):
+    One gain for two unstable modes (no flag); with the ACC's measurement structure the
+    same problem is infeasible (see the user guide):
 
-    >>> import numpy as np, mjls
-    >>> sys = mjls.MarkovJumpSystem(
-    ...     [[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)],
-    ...     [[-4, 4], [0.5, -0.5]], noise=[np.eye(2), np.diag([0.05, 0.5])])
+    >>> import mjls
+    >>> sys = mjls.MarkovJumpSystem([[[1.0]], [[2.0]]], 1.0, 1.0, [[-1, 1], [1, -1]], noise=0.1)
     >>> res = mjls.detector_ssc_synthesis(sys, mjls.Detector.mode_independent(2))
-    >>> len(res.gains), bool(res.abscissa < 0)
-    (1, True)
+    >>> len(res.gains), bool(res.abscissa < 0), bool(res.gains[0][0, 0] < -2)
+    (1, True, True)
     """
     return _synthesise(sys, detector, None, margin, dilation, solver, solver_options,
                        "detector_ssc_synthesis")

@@ -1,0 +1,248 @@
+r"""State and mode estimation when the mode is not observed: the IMM filter bank (filterpy).
+
+The mode-aware filters of :mod:`mjls.estimation` are told the mode of every sample.  When
+the mode flag is missing or wrong, the interacting multiple model (IMM) estimator of
+Blom and Bar-Shalom (1988; Bar-Shalom, Li and Kirubarajan 2001, section 11.6) runs one
+Kalman filter per mode and weighs them by mode probabilities :math:`\mu_k(i) =
+P(r_k = i \mid y_0, \dots, y_k)` computed from the filters' measurement likelihoods.  Here it
+is filterpy's ``IMMEstimator`` (``filterpy/kalman/IMM.py``) over filterpy ``KalmanFilter``
+objects built from a sampled model (:func:`mjls.discretize`), with the same per-mode
+matrices the mode-aware filter uses: :math:`F_i = A_i`, :math:`B = [B_i\;E_i]`,
+:math:`Q_i = G_i G_i^T`, :math:`H_i = C_i`, :math:`R_i = D_i D_i^T`.
+
+**The transition-matrix convention.**  filterpy's docstring says ``M[i, j]`` is the
+probability of switching *from j to i*; its code computes the predicted mode probabilities
+as ``cbar = mu @ M``, which is the opposite, row-stochastic convention
+``M[i, j] = P(r_{k+1} = j | r_k = i)``.  The code is what runs, and it is mjls's
+convention for a discrete-time generator, so :class:`IMMFilter` passes
+``sys.generator`` unchanged; ``tests/test_imm.py`` checks the predicted probabilities
+against :math:`\mu P` for an asymmetric :math:`P` (the transposed reading fails it).
+
+**Timing.**  filterpy mixes the mode probabilities through ``M`` before each prediction and
+also once at construction, so the prior ``initial_probabilities`` is the distribution of
+the mode *one step before* the first measurement (the default, the stationary
+distribution, is the same either way).  The filter of mode :math:`j` predicts with
+:math:`F_j`: the mode of the coming period, where :class:`~mjls.ModeKalmanFilter` uses the
+mode at its start; the two agree when only the measurement switches (as in the ACC
+model).
+
+**A detector's flag** may be fused as a further observation of the mode: with a confusion
+matrix :math:`\Psi_{il} = P(\ell \mid i)` (``flag_likelihood``), the update multiplies the
+predicted mode probabilities by :math:`\Psi_{i\ell}` before the measurement update.  That
+is the exact Bayes step when the flags are independent given the modes (a discrete-time
+:meth:`~mjls.Detector.confusion` detector); a perfect flag (:math:`\Psi = I`) reduces the
+IMM to the mode-aware Kalman filter.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._validation import as_matrix, as_vector, check_distribution, check_system
+from .model import MarkovJumpSystem
+from .simulation import Controller
+
+__all__ = ["IMMFilter", "IMMStateFeedback"]
+
+
+def _filterpy():
+    try:
+        from filterpy.kalman import IMMEstimator, KalmanFilter
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("IMMFilter needs filterpy: pip install 'mjls[kalman]'") from exc
+    return IMMEstimator, KalmanFilter
+
+
+class IMMFilter:
+    r"""Interacting multiple model estimator of a sampled MJLS whose mode is not observed.
+
+    At each sample call :meth:`update` with the measurement (and, if a detector is
+    modelled, its flag), then :meth:`predict` with the input held over the coming period.
+
+    Parameters
+    ----------
+    sys : MarkovJumpSystem
+        Discrete-time model with at least two modes, for instance from
+        :func:`mjls.discretize`; its transition matrix is handed to filterpy unchanged
+        (module docstring).
+    initial_state : array_like, shape (n,), optional
+        Prior mean (default zero), the same for every mode's filter.
+    initial_cov : array_like, shape (n, n), optional
+        Prior covariance (default identity).
+    initial_probabilities : array_like or int, optional
+        Prior mode distribution (default: stationary); see the module docstring on timing.
+    flag_likelihood : array_like, shape (N, M), optional
+        Confusion matrix ``P(flag = l | mode = i)`` of a detector whose flag is passed to
+        :meth:`update`; default: no flag.
+
+    Attributes
+    ----------
+    imm : filterpy.kalman.IMMEstimator
+        The underlying estimator (its ``filters`` are one ``KalmanFilter`` per mode).
+
+    Raises
+    ------
+    ValueError
+        If ``sys`` is not discrete-time with N >= 2 modes, a mode's measurement covariance
+        is not positive definite, or an argument has the wrong shape.
+    ImportError
+        If filterpy is not installed.
+
+    Examples
+    --------
+    The ACC model sampled at 20 Hz: one detected-mode sample of the distance close to the
+    prediction makes "detected" far more likely than the prior says.
+
+    >>> import numpy as np, mjls
+    >>> sys = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]],
+    ...                             [np.diag([0, 1]), np.eye(2)], [[-4, 4], [0.5, -0.5]],
+    ...                             noise=[np.eye(2), np.diag([0.05, 0.5])],
+    ...                             process_noise=[[0], [-1]])
+    >>> imm = mjls.IMMFilter(mjls.discretize(sys, 0.05), initial_state=[-5, -4],
+    ...                      initial_cov=0.01 * np.eye(2))
+    >>> imm.update([-5.0, -4.0])
+    >>> imm.mode_probabilities.round(3)
+    array([0.002, 0.998])
+    """
+
+    def __init__(self, sys: MarkovJumpSystem, initial_state: Any = None,
+                 initial_cov: Any = None, initial_probabilities: Any = None,
+                 flag_likelihood: Any = None) -> None:
+        IMMEstimator, KalmanFilter = _filterpy()
+        sys = check_system(sys, "sys", time="discrete")
+        N, n, p = sys.nmodes, sys.nstates, sys.noutputs
+        if N < 2:
+            raise ValueError(f"sys must have at least two modes for an IMM, got {N}")
+        x0 = np.zeros(n) if initial_state is None else as_vector(initial_state,
+                                                                 "initial_state", n)
+        P0 = np.eye(n) if initial_cov is None else as_matrix(initial_cov, "initial_cov",
+                                                             (n, n))
+        mu0 = (sys.stationary_distribution() if initial_probabilities is None
+               else check_distribution(initial_probabilities, N, "initial_probabilities"))
+        arrays = sys.stacked
+        filters = []
+        for i in range(N):
+            R = arrays.noise[i] @ arrays.noise[i].T
+            if p == 0 or np.linalg.eigvalsh(R)[0] <= 0:
+                raise ValueError(
+                    f"sys.noise[{i}] must give a positive definite measurement covariance "
+                    "D D^T: the IMM weighs the modes by the likelihood of every channel")
+            kf = KalmanFilter(dim_x=n, dim_z=p, dim_u=sys.ninputs + sys.ndisturbances)
+            kf.x, kf.P = x0.reshape(n, 1).copy(), P0.copy()
+            kf.F, kf.H, kf.R = np.array(arrays.A[i]), np.array(arrays.C[i]), R
+            kf.B = np.hstack([arrays.B[i], arrays.disturbance[i]])
+            kf.Q = arrays.process_noise[i] @ arrays.process_noise[i].T
+            filters.append(kf)
+        self.sys = sys
+        self.imm = IMMEstimator(filters, mu0, np.array(sys.generator))
+        if flag_likelihood is None:
+            self._flags = None
+        else:
+            self._flags = as_matrix(flag_likelihood, "flag_likelihood", (N, None))
+            if self._flags.min() < 0 or np.any(np.abs(self._flags.sum(axis=1) - 1) > 1e-9):
+                raise ValueError("flag_likelihood must have rows of probabilities summing to 1")
+
+    @property
+    def x(self) -> np.ndarray:
+        """Current combined estimate, shape (n,)."""
+        return self.imm.x[:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Current combined error covariance (spread of the filters included), (n, n)."""
+        return np.array(self.imm.P)
+
+    @property
+    def mode_probabilities(self) -> np.ndarray:
+        """Current mode probabilities ``mu``, shape (N,)."""
+        return np.array(self.imm.mu, dtype=float)
+
+    def update(self, y: Any, flag: int | None = None) -> None:
+        """Measurement update with the sample ``y`` (shape (p,)) and optionally a flag."""
+        z = as_vector(y, "y", self.sys.noutputs).reshape(-1, 1)
+        if flag is not None:
+            if self._flags is None:
+                raise ValueError("flag given but no flag_likelihood was set")
+            if not isinstance(flag, (int, np.integer)) or not 0 <= flag < self._flags.shape[1]:
+                raise ValueError(f"flag must be an integer in 0..{self._flags.shape[1] - 1}, "
+                                 f"got {flag!r}")
+            # the predicted mode probabilities times P(flag | mode): the prior of this update
+            weighted = self.imm.cbar * self._flags[:, flag]
+            if weighted.sum() <= 0:
+                raise ValueError(f"flag {flag} has probability 0 under the predicted modes")
+            self.imm.cbar = weighted / weighted.sum()
+        self.imm.update(z)
+
+    def predict(self, u: Any = None, d: Any = None) -> None:
+        """Mix the filters and predict over one period with input ``u`` and known input ``d``."""
+        m, l = self.sys.ninputs, self.sys.ndisturbances
+        u = np.zeros(m) if u is None else as_vector(u, "u", m)
+        d = np.zeros(l) if d is None else as_vector(d, "d", l)
+        self.imm.predict(np.concatenate([u, d]).reshape(-1, 1))
+
+
+class IMMStateFeedback(Controller):
+    """Certainty-equivalent feedback ``u = K x_hat`` on the IMM estimate, for simulation.
+
+    The controller ignores the mode flags it is given: it estimates the state and the mode
+    from the measurements alone (one :class:`IMMFilter` per path; Python-level loop over
+    paths, so it is slower than the static gains).  The known input is taken as zero
+    (model it as process noise in ``model``).
+
+    Parameters
+    ----------
+    model : MarkovJumpSystem
+        Continuous-time model the filters use; sampled at ``sample_period`` with
+        :func:`mjls.discretize` (``measurement='white'``, as :func:`mjls.simulate`).
+    gain : array_like, shape (m, n)
+        State-feedback gain, ``u = +K x_hat``.
+    sample_period : float
+    initial_state, initial_cov : array_like, optional
+        The filters' prior (defaults zero and identity).
+
+    Examples
+    --------
+    >>> import numpy as np, mjls
+    >>> model = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]],
+    ...                               [np.diag([0, 1]), np.eye(2)], [[-4, 4], [0.5, -0.5]],
+    ...                               noise=[np.eye(2), np.diag([0.05, 0.5])],
+    ...                               process_noise=[[0], [-1]])
+    >>> ctrl = mjls.IMMStateFeedback(model, [[-2.61, -1.76]], 0.05, initial_state=[-5, -4])
+    >>> ctrl.reset(1, np.random.default_rng(0))
+    >>> ctrl(0.0, np.array([[-5.0, -4.0]]), np.array([1])).round(2)
+    array([[20.09]])
+    """
+
+    def __init__(self, model: MarkovJumpSystem, gain: Any, sample_period: float, *,
+                 initial_state: Any = None, initial_cov: Any = None) -> None:
+        from .estimation import discretize
+
+        super().__init__(sample_period)
+        model = check_system(model, "model", time="continuous")
+        self.model = model
+        self.gain = as_matrix(gain, "gain", (model.ninputs, model.nstates))
+        self.sampled = discretize(model, self.sample_period)
+        self._prior = (initial_state, initial_cov)
+        IMMFilter(self.sampled, *self._prior)  # validates
+        self.filters: list[IMMFilter] = []
+
+    def check_system(self, sys: MarkovJumpSystem) -> None:
+        """The plant must have the model's numbers of states, inputs and outputs."""
+        m = self.model
+        if (sys.nstates, sys.ninputs, sys.noutputs) != (m.nstates, m.ninputs, m.noutputs):
+            raise ValueError("the plant's (n, m, p) must match the IMM model's")
+
+    def reset(self, n_paths: int, rng: np.random.Generator) -> None:
+        """One fresh IMM per path, at the prior."""
+        self.filters = [IMMFilter(self.sampled, *self._prior) for _ in range(n_paths)]
+
+    def __call__(self, t: float, y: np.ndarray, mode: np.ndarray) -> np.ndarray:
+        """Update every path's IMM with ``y``, act on the estimate, predict."""
+        u = np.empty((y.shape[0], self.gain.shape[0]))
+        for k, f in enumerate(self.filters):
+            f.update(y[k])
+            u[k] = self.gain @ f.x
+            f.predict(u[k])
+        return u
