@@ -20,6 +20,9 @@ Modules
     Performance, comfort and safety metrics.
 :mod:`mjls.acc.study`, :mod:`mjls.acc.figures`
     The study and its figures.
+:mod:`mjls.acc.detector_study`
+    The flag seen through a detector with error probability epsilon: the nominal design on
+    a wrong flag against detector-based, mode-independent and IMM-based control.
 
 The controllers are imported on first use of :mod:`mjls.acc.controllers` (they need the
 simulation engine); this package itself only loads the model.
