@@ -62,6 +62,33 @@ Lyapunov inequalities of the recovered gains on the joint chain) and by the exac
 square test of the joint loop; failures raise :class:`mjls.InfeasibleError`.  Only
 continuous time is covered, as in the paper.  H2 and H-infinity detector designs are not
 provided here.
+
+**When the sharing binds.**  The structural constraint acts on every mode of an output's
+cluster at once.  In the ACC model :math:`C_1 = I` forces :math:`S_{(1,\ell)} = Y_\ell` and
+:math:`C_0 = \operatorname{diag}(0, 1)` forces :math:`Y_\ell` diagonal; a diagonal
+Lyapunov matrix cannot certify the double integrator, so every imperfect flag (and the
+mode-independent gain) is infeasible there although stabilising gains exist.
+
+**The dilated form** (``dilation=eps``) is a second sufficient condition that moves the
+structural constraint from :math:`S_a` to a slack :math:`V_\ell` shared by the output
+(:math:`C_i V_\ell = Y_\ell C_i`, :math:`F_\ell = K_\ell Y_\ell`).  With
+:math:`H_a = A_i V_\ell + B_i F_\ell C_i = A_{cl,a} V_\ell` and the coupling term
+:math:`\Pi_a` of eq. 24 (Schur complement as there),
+
+.. math::
+
+    \begin{bmatrix} H_a + H_a^T + \Pi_a & S_a - V_\ell^T + \epsilon H_a \\
+    (\cdot)^T & -\epsilon (V_\ell + V_\ell^T) \end{bmatrix} < 0
+    \;\Longrightarrow\;
+    A_{cl,a} S_a + S_a A_{cl,a}^T + \Pi_a < 0,
+
+since multiplying by :math:`[I\;\; A_{cl,a}]` and its transpose gives exactly the right
+side; with :math:`V_\ell = S_a` it is the original inequality plus
+:math:`\tfrac{\epsilon}{2} A_{cl} S A_{cl}^T`.
+
+This module is longer than the usual 600 lines: the detector model, its loop, its
+simulated controller and the joint-chain synthesis share the joint-state bookkeeping and
+read best together.
 """
 
 from __future__ import annotations
