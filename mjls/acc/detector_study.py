@@ -32,6 +32,9 @@ no information on the mode.  Four controllers are compared at each :math:`\epsil
     the state and the mode from the measurements, and the detected-mode PGC gain acts on
     the estimate.  It does not depend on :math:`\epsilon`.
 
+The designs use the low-misdetection model (the designer does not know the weather); the
+exact numbers and the Monte Carlo use the scenario's plant.
+
 Exact numbers (the three static-gain loops are MJLSs on the joint chain): the mean-square
 decay rate (minus the abscissa of :func:`mjls.ms_stability`) and the stationary
 :math:`E|x|^2` under the sensor noise alone (the paper's figure, 0.545 for the nominal
