@@ -456,8 +456,13 @@ class Detector:
 
 
 def _discrete(dt: Any) -> bool:
-    return dt is True or (not isinstance(dt, bool) and isinstance(dt, (int, float))
-                          and dt > 0)
+    """True for a discrete-time ``dt``; invalid values are refused later by the model."""
+    if dt is True:
+        return True
+    try:
+        return not isinstance(dt, (bool, np.bool_, str, bytes)) and float(dt) > 0
+    except (TypeError, ValueError):
+        return False
 
 
 def _count(nmodes: Any) -> int:

@@ -126,6 +126,22 @@ class TestDetectorFeedback:
             np.testing.assert_array_equal(getattr(cl.stacked, name), getattr(ref.stacked, name))
         assert mjls.ms_stability(cl).abscissa == pytest.approx(mjls.ms_stability(ref).abscissa)
 
+    def test_h2_norm_applies_unchanged(self):
+        sys = acc()
+        perfect = mjls.detector_feedback(sys, mjls.Detector.perfect(2), K_REF)
+        assert mjls.h2_norm(perfect) == pytest.approx(mjls.h2_norm(sys.feedback(K_REF)),
+                                                      rel=1e-12)
+        noisy_flag = mjls.detector_feedback(sys, mjls.Detector.symmetric(2, 0.2, 2.0), K_REF)
+        assert mjls.h2_norm(noisy_flag) > mjls.h2_norm(perfect)
+
+    def test_simulated_detector_refuses_a_mismatched_system(self):
+        ctrl = mjls.DetectorGain(mjls.Detector.perfect(3), [K_REF[0]] * 3, 0.05)
+        with pytest.raises(ValueError, match="modes"):
+            mjls.simulate(acc(), [0.0, 0.05], [0.0, 0.0], 1, controller=ctrl, rng=0)
+
+    def test_numpy_integer_sample_period_is_discrete(self):
+        assert not mjls.Detector.perfect(2, dt=np.int64(1)).isctime()
+
     def test_mode_names_and_gains_per_joint_state(self):
         cl = mjls.detector_feedback(acc(), mjls.Detector.symmetric(2, 0.1), K_REF)
         assert cl.mode_names == ("misdetected|flag=0", "misdetected|flag=1",
