@@ -11,6 +11,15 @@ functions that need them.
 
 from __future__ import annotations
 
+from .detector import (
+    Detector,
+    DetectorGain,
+    DetectorSynthesisResult,
+    JointChain,
+    detector_feedback,
+    detector_pgc_synthesis,
+    detector_ssc_synthesis,
+)
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
@@ -25,6 +34,7 @@ from .identification import (
     load_log,
     simulate_jumps,
 )
+from .imm import IMMFilter, IMMStateFeedback
 from .intermittent import (
     CovarianceBounds,
     CriticalProbability,
@@ -61,9 +71,15 @@ __all__ = [
     "Controller",
     "CovarianceBounds",
     "CriticalProbability",
+    "Detector",
+    "DetectorGain",
+    "DetectorSynthesisResult",
     "GeneratorBox",
     "GeneratorFit",
+    "IMMFilter",
+    "IMMStateFeedback",
     "InfeasibleError",
+    "JointChain",
     "LQRResult",
     "MarkovJumpSystem",
     "ModeArrays",
@@ -79,6 +95,9 @@ __all__ = [
     "SynthesisResult",
     "UBSCertificate",
     "critical_arrival_probability",
+    "detector_feedback",
+    "detector_pgc_synthesis",
+    "detector_ssc_synthesis",
     "discretize",
     "expected_covariance_bounds",
     "fit_generator",
