@@ -47,11 +47,13 @@ def jump_table(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def sample_path(
-    Q: np.ndarray, t0: float, t1: float, start: np.ndarray, rng: np.random.Generator
+    Q: np.ndarray, t0: float, t1: float, start: np.ndarray, rng: np.random.Generator,
+    max_jumps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact path of one chain on [t0, t1): the times it enters a mode and the modes.
 
     ``start`` is the distribution of the mode at ``t0``; the first entry is ``(t0, r(t0))``.
+    A path with more than ``max_jumps`` jumps raises ``ValueError`` (no limit if None).
     """
     rates, cum = jump_table(Q)
     mode = int(categorical(cumulative(np.asarray(start, dtype=float))[None, :],
@@ -63,6 +65,11 @@ def sample_path(
         if t >= t1:
             break
         mode = int(categorical(cum[mode][None, :], rng.random(1))[0])
+        if max_jumps is not None and len(times) > max_jumps:
+            raise ValueError(
+                f"the mode chain jumps more than {max_jumps} times on [{t0:g}, {t1:g}]: "
+                "its rates are too fast for an exact path of that length"
+            )
         times.append(t)
         modes.append(mode)
     return np.array(times), np.array(modes, dtype=int)
