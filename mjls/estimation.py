@@ -69,7 +69,16 @@ import numpy as np
 import scipy.linalg
 
 from ._linalg import psd_factor
-from ._validation import as_matrix, as_vector, check_mode, check_positive
+from ._validation import MEASUREMENTS as _MEASUREMENTS
+from ._validation import (
+    as_matrix,
+    as_vector,
+    check_measurement,
+    check_mode,
+    check_positive,
+    check_system,
+    real_array,
+)
 from .model import MarkovJumpSystem
 
 __all__ = [
@@ -79,28 +88,43 @@ __all__ = [
     "informative_channels",
 ]
 
-#: The two conventions for the per-sample measurement noise (module docstring).
-MEASUREMENTS = ("white", "sampled")
+#: The two conventions for the per-sample measurement noise (module docstring); the one
+#: definition is :data:`mjls._validation.MEASUREMENTS`.
+MEASUREMENTS = _MEASUREMENTS
 
 
-def _van_loan(A: np.ndarray, B: np.ndarray, GGT: np.ndarray, h: float):
-    """Phi = e^{Ah}, Gamma = int_0^h e^{As} B ds and Qd = int_0^h e^{As} GG^T e^{A^T s} ds."""
+def _van_loan_step(A: np.ndarray, B: np.ndarray, GGT: np.ndarray, t: float):
+    """The three Van Loan integrals over a step ``t`` with ``||A t|| <= 1`` (no overflow)."""
     n, k = B.shape
     M = np.zeros((n + k, n + k))
     M[:n, :n], M[:n, n:] = A, B
-    F = scipy.linalg.expm(M * h)
-    Phi, Gamma = F[:n, :n], F[:n, n:]
+    F = scipy.linalg.expm(M * t)
     V = np.zeros((2 * n, 2 * n))
     V[:n, :n], V[:n, n:], V[n:, n:] = -A, GGT, A.T
-    W = scipy.linalg.expm(V * h)
-    Qd = W[n:, n:].T @ W[:n, n:]
+    W = scipy.linalg.expm(V * t)
+    return F[:n, :n], F[:n, n:], W[n:, n:].T @ W[:n, n:]
+
+
+def _van_loan(A: np.ndarray, B: np.ndarray, GGT: np.ndarray, h: float):
+    """Phi = e^{Ah}, Gamma = int_0^h e^{As} B ds and Qd = int_0^h e^{As} GG^T e^{A^T s} ds.
+
+    Van Loan's block exponential holds ``e^{-Ah}``, which overflows for a stiff stable
+    ``A`` (``a = -1e4``, ``h = 0.1``: ``e^{1000}``) although the three integrals are
+    small.  The step is therefore split into ``2^s`` pieces with ``||A h|| / 2^s <= 1``,
+    the integrals computed on one piece and doubled ``s`` times by the exact semigroup
+    rules ``Gamma(2t) = Gamma(t) + Phi(t) Gamma(t)``, ``Qd(2t) = Qd(t) + Phi(t) Qd(t)
+    Phi(t)^T``, ``Phi(2t) = Phi(t)^2`` (sums of positive semidefinite terms: no
+    cancellation).  Without stiffness (``s = 0``) this is the plain block exponential.
+    """
+    norm = float(np.linalg.norm(A, 1)) * h
+    s = max(0, int(np.ceil(np.log2(norm)))) if norm > 1 else 0
+    Phi, Gamma, Qd = _van_loan_step(A, B, GGT, h / 2.0**s)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(s):
+            Gamma = Gamma + Phi @ Gamma
+            Qd = Qd + Phi @ Qd @ Phi.T
+            Phi = Phi @ Phi
     return Phi, Gamma, 0.5 * (Qd + Qd.T)
-
-
-def _check_measurement(measurement: Any) -> str:
-    if measurement not in MEASUREMENTS:
-        raise ValueError(f"measurement must be 'white' or 'sampled', got {measurement!r}")
-    return measurement
 
 
 def discretize(
@@ -150,18 +174,24 @@ def discretize(
     >>> print(f"{dsys.noise[1][0, 0]:.4f}")
     0.1581
     """
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
-    if not sys.isctime():
-        raise ValueError(f"sys must be continuous-time (dt = 0), got dt = {sys.dt!r}")
+    sys = check_system(sys, "sys", time="continuous")
     h = check_positive(sample_period, "sample_period")
-    _check_measurement(measurement)
+    check_measurement(measurement)
+    arrays = sys.stacked
     N, n, m = sys.nmodes, sys.nstates, sys.ninputs
-    has_noise = sys._G.shape[2] > 0
+    has_noise = arrays.process_noise.shape[2] > 0
     Phi, BE, W = [], [], []
     for i in range(N):
-        GGT = sys._G[i] @ sys._G[i].T
-        P_i, BE_i, Q_i = _van_loan(sys._A[i], np.hstack([sys._B[i], sys._E[i]]), GGT, h)
+        G = arrays.process_noise[i]
+        P_i, BE_i, Q_i = _van_loan(arrays.A[i], np.hstack([arrays.B[i], arrays.disturbance[i]]),
+                                   G @ G.T, h)
+        if not (np.all(np.isfinite(P_i)) and np.all(np.isfinite(BE_i))
+                and np.all(np.isfinite(Q_i))):
+            raise ValueError(
+                f"the sampled model of mode {i} overflows: e^(A_{i} h) exceeds the float range "
+                f"at sample_period = {h:g} (||A_{i}|| h = {np.linalg.norm(arrays.A[i], 1) * h:.3g}"
+                "); use a shorter sample_period"
+            )
         Phi.append(P_i)
         BE.append(BE_i)
         W.append(psd_factor(Q_i) if has_noise else np.zeros((n, 0)))
@@ -172,7 +202,7 @@ def discretize(
     P /= P.sum(axis=1, keepdims=True)
     scale = 1.0 / np.sqrt(h) if measurement == "white" else 1.0
     return MarkovJumpSystem(
-        np.stack(Phi), BE[:, :, :m], sys._C, P, noise=sys._D * scale,
+        np.stack(Phi), BE[:, :, :m], arrays.C, P, noise=arrays.noise * scale,
         process_noise=np.stack(W), disturbance=BE[:, :, m:], dt=h,
         mode_names=sys.mode_names, states=sys.state_labels, inputs=sys.input_labels,
         outputs=sys.output_labels, disturbances=sys.disturbance_labels,
@@ -207,10 +237,9 @@ def informative_channels(sys: MarkovJumpSystem) -> tuple[np.ndarray, ...]:
     >>> mjls.informative_channels(sys)
     (array([1]), array([0, 1]))
     """
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
+    arrays = check_system(sys, "sys").stacked
     out = []
-    for C, D in zip(sys._C, sys._D, strict=True):
+    for C, D in zip(arrays.C, arrays.noise, strict=True):
         blind = ~np.any(C != 0, axis=1)
         RR = D @ D.T
         correlated = np.any(RR[np.ix_(blind, ~blind)] != 0)
@@ -222,21 +251,24 @@ class _SampledModel:
     """Per-mode matrices of a discrete-time MJLS as the filters use them."""
 
     def __init__(self, sys: Any) -> None:
-        if not isinstance(sys, MarkovJumpSystem):
-            raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
-        if not sys.isdtime():
-            raise ValueError(
-                "sys must be a discrete-time MarkovJumpSystem (use mjls.discretize(sys, h) "
-                f"for a continuous-time one), got dt = {sys.dt!r}"
-            )
+        try:
+            check_system(sys, "sys", time="discrete")
+        except ValueError as exc:
+            if not isinstance(sys, MarkovJumpSystem):
+                raise
+            raise ValueError(f"{exc}; use mjls.discretize(sys, h) for a continuous-time one"
+                             ) from None
+        arrays = sys.stacked
         self.sys = sys
-        self.F = sys._A
-        self.B = sys._B
-        self.E = sys._E
-        self.Q = sys._G @ np.swapaxes(sys._G, 1, 2)
+        self.F = arrays.A
+        self.B = arrays.B
+        self.E = arrays.disturbance
+        G = arrays.process_noise
+        self.Q = G @ np.swapaxes(G, 1, 2)
         self.channels = informative_channels(sys)
-        R = sys._D @ np.swapaxes(sys._D, 1, 2)
-        self.H = tuple(C[idx] for C, idx in zip(sys._C, self.channels, strict=True))
+        D = arrays.noise
+        R = D @ np.swapaxes(D, 1, 2)
+        self.H = tuple(C[idx] for C, idx in zip(arrays.C, self.channels, strict=True))
         self.R = tuple(Ri[np.ix_(idx, idx)] for Ri, idx in zip(R, self.channels, strict=True))
         for i, (Ri, idx) in enumerate(zip(self.R, self.channels, strict=True)):
             if idx.size and np.linalg.eigvalsh(Ri)[0] <= 0:
@@ -268,7 +300,7 @@ def _signal(value: Any, name: str, shape: tuple[int, ...], width: int) -> np.nda
     full = (*shape, width)
     if value is None:
         return np.zeros(full)
-    arr = np.asarray(value, dtype=float)
+    arr = real_array(value, name)
     if arr.shape == (width,) and shape:
         arr = np.broadcast_to(arr, full)
     if arr.shape != full:
@@ -361,7 +393,7 @@ class ModeKalmanFilter:
         model = self._model
         i = check_mode(mode, model.sys.nmodes, "mode")
         idx = model.channels[i]
-        y = np.asarray(y, dtype=float)
+        y = real_array(y, "y")
         if y.shape != (model.sys.noutputs,):
             raise ValueError(f"y must have shape ({model.sys.noutputs},), got {y.shape}")
         if idx.size == 0:
@@ -440,7 +472,7 @@ class BatchKalmanFilter:
             raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
         n = sys.nstates
         if initial_state is not None and np.ndim(initial_state) == 2:
-            x0 = np.asarray(initial_state, dtype=float)
+            x0 = real_array(initial_state, "initial_state")
             if x0.shape != (n_paths, n) or not np.all(np.isfinite(x0)):
                 raise ValueError(
                     f"initial_state must have shape ({n},) or ({n_paths}, {n}) with finite "
@@ -468,7 +500,7 @@ class BatchKalmanFilter:
         """Measurement update of every path; ``y`` (n_paths, p), ``mode`` (n_paths,) int."""
         model = self._model
         r = self._modes(mode)
-        y = np.asarray(y, dtype=float)
+        y = real_array(y, "y")
         if y.shape != (self.n_paths, model.sys.noutputs):
             raise ValueError(
                 f"y must have shape ({self.n_paths}, {model.sys.noutputs}), got {y.shape}")
