@@ -537,3 +537,20 @@ def test_robust_ssc_holds_over_the_box():
     for Q in (*box.vertices(), *box.sample(100, rng=2)):
         assert mjls.ms_stability(robust.closed_loop.with_generator(Q)).abscissa < 0
         assert certified_rate(robust.gains, robust.P, Q) > 0
+
+
+def test_results_print_short():
+    sys = mjls.MarkovJumpSystem(0, 0, 1, [[-4, 4], [0.5, -0.5]])
+    log = mjls.simulate_jumps(sys, 2000.0, rng=0)
+    fit = mjls.fit_generator(log, observation="continuous")
+    noisy = mjls.PerceptionLog(np.arange(4000) * 0.1, np.arange(4000) % 2,
+                               measurement=np.ones((1, 4000)), truth=np.zeros((1, 4000)))
+    noise = mjls.fit_noise(noisy, [[1.0]])
+    box = mjls.generator_box(fit)
+    for obj, title in ((log, "PerceptionLog:"), (fit, "GeneratorFit:"), (noise, "NoiseFit:"),
+                       (box, "GeneratorBox:"), (noisy, "PerceptionLog:")):
+        text, page = repr(obj), obj._repr_html_()
+        assert text.startswith(title) and len(text) < 600, text
+        assert page.startswith("<div>") and len(page) < 3000
+    assert f"{len(log)} rows" in repr(log) and "event times" in repr(log)
+    assert "sampled every 0.1 s" in repr(noisy)
