@@ -95,24 +95,33 @@ class _Cells:
     def __init__(self, where: str, header: list[str], rows: list[list[str]],
                  lines: list[int]) -> None:
         self.where, self.rows, self.lines = where, rows, lines
-        self.width = len(header)
         self.index = {c: k for k, c in enumerate(header)}
+        for row, line in zip(rows, lines, strict=True):
+            if len(row) != len(header):
+                raise ValueError(
+                    f"{where}, line {line}: expected {len(header)} fields like the header, "
+                    f"got {len(row)}"
+                )
 
     def text(self, k: int, column: str) -> tuple[str, str]:
-        row = self.rows[k]
-        if len(row) != self.width:
-            raise ValueError(
-                f"{self.where}, line {self.lines[k]}: expected {self.width} fields like the "
-                f"header, got {len(row)}"
-            )
         place = f"{self.where}, line {self.lines[k]}, column {column!r}"
-        text = row[self.index[column]].strip(_BLANK)
+        text = self.rows[k][self.index[column]].strip(_BLANK)
         if not text:
             raise ValueError(f"{place}: empty cell")
         return text, place
 
     def numbers(self, column: str) -> np.ndarray:
-        return np.array([parse_number(*self.text(k, column)) for k in range(len(self.rows))])
+        j = self.index[column]
+        texts = [row[j].strip(_BLANK) for row in self.rows]
+        match = _NUMBER.fullmatch
+        for k, text in enumerate(texts):
+            if match(text) is None:
+                parse_number(*self.text(k, column))  # raises with the reason
+        values = np.array(texts, dtype=float)  # every text is a plain decimal here
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            parse_number(*self.text(int(bad[0]), column))
+        return values
 
     def modes(self, column: str, labels: tuple[str, ...] | None) -> np.ndarray:
         out = np.empty(len(self.rows), dtype=np.int64)
