@@ -1,0 +1,501 @@
+r"""Propositions 2 and 3 of the source paper: verified static output-feedback syntheses.
+
+**Proposition 2** (paper eqs. 23-24, :func:`ssc_synthesis`).  With :math:`S_i = P_i^{-1}`,
+:math:`F_i = K_i Y_i` and the structural constraint :math:`C_i S_i = Y_i C_i`, the Schur
+complement turns eq. 17 into the LMIs
+
+.. math::
+
+    \begin{bmatrix} \Delta_i & \Lambda_i \\ \Lambda_i^T & -\Xi_i \end{bmatrix} < 0,
+    \qquad
+    \Delta_i = S_i A_i^T + A_i S_i + C_i^T F_i^T B_i^T + B_i F_i C_i
+               + (q_{ii} + \bar\gamma_1) S_i ,
+
+with :math:`\Lambda_i = [\sqrt{q_{ij}}\, S_i]_{j \ne i}` and
+:math:`\Xi_i = \operatorname{diag}(S_j)_{j \ne i}` (modes with :math:`q_{ij} = 0` are left
+out), :math:`\bar\gamma_1 = 0`, :math:`S_i > 0`, :math:`Y_i > 0`.  The gains are
+:math:`K_i = F_i Y_i^{-1}`.  When :math:`C_i = I` the change of variables loses nothing and
+the LMI is necessary as well; when :math:`C_i` is rank deficient the structural constraint
+forces structure on :math:`S_i` and the LMI is only sufficient.
+
+**Proposition 3** (problem 39, :func:`pgc_synthesis`).  With design numbers
+:math:`\bar\gamma_1 > 0` (a decay rate: :math:`\mathcal{Q}_i \le -\bar\gamma_1 P_i`),
+:math:`\bar\gamma_2 \le \bar\gamma_3` (eigenvalue bounds on :math:`P_i`, i.e.
+:math:`\bar\gamma_3^{-1} I \le S_i \le \bar\gamma_2^{-1} I`), minimise :math:`\gamma_4`
+subject to :math:`\|B_i F_i D_i\|_F \le \gamma_4` (the reading of the paper's trace term
+that type-checks and reproduces its gains).  The paper's figure (eq. 41) is
+:math:`\alpha_1 \bar\gamma_3^3 \gamma_4^* / \bar\gamma_1` with
+:math:`\alpha_1 = \bar\gamma_3 / \bar\gamma_2`.  Its derivation mixes two different rates,
+so it is reported as the paper's number next to the bound that the synthesis does prove:
+:math:`\mathcal{Q}_i \le -\bar\gamma_1 P_i` gives
+:math:`\frac{d}{dt}E[V] \le -\bar\gamma_1 E[V] + c_1`, hence
+
+.. math::
+
+    \limsup_{t\to\infty} E|x(t)|^2 \le \frac{c_1}{\bar\gamma_1 \min_i \lambda_{\min}(P_i)}
+
+with :math:`c_1` evaluated on the recovered gains.  Every result also carries the exact
+stationary :math:`E|x|^2` of the loop (:func:`mjls.steady_state_moment`) and the ratio.
+
+**Discrete time** (``sys.dt > 0``, transition matrix :math:`p_{ij}`).  The same
+structural trick with the Schur complement form of the discrete coupled Lyapunov
+inequality (Costa, Fragoso and Marques 2005, ch. 3):
+
+.. math::
+
+    \begin{bmatrix} -(1 - \bar\gamma_1) S_i & [\sqrt{p_{ij}}\,(A_i S_i + B_i F_i C_i)^T]_j \\
+    \ast & -\operatorname{diag}(S_j)_j \end{bmatrix} < 0
+
+over the modes :math:`j` with :math:`p_{ij} > 0`; SSC takes :math:`\bar\gamma_1 = 0`, PGC a
+decay per step :math:`0 < \bar\gamma_1 < 1`, i.e. :math:`E V_{k+1} \le (1 - \bar\gamma_1)
+E V_k + c_1`, with the same bounds on :math:`S_i` and the same objective :math:`\gamma_4`.
+Proven bound: :math:`c_1 / (\rho \min_i \lambda_{\min}(P_i))` with
+:math:`c_1 = \max_i \operatorname{tr}(W_i^T \mathcal{E}_i(P) W_i)`.  There is no paper
+figure in discrete time: ``bound`` is then Proposition 1's eq. 16 analogue for
+:math:`P = S^{-1}`.  As in continuous time, static output feedback makes these conditions
+sufficient only (necessary as well for :math:`C_i = I`).
+
+**Normalisation and strictness.**  The LMIs are homogeneous: a certificate scaled by any
+positive number is again one, so a solver could answer "optimal" with every variable near
+its tolerance.  The scale is fixed (:math:`S_i \ge I`, or the PGC bounds on :math:`S_i`)
+and every strict inequality :math:`X < 0` is imposed as
+:math:`X \le -\text{margin}\cdot s\, I` with :math:`s` the lower bound on :math:`S_i`.
+
+**Verification.**  After every solve the result is re-checked in floating point (the
+eigenvalues of :math:`S_i, Y_i`, the LMI blocks, the residual of :math:`C_i S_i = Y_i C_i`,
+the design bounds, Proposition 1 on the *recovered* gains and the exact mean-square test
+of :func:`mjls.ms_stability` at every generator).  Any failure raises
+:class:`mjls.InfeasibleError`; gains are never returned unverified.
+
+**Robust synthesis.**  ``generators=`` imposes the LMIs at several generators (transition
+matrices in discrete time) with common :math:`S, Y, F`.  For fixed :math:`(S, F, Y)` the
+inequality behind each block is affine in the rates (continuous:
+:math:`q_{ii} S_i + \sum_{j\ne i} q_{ij} S_i S_j^{-1} S_i`; discrete:
+:math:`\sum_j p_{ij} H_i^T S_j^{-1} H_i`), and so is :math:`\mathcal{Q}_i` for fixed
+:math:`P`: the vertex LMIs certify the whole polytope with the common Lyapunov function
+:math:`x^T S_i^{-1} x`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._linalg import readonly, sym
+from .._sdp import FEAS_RTOL, Checks, require_cvxpy, resolve_solver, solve
+from .._validation import check_positive
+from ..model import MarkovJumpSystem
+from ..moments import ms_stability
+from . import _report
+from ._common import (
+    PGC_MARGIN,
+    SSC_MARGIN,
+    check_certificate,
+    check_loop,
+    check_margin,
+    check_vertices,
+    conservatism,
+)
+from ._synthesis_lmi import SynthesisLMI, check_blocks, check_variables
+from .analysis import UBSCertificate, make_certificate
+
+__all__ = ["SynthesisResult", "pgc_synthesis", "ssc_synthesis"]
+
+
+@dataclass(frozen=True, repr=False)
+class SynthesisResult:
+    r"""Verified gains from Proposition 2 (SSC) or Proposition 3 (PGC).
+
+    Attributes
+    ----------
+    method : str
+        ``'SSC'`` or ``'PGC'``.
+    gains : list of ndarray
+        :math:`K_i = F_i Y_i^{-1}`, each (m, p), for ``u = K_i y``
+        (``sys.feedback(result.gains)`` closes the loop).
+    S, Y, F : list of ndarray
+        The LMI variables.
+    P : list of ndarray
+        :math:`P_i = S_i^{-1}`, the Lyapunov matrices of the certificate.
+    gamma1, gamma2, gamma3 : float or None
+        PGC design values :math:`\bar\gamma_{1,2,3}`, the arguments of
+        :func:`pgc_synthesis` (None for SSC).
+    gamma4 : float or None
+        PGC: :math:`\max_i \|B_i F_i D_i\|_F` at the optimum (None for SSC).
+    bound : float
+        PGC in continuous time: the paper's figure, eq. 41,
+        :math:`\alpha_1 \bar\gamma_3^3 \gamma_4^*/\bar\gamma_1`.  SSC, and PGC in discrete
+        time: eq. 16 of the certificate :math:`P = S^{-1}`.
+    proven_bound : float
+        :math:`c_1 / (\rho \min_i \lambda_{\min}(P_i))` with :math:`c_1` on the recovered
+        gains and :math:`\rho` the verified decay rate (PGC: at most
+        :math:`\bar\gamma_1`).  With several generators it holds for every generator in
+        their convex hull.
+    exact : float
+        Exact stationary :math:`E|x|^2` of the loop with ``sys.generator``.
+    conservatism : float
+        ``proven_bound / exact``.
+    decay_rate : float
+        :math:`\rho`: :math:`\mathcal{Q}_i \le -\rho P_i` at every generator.
+    certificate : UBSCertificate
+        The Proposition 1 check of the recovered gains with :math:`P = S^{-1}`.
+    abscissa : float
+        Exact mean-square abscissa of the loop with ``sys.generator`` (< 0; discrete time:
+        log spectral radius).
+    vertex_abscissae : tuple of float
+        The same for every generator the LMIs were imposed at (``sys.generator`` first).
+    generators : tuple of ndarray
+        Those generators.
+    closed_loop : MarkovJumpSystem
+        ``sys.feedback(gains)``.
+    margin : float
+        Strictness margin used.
+    status, solver : str
+        Solver status (``'optimal'``) and name.
+    solve_time : float
+        Wall-clock seconds of ``problem.solve`` (compilation included).
+    verified : bool
+        Always True (unverified gains are never returned).
+    dt : float or True
+        Time domain of the design: 0 for continuous time, else the sample period.
+
+    Examples
+    --------
+    >>> import mjls
+    >>> sys = mjls.MarkovJumpSystem(1.0, 1.0, 1.0, [[-1, 1], [1, -1]], noise=0.1)
+    >>> res = mjls.ssc_synthesis(sys)
+    >>> res.method, res.abscissa < 0, res.proven_bound >= res.exact
+    ('SSC', True, True)
+    >>> cl = sys.feedback(res.gains)    # u = K_i y
+    """
+
+    method: str
+    gains: list
+    S: list
+    Y: list
+    F: list
+    P: list
+    gamma1: float | None
+    gamma2: float | None
+    gamma3: float | None
+    gamma4: float | None
+    bound: float
+    proven_bound: float
+    exact: float
+    conservatism: float
+    decay_rate: float
+    certificate: UBSCertificate
+    abscissa: float
+    vertex_abscissae: tuple
+    generators: tuple
+    closed_loop: MarkovJumpSystem
+    margin: float
+    status: str
+    solver: str
+    solve_time: float
+    verified: bool = field(default=True)
+    dt: float = 0.0
+
+    def _title(self) -> str:
+        prop = "Proposition 2" if self.method == "SSC" else "Proposition 3"
+        domain = "discrete" if self.dt else "continuous"
+        robust = f", robust over {len(self.generators)} generators" \
+            if len(self.generators) > 1 else ""
+        return (f"SynthesisResult: {self.method} ({prop}, {domain} time){robust}, verified; "
+                f"{self.solver} {self.status}, {self.solve_time:.3g} s")
+
+    def _rows(self) -> list[_report.Row]:
+        names = self.closed_loop.mode_names
+        rows = [(f"gains[{i}]", _report.matrix(K), f"K_i of mode {names[i]!r}, u = K_i y")
+                for i, K in enumerate(self.gains)]
+        if self.method == "PGC":
+            per = ", per step" if self.dt else ""
+            rows += [
+                ("gamma1", _report.num(self.gamma1), f"design decay rate of E[V]{per}"),
+                ("gamma2, gamma3", _report.nums((self.gamma2, self.gamma3)),
+                 "design bounds gamma2 I <= P_i <= gamma3 I"),
+                ("gamma4", _report.num(self.gamma4), "max_i ||B_i F_i D_i||_F, minimised"),
+            ]
+        note = ("paper eq. 41" if self.method == "PGC" and not self.dt
+                else "eq. 16 of P = S^-1")
+        rows += [
+            ("bound", _report.num(self.bound), note),
+            ("proven_bound", _report.num(self.proven_bound), "c1 / (rho min lambda_min P_i)"),
+            ("exact", _report.num(self.exact), "stationary E|x|^2"),
+            ("conservatism", _report.num(self.conservatism), "proven_bound / exact"),
+            ("decay_rate", _report.num(self.decay_rate), "rho, Qcal_i <= -rho P_i"),
+            ("vertex_abscissae" if len(self.generators) > 1 else "abscissa",
+             _report.nums(self.vertex_abscissae), "exact mean-square test, < 0"),
+        ]
+        return rows
+
+    def __repr__(self) -> str:
+        return _report.text(self._title(), self._rows())
+
+    def _repr_html_(self) -> str:
+        return _report.html_table(self._title(), self._rows())
+
+
+def _check_design(gamma1: Any, gamma2: Any, gamma3: Any,
+                  discrete: bool) -> tuple[float, float, float]:
+    g1 = check_positive(gamma1, "gamma1")
+    g2 = check_positive(gamma2, "gamma2")
+    g3 = check_positive(gamma3, "gamma3")
+    if discrete and g1 >= 1:
+        raise ValueError(
+            "gamma1 must lie in (0, 1) for a discrete-time system (the guaranteed decay of "
+            f"E[V] per step, E V_(k+1) <= (1 - gamma1) E V_k + c1), got gamma1 = {g1:g}"
+        )
+    if g3 < g2:
+        raise ValueError(
+            "gamma3 must be >= gamma2 (they bound the eigenvalues of P_i, "
+            f"alpha1 = gamma3/gamma2 >= 1), got gamma2 = {g2:g}, gamma3 = {g3:g}"
+        )
+    return g1, g2, g3
+
+
+def _check_loop_at_vertices(checks: Checks, cl: MarkovJumpSystem, P: np.ndarray,
+                            vertices: np.ndarray, design) -> tuple[list, list]:
+    """Proposition 1 and the exact test on the recovered loop at every generator."""
+    rhos, verdicts = [], []
+    for v, Q in enumerate(vertices):
+        at = f" at generator {v}" if len(vertices) > 1 else ""
+        _, rho = check_certificate(checks, cl.stacked.A, P, Q, at, cl.isdtime())
+        rhos.append(rho)
+        if design is not None:
+            checks.require(f"decay rate >= gamma1{at}", rho - design[0] * (1 - FEAS_RTOL))
+        verdict = ms_stability(cl.with_generator(Q))
+        checks.require(f"exact mean-square test{at} (abscissa < 0)", -verdict.abscissa)
+        verdicts.append(verdict)
+    return rhos, verdicts
+
+
+def verify_synthesis(lmi: SynthesisLMI, status: str, solver: str, solve_time: float,
+                     design: tuple[float, float, float] | None) -> SynthesisResult:
+    """Recover the gains, re-check everything in floating point, build the result."""
+    method = "PGC" if lmi.kind == "pgc" else "SSC"
+    what = f"{method} synthesis"
+    S, Y, F = lmi.solution(status, solver, what)
+    sys, vertices, N = lmi.sys, lmi.vertices, lmi.sys.nmodes
+    checks = Checks()
+    check_variables(checks, sys, S, Y, design)
+    check_blocks(checks, sys, vertices, S, F, design)
+    checks.raise_if_failed(what, status)
+
+    gains = np.stack([np.linalg.solve(Y[i].T, F[i].T).T for i in range(N)])
+    cl = sys.feedback(gains)
+    P = sym(np.linalg.inv(S))
+    rhos, verdicts = _check_loop_at_vertices(checks, cl, P, vertices, design)
+    checks.raise_if_failed(what, status)
+    certificate = make_certificate(cl, P, objective="synthesis", margin=lmi.margin,
+                                   status=status, solver=solver, solve_time=solve_time,
+                                   what=f"{what}: Proposition 1 check", verdict=verdicts[0])
+    rho = min(rhos) if design is None else min(*rhos, design[0])
+    g1 = g2 = g3 = gamma4 = None
+    bound = certificate.bound
+    if design is not None:
+        g1, g2, g3 = design
+        arrays = sys.stacked
+        gamma4 = float(max((np.linalg.norm(arrays.B[i] @ F[i] @ arrays.noise[i])
+                            for i in range(N)), default=0.0))
+        if sys.isctime():
+            bound = (g3 / g2) * g3**3 * gamma4 / g1
+    proven = certificate.c1 / (rho * certificate.gamma2)
+    return SynthesisResult(
+        method=method, gains=[readonly(K) for K in gains], S=[readonly(M) for M in S],
+        Y=[readonly(M) for M in Y], F=[readonly(M) for M in F],
+        P=certificate.P, gamma1=g1, gamma2=g2, gamma3=g3, gamma4=gamma4, bound=bound,
+        proven_bound=proven, exact=certificate.exact,
+        conservatism=conservatism(proven, certificate.exact), decay_rate=rho,
+        certificate=certificate, abscissa=verdicts[0].abscissa,
+        vertex_abscissae=tuple(v.abscissa for v in verdicts),
+        generators=tuple(readonly(Q) for Q in vertices), closed_loop=cl,
+        margin=lmi.margin, status=status, solver=solver, solve_time=solve_time, dt=sys.dt,
+    )
+
+
+def ssc_synthesis(
+    sys: MarkovJumpSystem,
+    *,
+    solver: str | None = None,
+    margin: float = SSC_MARGIN,
+    generators: Sequence[Any] | None = None,
+    solver_options: dict | None = None,
+) -> SynthesisResult:
+    r"""Stochastic stabilising control by LMIs (Proposition 2, eqs. 23-24).
+
+    Solves the LMIs of eq. 24 (in discrete time their Schur-complement counterpart,
+    module docstring) with :math:`C_i S_i = Y_i C_i`, :math:`Y_i` symmetric
+    positive definite, normalised by :math:`S_i \ge I` and :math:`Y_i \ge I`, each block
+    imposed as :math:`\le -\text{margin}\cdot I`.  Among the solutions it takes the one
+    minimising :math:`\max_i(\lambda_{\max}(S_i), \|F_i\|_F)` (a well-conditioned
+    certificate and no arbitrary gain components), recovers
+    :math:`K_i = F_i Y_i^{-1}` and verifies everything in floating point (module
+    docstring).
+
+    Parameters
+    ----------
+    sys : MarkovJumpSystem
+        Open-loop system, continuous time (generator) or discrete time (transition
+        matrix).
+    solver : str, optional
+        An installed cvxpy SDP solver (default ``'CLARABEL'``, ``'SCS'`` if Clarabel is
+        missing).
+    margin : float
+        Strictness margin of the LMI blocks relative to the normalisation
+        :math:`S_i \ge I` (default ``SSC_MARGIN`` = 1e-3).  The problem is
+        homogeneous, so any positive value gives the same feasibility verdict.
+    generators : sequence of array_like, optional
+        Further generators (vertices of a polytope of rate matrices; transition matrices
+        in discrete time).  The LMIs are
+        imposed at ``sys.generator`` and at each of them with common :math:`S, Y, F`,
+        which certifies every generator in their convex hull (module docstring).
+    solver_options : dict, optional
+        Keyword arguments passed to ``cvxpy.Problem.solve``.
+
+    Returns
+    -------
+    SynthesisResult
+
+    Raises
+    ------
+    mjls.InfeasibleError
+        If the LMIs are infeasible, the solver's status is not optimal, or the solution
+        fails verification.
+    ValueError
+        On bad arguments.
+    ImportError
+        If cvxpy is not installed.
+
+    Notes
+    -----
+    Static output feedback through :math:`C_i S_i = Y_i C_i` is a sufficient condition
+    only: an infeasible LMI does not prove that no stabilising static gain exists.
+
+    Examples
+    --------
+    The ACC model with frequent misdetection:
+
+    >>> import numpy as np, mjls
+    >>> sys = mjls.MarkovJumpSystem(
+    ...     [[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)],
+    ...     [[-4, 4], [3, -3]], noise=[np.eye(2), np.diag([0.05, 0.5])])
+    >>> res = mjls.ssc_synthesis(sys)
+    >>> res.abscissa < 0, res.proven_bound >= res.exact
+    (True, True)
+
+    The same plant sampled at 10 Hz, designed directly in discrete time:
+
+    >>> dres = mjls.ssc_synthesis(mjls.discretize(sys, 0.1))
+    >>> dres.dt, mjls.ms_stability(dres.closed_loop).stable
+    (0.1, True)
+    """
+    cp = require_cvxpy("ssc_synthesis")
+    sys = check_loop(sys, "sys")
+    margin = check_margin(margin)
+    solver = resolve_solver(cp, solver)
+    vertices = check_vertices(sys, generators)
+    lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
+    status, elapsed = solve(lmi.problem, solver, solver_options, "SSC synthesis", cp)
+    return verify_synthesis(lmi, status, solver, elapsed, None)
+
+
+def pgc_synthesis(
+    sys: MarkovJumpSystem,
+    gamma1: float,
+    gamma2: float,
+    gamma3: float,
+    *,
+    solver: str | None = None,
+    margin: float = PGC_MARGIN,
+    generators: Sequence[Any] | None = None,
+    solver_options: dict | None = None,
+) -> SynthesisResult:
+    r"""Performance guaranteed control by LMIs (Proposition 3, problem 39).
+
+    Minimises :math:`\gamma_4` subject to :math:`\|B_i F_i D_i\|_F \le \gamma_4`, the
+    LMIs of eq. 30 (decay rate :math:`\bar\gamma_1`), :math:`C_i S_i = Y_i C_i` and
+    :math:`\bar\gamma_3^{-1} I \le S_i \le \bar\gamma_2^{-1} I` (eqs. 29-30), with
+    :math:`Y_i \ge \bar\gamma_3^{-1} I` (no loss: for full-row-rank :math:`C_i` it
+    follows from the structural constraint, and :math:`Y_i` enters the LMI nowhere
+    else).  The gains :math:`K_i = F_i Y_i^{-1}` are verified in floating point (module
+    docstring), and the result reports the paper's figure (eq. 41), the bound the
+    synthesis proves, and the exact stationary moment.  A discrete-time system
+    (``sys.dt > 0``) gets the discrete counterpart (module docstring), with
+    :math:`\bar\gamma_1` a decay per step.
+
+    Parameters
+    ----------
+    sys : MarkovJumpSystem
+        Open-loop system with measurement noise ``noise`` (:math:`D_i`), continuous or
+        discrete time.
+    gamma1 : float
+        :math:`\bar\gamma_1 > 0`, the guaranteed decay rate of :math:`E[V]`
+        (discrete time: :math:`0 < \bar\gamma_1 < 1`,
+        :math:`E V_{k+1} \le (1 - \bar\gamma_1) E V_k + c_1`).
+    gamma2, gamma3 : float
+        :math:`0 < \bar\gamma_2 \le \bar\gamma_3`, bounds on the eigenvalues of
+        :math:`P_i` (:math:`\alpha_1 = \bar\gamma_3/\bar\gamma_2`).
+    solver : str, optional
+        An installed cvxpy SDP solver (default ``'CLARABEL'``).
+    margin : float
+        The LMI blocks are imposed as :math:`\le -\text{margin}\,\bar\gamma_3^{-1} I`
+        (default ``PGC_MARGIN`` = 1e-6); this keeps the decay-rate claim clear of
+        the solver's tolerance.
+    generators : sequence of array_like, optional
+        Further generators; the LMIs hold at each of them and at ``sys.generator`` with
+        common :math:`S, Y, F` (robust design over their convex hull).
+    solver_options : dict, optional
+        Keyword arguments passed to ``cvxpy.Problem.solve``.
+
+    Returns
+    -------
+    SynthesisResult
+
+    Raises
+    ------
+    mjls.InfeasibleError
+        If problem 39 is infeasible for these design values, the solver's status is not
+        optimal, or the solution fails verification.
+    ValueError
+        On bad arguments (including ``gamma3 < gamma2``, and ``gamma1 >= 1`` in discrete
+        time).
+    ImportError
+        If cvxpy is not installed.
+
+    Notes
+    -----
+    Problem 39 bounds only the largest :math:`\|B_i F_i D_i\|_F`.  When one mode's term
+    is not active at the optimum, that mode's gain is one of many optimal ones and which
+    one is returned depends on the solver's path; all of them carry the same guarantees.
+    For the paper's ACC design both terms are active.  Static output feedback through
+    :math:`C_i S_i = Y_i C_i` makes problem 39 a sufficient condition only.
+
+    Examples
+    --------
+    The paper's ACC design, gamma_bar = (0.8, 0.1, 1):
+
+    >>> import numpy as np, mjls
+    >>> sys = mjls.MarkovJumpSystem(
+    ...     [[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)],
+    ...     [[-4, 4], [0.5, -0.5]], noise=[np.eye(2), np.diag([0.05, 0.5])])
+    >>> res = mjls.pgc_synthesis(sys, 0.8, 0.1, 1.0)
+    >>> [K.round(2) + 0.0 for K in res.gains]
+    [array([[ 0.  , -2.52]]), array([[-2.61, -1.76]])]
+    >>> print(f"eq. 41: {res.bound:.1f}, proven: {res.proven_bound:.1f}, "
+    ...       f"exact: {res.exact:.3f}")
+    eq. 41: 50.3, proven: 34.0, exact: 0.545
+    """
+    cp = require_cvxpy("pgc_synthesis")
+    sys = check_loop(sys, "sys")
+    design = _check_design(gamma1, gamma2, gamma3, sys.isdtime())
+    margin = check_margin(margin)
+    solver = resolve_solver(cp, solver)
+    vertices = check_vertices(sys, generators)
+    lmi = SynthesisLMI(cp, sys, vertices, "pgc", margin)
+    lmi.set_design(*design)
+    status, elapsed = solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
+    return verify_synthesis(lmi, status, solver, elapsed, design)
