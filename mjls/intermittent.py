@@ -62,9 +62,10 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ._linalg import psd_factor
+from ._linalg import psd_factor, sym
+from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve, values
 from ._validation import as_matrix, check_distribution, check_generator, check_positive
-from .exceptions import InfeasibleError
+from .lmi import _report
 from .model import MarkovJumpSystem
 from .moments import ms_stability, steady_state_moment
 
@@ -114,8 +115,13 @@ def _probability(value: Any, name: str) -> float:
     return lam
 
 
+#: Default ``margin`` of :func:`critical_arrival_probability`: the smallest eigenvalue of
+#: Psi (with Y <= I) that counts as strictly feasible.
+SINOPOLI_MARGIN = 1e-7
+
+
 # -- the critical arrival probability ------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CriticalProbability:
     """Bounds on the critical arrival probability of Sinopoli et al. (2004).
 
@@ -137,6 +143,8 @@ class CriticalProbability:
         ``x_{t+1} = A x_t - K (y_t - C x_t)`` whose error covariance stays bounded there.
     margin : float
         Strictness margin used: ``Psi`` was required to have eigenvalues ``>= margin``.
+    solver : str
+        The cvxpy solver that solved the semidefinite programs.
 
     Examples
     --------
@@ -152,19 +160,32 @@ class CriticalProbability:
     spectral_radius: float
     gain: np.ndarray
     margin: float
+    solver: str = ""
+
+    def _rows(self) -> list[_report.Row]:
+        return [
+            ("lower", _report.num(self.lower, 6), "1 - 1/rho(A)^2, Theorem 3"),
+            ("upper", _report.num(self.upper, 6), "verified LMI bound, Theorem 5"),
+            ("bracket", _report.nums(self.bracket, 6), "final bisection bracket"),
+            ("spectral_radius", _report.num(self.spectral_radius), "rho(A)"),
+            ("gain", _report.matrix(self.gain), "predictor gain K at upper"),
+            ("margin", _report.num(self.margin), "strictness margin"),
+        ]
+
+    def __repr__(self) -> str:
+        return _report.text(f"CriticalProbability: {self.lower:.4g} <= lambda_c <= "
+                            f"{self.upper:.4g} (solver {self.solver})", self._rows())
+
+    def _repr_html_(self) -> str:
+        return _report.html_table(f"CriticalProbability (solver {self.solver})", self._rows())
 
 
 class _SinopoliLMI:
     """The LMI of Sinopoli et al. (2004, Theorem 5) as a parametrised cvxpy problem."""
 
-    def __init__(self, A: np.ndarray, C: np.ndarray, solver: str) -> None:
-        try:
-            import cvxpy as cp
-        except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError(
-                "critical_arrival_probability needs cvxpy: pip install 'mjls[lmi]'") from exc
+    def __init__(self, cp, A: np.ndarray, C: np.ndarray, solver: str) -> None:
         n, p = A.shape[0], C.shape[0]
-        self.A, self.C, self.solver = A, C, solver
+        self.cp, self.A, self.C, self.solver = cp, A, C, solver
         self.Y = cp.Variable((n, n), symmetric=True)
         self.Z = cp.Variable((n, p))
         self.t = cp.Variable()
@@ -191,19 +212,18 @@ class _SinopoliLMI:
     def margin_at(self, lam: float) -> tuple[float, np.ndarray, np.ndarray]:
         """Smallest eigenvalue of Psi (computed in NumPy) at the solver's best (Y, Z)."""
         self.a.value, self.b.value = np.sqrt(lam), np.sqrt(1.0 - lam)
-        self.problem.solve(solver=self.solver)
-        if self.problem.status not in ("optimal", "optimal_inaccurate"):
-            raise InfeasibleError(
-                f"the LMI of Sinopoli et al. at lambda = {lam:.6g} failed with solver status "
-                f"{self.problem.status!r} (the problem is always feasible: a numerical failure)",
-                status=self.problem.status)
-        Y = 0.5 * (self.Y.value + self.Y.value.T)
-        Z = self.Z.value
+        # The problem is always feasible (t is free): any other status is numerical.
+        what = f"the LMI of Sinopoli et al. at lambda = {lam:.6g}"
+        status, _ = solve(self.problem, self.solver, None, what, self.cp)
+        require_optimal(status, what, self.solver)
+        Y, Z = values([self.Y]), values([self.Z])
+        Y, Z = sym(Y[0]), Z[0]
         return float(np.linalg.eigvalsh(self.psi(lam, Y, Z))[0]), Y, Z
 
 
 def critical_arrival_probability(
-    A: Any, C: Any, *, tol: float = 1e-4, margin: float = 1e-7, solver: str = "CLARABEL"
+    A: Any, C: Any, *, tol: float = 1e-4, margin: float = SINOPOLI_MARGIN,
+    solver: str | None = None,
 ) -> CriticalProbability:
     r"""Lower and upper bounds on the critical arrival probability (Sinopoli et al. 2004).
 
@@ -219,9 +239,11 @@ def critical_arrival_probability(
         The LMI counts as feasible at ``lambda`` when the smallest eigenvalue of
         :math:`\Psi_\lambda(Y, Z)`, recomputed in NumPy at the solver's ``(Y, Z)`` with
         ``Y <= I``, is at least ``margin``.  Its effect on the bound is of order
-        ``margin``; keep it well below ``tol``.
-    solver : str
-        cvxpy solver for the semidefinite programs (default Clarabel).
+        ``margin``; keep it well below ``tol`` (default ``SINOPOLI_MARGIN`` = 1e-7).
+    solver : str, optional
+        An installed cvxpy solver for semidefinite programs (default ``'CLARABEL'``,
+        ``'SCS'`` if Clarabel is missing); the same choice and status policy as the LMI
+        functions of :mod:`mjls.lmi` (only ``'optimal'`` is accepted).
 
     Returns
     -------
@@ -232,10 +254,11 @@ def critical_arrival_probability(
     Raises
     ------
     ValueError
-        If the shapes disagree, ``tol`` or ``margin`` is not positive, or the LMI is
-        infeasible even with every measurement delivered (``(A, C)`` not detectable).
+        If the shapes disagree, ``tol`` or ``margin`` is not positive, ``solver`` is not
+        an installed SDP solver, or the LMI is infeasible even with every measurement
+        delivered (``(A, C)`` not detectable).
     InfeasibleError
-        If the solver fails numerically.
+        If the solver fails numerically (any status other than ``'optimal'``).
     ImportError
         If cvxpy is not installed.
 
@@ -249,12 +272,14 @@ def critical_arrival_probability(
     >>> print(f"{res.lower:.4f} {res.upper:.4f} {1 - 1 / 1.44:.4f}")
     0.3056 0.3056 0.3056
     """
+    cp = require_cvxpy("critical_arrival_probability")
     A, C = _system(A, C)
     tol = check_positive(tol, "tol")
     margin = check_positive(margin, "margin")
+    solver = resolve_solver(cp, solver)
     rho = _spectral_radius(A)
     lower = max(0.0, 1.0 - 1.0 / rho**2) if rho > 0 else 0.0
-    lmi = _SinopoliLMI(A, C, solver)
+    lmi = _SinopoliLMI(cp, A, C, solver)
     eig, Y, Z = lmi.margin_at(1.0)
     if eig < margin:
         raise ValueError(
@@ -275,12 +300,12 @@ def critical_arrival_probability(
     Y, Z = best
     return CriticalProbability(
         lower=lower, upper=hi, bracket=(lo, hi), spectral_radius=rho,
-        gain=np.linalg.solve(Y, Z), margin=margin,
+        gain=np.linalg.solve(Y, Z), margin=margin, solver=solver,
     )
 
 
 # -- expected covariance bounds for i.i.d. arrivals -------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CovarianceBounds:
     r"""Bounds :math:`\bar S \le \lim E[P_t] \le \bar V` for i.i.d. arrivals.
 
@@ -306,6 +331,23 @@ class CovarianceBounds:
     upper: np.ndarray
     arrival_probability: float
     iterations: int
+
+    def _rows(self) -> list[_report.Row]:
+        return [
+            ("lower", _report.matrix(self.lower), "S_bar, Lyapunov equation"),
+            ("upper", _report.matrix(self.upper), "V_bar, modified Riccati equation"),
+            ("trace(lower), trace(upper)",
+             _report.nums((np.trace(self.lower), np.trace(self.upper))), ""),
+            ("arrival_probability", _report.num(self.arrival_probability), "lambda"),
+            ("iterations", str(self.iterations), "fixed-point iterations for upper"),
+        ]
+
+    def __repr__(self) -> str:
+        return _report.text("CovarianceBounds: lower <= lim E[P_t] <= upper", self._rows())
+
+    def _repr_html_(self) -> str:
+        return _report.html_table("CovarianceBounds: lower <= lim E[P_t] <= upper",
+                                  self._rows())
 
 
 def _riccati_step(A, C, Q, R, P, gamma):
@@ -387,7 +429,7 @@ def expected_covariance_bounds(
 
 
 # -- Markovian arrivals: Monte Carlo of the random Riccati recursion ------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class RiccatiMonteCarlo:
     r"""Monte Carlo estimate of :math:`E[P_t]` under Gilbert-Elliott arrivals.
 
@@ -425,6 +467,27 @@ class RiccatiMonteCarlo:
     def steady(self) -> np.ndarray:
         """The estimate at the last step, ``mean[-1]``."""
         return self.mean[-1]
+
+    def _rows(self) -> list[_report.Row]:
+        lower = None if self.lower is None else _report.matrix(self.lower)
+        return [
+            ("steady", _report.matrix(self.steady), "mean[-1], the estimate at the last step"),
+            ("max stderr[-1]", _report.num(np.max(self.stderr[-1])),
+             "largest standard error of an entry of steady"),
+            ("lower", str(lower), "exact stationary lower bound (None: unbounded)"),
+            ("arrival_rate", _report.num(self.arrival_rate), "stationary arrival probability"),
+            ("mean, stderr", f"{self.mean.shape[0]} time points of "
+             f"{self.mean.shape[1]} x {self.mean.shape[2]}", "per-step arrays"),
+            ("n_paths", str(self.n_paths), "channel paths"),
+        ]
+
+    def __repr__(self) -> str:
+        return _report.text("RiccatiMonteCarlo: E[P_t] under Gilbert-Elliott arrivals",
+                            self._rows())
+
+    def _repr_html_(self) -> str:
+        return _report.html_table("RiccatiMonteCarlo: E[P_t] under Gilbert-Elliott arrivals",
+                                  self._rows())
 
 
 def gilbert_elliott_covariance(

@@ -19,17 +19,17 @@ MAX_ENTRIES = 12
 Row = tuple[str, str, str]
 
 
-def num(x: Any) -> str:
-    """A number with 4 significant digits (``None`` as ``None``)."""
+def num(x: Any, digits: int = 4) -> str:
+    """A number with ``digits`` significant digits (``None`` as ``None``)."""
     if x is None:
         return "None"
     if isinstance(x, (bool, np.bool_)):
         return str(bool(x))
-    return f"{float(x):.4g}"
+    return f"{float(x):.{digits}g}"
 
 
-def nums(values: Sequence[Any]) -> str:
-    return ", ".join(num(v) for v in values)
+def nums(values: Sequence[Any], digits: int = 4) -> str:
+    return ", ".join(num(v, digits) for v in values)
 
 
 def matrix(M: Any) -> str:
