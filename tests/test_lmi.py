@@ -1,8 +1,9 @@
 """LMI analysis and synthesis: Propositions 1, 2 and 3, and their verification.
 
-Every claim is checked against an independent computation written here in plain numpy
-(the coupled Lyapunov expression, the structural constraint) and against the exact
-mean-square moments of :mod:`mjls.moments`.
+Every claim is checked against an independent computation written in plain numpy and
+scipy (tests/lmi_checks.py: the coupled Lyapunov expression, the structural constraint, a
+dense Kronecker solve for the stationary second moment) and against the exact mean-square
+test of :mod:`mjls.moments`.
 """
 
 import subprocess
@@ -13,6 +14,8 @@ import pytest
 from conftest import requires
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from lmi_checks import assert_certifies, max_eig, qcal, stationary_second_moment
+from lmi_checks import assert_verified_synthesis as _assert_verified_synthesis
 
 import mjls
 
@@ -30,44 +33,13 @@ def acc(Q=Q_LOW):
         noise=[np.diag([1, 1]), np.diag([0.05, 0.5])], disturbance=[[0], [-1]])
 
 
-# -- independent re-computations -----------------------------------------------------------
-def qcal(A, P, Q):
-    """Qcal_i = A_i^T P_i + P_i A_i + sum_j q_ij P_j, written out mode by mode."""
-    N = len(P)
-    return [A[i].T @ P[i] + P[i] @ A[i] + sum(Q[i, j] * P[j] for j in range(N))
-            for i in range(N)]
-
-
-def max_eig(M):
-    return np.linalg.eigvalsh(0.5 * (M + M.T))[-1]
-
-
+# -- independent re-computations (tests/lmi_checks.py) ---------------------------------------
 def exact_mean_square(cl):
-    return float(np.trace(mjls.steady_state_moment(cl)))
-
-
-def assert_certifies(cl, P, Q=None):
-    """P_i > 0 and Qcal_i < 0 for the loop cl (at generator Q, default its own)."""
-    Q = cl.generator if Q is None else Q
-    assert all(np.linalg.eigvalsh(Pi)[0] > 0 for Pi in P)
-    assert all(max_eig(Qi) < 0 for Qi in qcal(cl.A, P, Q))
+    return stationary_second_moment(cl)
 
 
 def assert_verified_synthesis(sys, res):
-    """The claims a returned synthesis makes, re-derived from its S, Y, F."""
-    K = [np.linalg.solve(Y.T, F.T).T for Y, F in zip(res.Y, res.F, strict=True)]
-    np.testing.assert_allclose(np.stack(res.gains), np.stack(K), rtol=1e-10, atol=1e-12)
-    for C, S, Y in zip(sys.C, res.S, res.Y, strict=True):
-        scale = np.linalg.norm(C) * (np.linalg.norm(S) + np.linalg.norm(Y))
-        assert np.linalg.norm(C @ S - Y @ C) <= 1e-6 * scale
-        assert np.linalg.eigvalsh(S)[0] > 0 and np.linalg.eigvalsh(Y)[0] > 0
-    cl = sys.feedback(res.gains)
-    P = [np.linalg.inv(S) for S in res.S]
-    for Q in res.generators:
-        assert_certifies(cl, P, Q)
-        assert mjls.ms_stability(cl.with_generator(Q)).stable
-    # one scalar mode makes the bound exact: allow for the last digits only
-    assert res.proven_bound >= exact_mean_square(cl) * (1 - 1e-9)
+    _assert_verified_synthesis(sys, res, mjls.ms_stability)
 
 
 # -- random systems ---------------------------------------------------------------------------
@@ -125,7 +97,7 @@ class TestUBSAnalysis:
     def test_acc_reference_loop_is_certified(self):
         cl = acc().feedback(K_REF)
         cert = mjls.ubs_analysis(cl)
-        assert cert.verified and cert.status == "optimal" and cert.solver == "CLARABEL"
+        assert cert.status == "optimal" and cert.solver == "CLARABEL"
         assert_certifies(cl, cert.P)
         assert cert.exact == pytest.approx(exact_mean_square(cl), rel=1e-12)
         assert cert.exact == pytest.approx(0.5455, abs=5e-4)
@@ -180,8 +152,9 @@ class TestUBSAnalysis:
             self, seed, N, n, abscissa):
         cl = shifted_loop(seed, N, n, abscissa)
         cert = mjls.ubs_analysis(cl)
-        assert cert.verified
         assert_certifies(cl, cert.P)
+        gamma1 = -max(max_eig(Qi) for Qi in qcal(cl.A, cert.P, cl.generator))
+        assert cert.gamma1 == pytest.approx(gamma1, rel=1e-9)
         # a single scalar mode makes eq. 16 exact: allow for the last digit only
         assert cert.bound >= exact_mean_square(cl) * (1 - 1e-9)
 
@@ -198,9 +171,14 @@ class TestUBSAnalysis:
     def test_repr_and_html(self):
         cert = mjls.ubs_analysis(acc().feedback(K_REF))
         text = repr(cert)
-        assert "Proposition 1" in text and "eq. 16" in text and "P[1]" in text
-        assert f"{cert.exact:.4g}" in text
-        assert "<table>" in cert._repr_html_()
+        assert "Proposition 1" in text and "continuous time" in text
+        for name in ("bound", "exact", "conservatism", "c1", "rate", "decay_rate",
+                     "abscissa"):
+            assert f"\n  {name} " in text  # the attribute names, as a user reads them back
+            assert f"{getattr(cert, name):.4g}" in text
+        assert len(text) < 1200 and "e-16" not in text
+        html = cert._repr_html_()
+        assert "<table>" in html and f"{cert.bound:.4g}" in html
 
 
 # -- Propositions 2 and 3 -----------------------------------------------------------------------
@@ -255,15 +233,19 @@ class TestPGCReference:
 
     def test_certificate_is_proposition_1_on_the_recovered_gains(self, result):
         cert = result.certificate
-        assert cert.verified and cert.objective == "synthesis"
+        assert cert.objective == "synthesis"
+        assert_certifies(result.closed_loop, cert.P)
         np.testing.assert_allclose(np.stack(cert.P), np.stack(result.P))
         assert cert.bound >= cert.exact == result.exact
 
     def test_repr_and_html(self, result):
         text = repr(result)
-        for piece in ("Proposition 3", "K[0]", f"{result.gains[0][0, 1]:.4f}", "eq. 41",
-                      "proven", "exact"):
+        for piece in ("Proposition 3", "gains[0]", f"{result.gains[0][0, 1]:.4g}", "eq. 41",
+                      "proven_bound", "exact", f"{result.gamma4:.4g}"):
             assert piece in text
+        # the design values are named as pgc_synthesis names its parameters
+        assert "\n  gamma1 " in text and "gamma2, gamma3" in text and "_bar" not in text
+        assert len(text) < 1500
         assert "<table>" in result._repr_html_()
 
 
@@ -446,6 +428,11 @@ class TestSweep:
         _x, y = ax.get_lines()[2].get_data()
         np.testing.assert_allclose(y, [r["exact"] for r in sweep.table if r["feasible"]])
         assert "<table>" in sweep._repr_html_()
+        text = repr(sweep).splitlines()
+        assert len(text) == 2 + len(GAMMA1)
+        assert text[1].split() == ["gamma1", "gamma2", "gamma3", "feasible", "gamma4",
+                                   "proven_bound", "exact"]
+        assert text[2].split()[0] == f"{GAMMA1[0]:.4g}"
 
 
 # -- solvers, inputs, optional dependency ------------------------------------------------------
@@ -513,10 +500,15 @@ class TestBadInput:
             with pytest.raises(ValueError, match=message):
                 call()
 
-    def test_discrete_time_is_refused(self):
+    def test_discrete_time_arguments(self):
         sys = mjls.MarkovJumpSystem(0.5, 1.0, 1.0, [[0.9, 0.1], [0.2, 0.8]], dt=0.1)
-        with pytest.raises(ValueError, match="continuous-time system"):
-            mjls.ssc_synthesis(sys)
+        with pytest.raises(ValueError, match=r"gamma1 must lie in \(0, 1\)"):
+            mjls.pgc_synthesis(sys, 1.0, 0.1, 1.0)
+        with pytest.raises(ValueError, match=r"every gamma1 must lie in \(0, 1\)"):
+            mjls.pgc_sweep(sys, [0.1, 2.0], 0.1, 1.0)
+        # a rate matrix is not a transition matrix
+        with pytest.raises(ValueError, match=r"generators\[0\] is a transition"):
+            mjls.ssc_synthesis(sys, generators=[[[-1.0, 1.0], [1.0, -1.0]]])
 
     def test_transient_bound_arguments(self):
         cert = mjls.ubs_analysis(acc().feedback(K_REF))
