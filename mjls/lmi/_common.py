@@ -84,6 +84,8 @@ def check_vertices(sys: MarkovJumpSystem, generators: Any) -> np.ndarray:
 
 
 def conservatism(bound: float, exact: float) -> float:
+    if np.isnan(exact):
+        return np.nan
     if exact > 0:
         return bound / exact
     return 1.0 if bound == 0 else np.inf

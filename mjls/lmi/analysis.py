@@ -47,6 +47,7 @@ the same expression as eq. 16; Remark 3's bound over all time holds as stated.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -55,7 +56,7 @@ import numpy as np
 import scipy.optimize
 
 from .._linalg import readonly, sym
-from .._sdp import Checks, require_cvxpy, resolve_solver, solve
+from .._sdp import Checks, failure_hint, require_cvxpy, resolve_solver, solve
 from .._validation import as_vector, check_mode
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
@@ -101,7 +102,9 @@ class UBSCertificate:
         ``rate``): :math:`\frac{d}{dt}E[V] \le -\rho E[V] + c_1` (discrete time:
         :math:`E V_{k+1} \le (1-\rho) E V_k + c_1`).
     exact : float
-        The exact stationary :math:`E|x|^2` (trace of :func:`mjls.steady_state_moment`).
+        The exact stationary :math:`E|x|^2` (trace of :func:`mjls.steady_state_moment`);
+        nan if it cannot be computed (a chain whose stationary distribution is not
+        determined to working accuracy), which leaves the certificate valid.
     conservatism : float
         ``bound / exact`` (``inf`` if the loop has no noise but ``c1 > 0``).
     abscissa : float
@@ -223,7 +226,7 @@ class UBSCertificate:
              + (", per step" if self.dt else "")),
             ("decay_rate", _report.num(self.decay_rate), "largest rho with Qcal_i <= -rho P_i"),
             ("abscissa", _report.num(self.abscissa), "exact mean-square test, < 0"),
-            ("P", f"{P.shape[0]} matrices of {P.shape[1]} x {P.shape[2]}",
+            ("P", f"{P.shape[0]} x ({P.shape[1]}, {P.shape[2]}) matrices",
              "Lyapunov matrices P_i"),
         ]
 
@@ -260,8 +263,13 @@ def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, mar
     gamma2, gamma3 = float(eigP[:, 0].min()), float(eigP[:, -1].max())
     c1 = noise_term(cl.stacked.process_noise, P, cl.generator, discrete)
     bound = gamma3 * c1 / (gamma1 * gamma2)
-    # The loop is mean-square stable (checked above), so the stationary moment exists.
-    exact = float(np.trace(steady_state_moment(cl)))
+    # The loop is mean-square stable (checked above), so the stationary moment exists;
+    # it is reported as nan when it cannot be computed (e.g. a chain whose stationary
+    # distribution is not determined to working accuracy); the certificate stands.
+    try:
+        exact = float(np.trace(steady_state_moment(cl)))
+    except ValueError:
+        exact = math.nan
     return UBSCertificate(
         P=[readonly(Pi) for Pi in P], gamma1=gamma1, gamma2=gamma2, gamma3=gamma3, c1=c1,
         bound=bound, rate=gamma1 / gamma3, decay_rate=rho, exact=exact,
@@ -327,8 +335,11 @@ def _kappa_search(evaluate: Callable[[float], float], log_kappa0: float) -> None
     if not np.isfinite(values[best]):
         return
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
-    scipy.optimize.minimize_scalar(evaluate, bounds=(lo, hi), method="bounded",
-                                   options={"xatol": 1e-2})
+    # an infeasible kappa evaluates to inf, which Brent's step handles (and warns about)
+    with np.errstate(invalid="ignore", over="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        scipy.optimize.minimize_scalar(evaluate, bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-2})
 
 
 def _bound_search(cp, cl, margin, solver, solver_options, what, first: np.ndarray,
@@ -467,10 +478,14 @@ def ubs_analysis(
     status, elapsed = solve(problem, solver, solver_options, what, cp)
     verdict = ms_stability(cl)
     if status != "optimal":
+        exists = ("; the loop is mean-square stable, so a certificate exists in exact "
+                  "arithmetic: the problem is too badly conditioned for this solver"
+                  if verdict.stable else "")
         raise InfeasibleError(
             f"{what}: solver {solver} found no certificate (status {status!r}); the exact "
             f"test gives abscissa {verdict.abscissa:.4g} (mean-square "
-            f"{'stable' if verdict.stable else 'unstable'})",
+            f"{'stable' if verdict.stable else 'unstable'}){exists}"
+            f"{failure_hint(status, solver)}",
             status=status, margin=-verdict.abscissa if not verdict.stable else None)
     first = np.stack([Pi.value for Pi in P])
     candidates = [(_bound_of(cl, first), first)]
