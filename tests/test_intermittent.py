@@ -158,3 +158,54 @@ def test_monte_carlo_is_reproducible_and_validates_input():
         mjls.gilbert_elliott_covariance(*args[:5], 0)
     with pytest.raises(ValueError, match="R must be positive semidefinite"):
         mjls.gilbert_elliott_covariance(*args[:3], [[-1.0]], *args[4:])
+
+
+# -- the SDP core: solver choice, status policy, optional dependency ------------------------
+@requires("cvxpy")
+def test_unknown_solver_is_a_value_error_naming_solver():
+    with pytest.raises(ValueError, match="solver 'FOO' is not a cvxpy solver name"):
+        mjls.critical_arrival_probability([[1.2]], [[1.0]], solver="FOO")
+    with pytest.raises(ValueError, match="'HIGHS' cannot solve semidefinite"):
+        mjls.critical_arrival_probability([[1.2]], [[1.0]], solver="HIGHS")
+    res = mjls.critical_arrival_probability([[1.2]], [[1.0]], solver="clarabel")
+    assert res.solver == "CLARABEL"
+
+
+@requires("cvxpy")
+def test_only_an_optimal_status_is_accepted(monkeypatch):
+    # the status policy of the LMI functions: optimal_inaccurate is a failure here too
+    import mjls.intermittent
+
+    monkeypatch.setattr(mjls.intermittent, "solve",
+                        lambda problem, solver, options, what, cp: ("optimal_inaccurate", 0.0))
+    with pytest.raises(mjls.InfeasibleError) as info:
+        mjls.critical_arrival_probability([[1.2]], [[1.0]])
+    assert info.value.status == "optimal_inaccurate"
+    assert "numerical failure" in str(info.value)
+
+
+def test_import_error_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "cvxpy", None)
+    with pytest.raises(ImportError, match=r'critical_arrival_probability needs cvxpy.*'
+                                          r'pip install "mjls\[lmi\]"'):
+        mjls.critical_arrival_probability([[1.2]], [[1.0]])
+
+
+@requires("cvxpy")
+def test_result_summaries_are_short_and_use_attribute_names():
+    crit = mjls.critical_arrival_probability([[1.5, 1.0], [0.0, 0.5]], [[1.0, 0.0]])
+    bounds = mjls.expected_covariance_bounds([[1.2]], [[1.0]], [[1.0]], [[1.0]], 0.9)
+    mc = mjls.gilbert_elliott_covariance([[1.2]], [[1.0]], [[1.0]], [[1.0]],
+                                         [[0.5, 0.5], [0.25, 0.75]], 500, rng=0)
+    for result, names in [(crit, ("lower", "upper", "bracket", "gain")),
+                          (bounds, ("lower", "upper", "arrival_probability")),
+                          (mc, ("steady", "lower", "arrival_rate", "n_paths"))]:
+        text = repr(result)
+        assert len(text) < 800 and text.count("\n") < 10
+        for name in names:
+            assert f"\n  {name} " in text
+        assert "<table>" in result._repr_html_()
+    assert f"{crit.upper:.6g}" in repr(crit)
+    assert f"{bounds.upper[0, 0]:.4g}" in repr(bounds)
