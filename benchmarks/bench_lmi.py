@@ -11,7 +11,14 @@ Run: ``python benchmarks/bench_lmi.py``.  Four measurements:
    (problem rebuilt every time).  Both verify every point in full.  Target: the sweep at
    least 3 times faster, with the same gains to 1e-6;
 4. Proposition 1 (:func:`mjls.ubs_analysis`) on the ACC loop and on the n = 10 loop, with
-   both objectives (``'bound'`` re-solves one parametrised problem some 20 times).
+   both objectives (``'bound'`` re-solves one parametrised problem some 20 times);
+5. the discrete-time counterparts on the ACC plant sampled at h = 0.05 s (the study's
+   period): one PGC solve with the decay per step 1 - exp(-0.8 h), and Proposition 1 on
+   its loop.
+
+Dense linear algebra is timed single-threaded when the BLAS threads are pinned
+(``OMP_NUM_THREADS=1``); on a shared machine multithreaded eigenvalue solves vary by an
+order of magnitude from run to run.
 
 Times are the best of a few repeats, wall clock, including the floating-point
 verification; ``solve`` is the part spent in ``cvxpy.Problem.solve`` (compilation and
@@ -109,6 +116,13 @@ def main() -> None:
     analysis("UBS ACC", acc().feedback(gains), repeat=3)
     analysis("UBS n=10", mjls.pgc_synthesis(medium(), 0.1, 0.1, 1.0).closed_loop, repeat=1)
     sweep(acc(), np.geomspace(0.05, 2.0, 50), repeat=3)
+    h = 0.05
+    sampled = mjls.discretize(acc(), h)
+    synthesis("discrete ACC PGC (h=0.05)", sampled, (1 - np.exp(-0.8 * h), 0.1, 1.0),
+              repeat=5)
+    analysis("discrete UBS ACC",
+             mjls.pgc_synthesis(sampled, 1 - np.exp(-0.8 * h), 0.1, 1.0).closed_loop,
+             repeat=3)
 
 
 if __name__ == "__main__":

@@ -472,6 +472,29 @@ class TestSolverChoice:
             mjls.ubs_analysis(cl)
 
 
+class TestStatusPolicy:
+    def test_inaccurate_is_a_failure_and_is_not_retried(self, monkeypatch):
+        import mjls.lmi.synthesis
+
+        calls = []
+
+        def inaccurate(problem, solver, options, what, cp):
+            calls.append(solver)
+            return "optimal_inaccurate", 0.0
+
+        monkeypatch.setattr(mjls.lmi.synthesis, "solve", inaccurate)
+        with pytest.raises(mjls.InfeasibleError) as info:
+            mjls.ssc_synthesis(acc())
+        assert info.value.status == "optimal_inaccurate"
+        assert calls == ["CLARABEL"]   # one solve: no silent retry with SCS
+        assert "solver='SCS'" in str(info.value)
+
+    def test_proven_infeasibility_gives_no_solver_advice(self):
+        with pytest.raises(mjls.InfeasibleError) as info:
+            mjls.pgc_synthesis(acc(), 3.2, 0.1, 1.0)
+        assert info.value.status == "infeasible" and "solver=" not in str(info.value)
+
+
 class TestBadInput:
     def test_messages(self):
         sys = acc()

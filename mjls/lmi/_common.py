@@ -26,6 +26,7 @@ from .._linalg import sym
 from .._sdp import EIG_RTOL, Checks, norm2
 from .._validation import check_generator, check_positive, check_system
 from ..model import MarkovJumpSystem
+from ..moments import steady_state_moment
 
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
 #: :math:`P_i \ge I` (any positive value gives the same feasibility verdict).
@@ -34,6 +35,12 @@ ANALYSIS_MARGIN = 1.0
 #: Default ``margin`` of :func:`ssc_synthesis`: the LMI blocks are imposed as
 #: :math:`\le -\text{margin}\cdot I` with :math:`S_i \ge I`.
 SSC_MARGIN = 1e-3
+
+#: Up to this many unknowns (N n^2) the exact stationary moment reported next to a bound
+#: is a dense Kronecker solve; above it, the matrix-free solve of
+#: :func:`mjls.steady_state_moment` (GMRES to relative tolerance 1e-12, residual checked),
+#: with the dense solve as the fallback.  The loop's stability has been verified already.
+EXACT_DENSE_LIMIT = 100
 
 #: Default ``margin`` of :func:`pgc_synthesis` and :func:`pgc_sweep`: the LMI blocks are
 #: imposed as :math:`\le -\text{margin}\,\bar\gamma_3^{-1} I`.  Strictness itself comes
@@ -137,3 +144,19 @@ def noise_term(W: np.ndarray, P: np.ndarray, Q: np.ndarray, discrete: bool) -> f
     """c1 = max_i tr(W_i^T Pi_i W_i)."""
     Pi = expected_next(P, Q, discrete)
     return float(np.max(np.einsum("iak,iab,ibk->i", W, Pi, W)))
+
+
+def stationary_mean_square(cl: MarkovJumpSystem) -> float:
+    """Exact stationary E|x|^2 of a verified mean-square stable loop (nan if unavailable).
+
+    nan when no method can compute it, e.g. a chain whose stationary distribution is not
+    determined to working accuracy; a certificate does not depend on it.
+    """
+    methods = ["dense"] if cl.nmodes * cl.nstates**2 <= EXACT_DENSE_LIMIT \
+        else ["iterative", "dense"]
+    for method in methods:
+        try:
+            return float(np.trace(steady_state_moment(cl, method=method)))
+        except (ValueError, RuntimeError):
+            continue
+    return float("nan")

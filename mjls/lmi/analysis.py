@@ -60,7 +60,7 @@ from .._sdp import Checks, failure_hint, require_cvxpy, resolve_solver, solve
 from .._validation import as_vector, check_mode
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
-from ..moments import StabilityResult, ms_stability, steady_state_moment
+from ..moments import StabilityResult, ms_stability
 from . import _report
 from ._common import (
     ANALYSIS_MARGIN,
@@ -70,6 +70,7 @@ from ._common import (
     conservatism,
     coupled_lyapunov,
     noise_term,
+    stationary_mean_square,
 )
 
 __all__ = ["UBSCertificate", "ubs_analysis"]
@@ -263,13 +264,8 @@ def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, mar
     gamma2, gamma3 = float(eigP[:, 0].min()), float(eigP[:, -1].max())
     c1 = noise_term(cl.stacked.process_noise, P, cl.generator, discrete)
     bound = gamma3 * c1 / (gamma1 * gamma2)
-    # The loop is mean-square stable (checked above), so the stationary moment exists;
-    # it is reported as nan when it cannot be computed (e.g. a chain whose stationary
-    # distribution is not determined to working accuracy); the certificate stands.
-    try:
-        exact = float(np.trace(steady_state_moment(cl)))
-    except ValueError:
-        exact = math.nan
+    # The loop is mean-square stable (checked above), so the stationary moment exists.
+    exact = stationary_mean_square(cl)
     return UBSCertificate(
         P=[readonly(Pi) for Pi in P], gamma1=gamma1, gamma2=gamma2, gamma3=gamma3, c1=c1,
         bound=bound, rate=gamma1 / gamma3, decay_rate=rho, exact=exact,
