@@ -43,17 +43,18 @@ def lmi_block(bmat, S, F, sys: MarkovJumpSystem, Q: np.ndarray, i: int, rate):
     if discrete:
         corner = -(1 - rate) * S[i]
         others = [j for j in range(len(S)) if Q[i, j] > 0]
-        coupling = [math.sqrt(Q[i, j]) * H for j in others]
+        below = [math.sqrt(Q[i, j]) * H for j in others]
+        right = [math.sqrt(Q[i, j]) * H.T for j in others]
     else:
         corner = H + H.T + (Q[i, i] + rate) * S[i]
         others = [j for j in range(len(S)) if j != i and Q[i, j] > 0]
-        coupling = [math.sqrt(Q[i, j]) * S[i] for j in others]
+        below = right = [math.sqrt(Q[i, j]) * S[i] for j in others]  # S_i is symmetric
     if not others:
         return corner
     zero = np.zeros((n, n))
-    rows = [[corner] + [X.T for X in coupling]]
+    rows = [[corner, *right]]
     for a, j in enumerate(others):
-        rows.append([coupling[a]] + [-S[j] if b == a else zero for b in range(len(others))])
+        rows.append([below[a]] + [-S[j] if b == a else zero for b in range(len(others))])
     return bmat(rows)
 
 
