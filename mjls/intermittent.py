@@ -86,7 +86,7 @@ def _spectral_radius(A: np.ndarray) -> float:
 def _check_psd(M: np.ndarray, name: str) -> np.ndarray:
     if not np.allclose(M, M.T, rtol=0, atol=1e-12 * max(1.0, np.abs(M).max())):
         raise ValueError(f"{name} must be symmetric")
-    M = 0.5 * (M + M.T)
+    M = sym(M)
     lam = np.linalg.eigvalsh(M)[0]
     if lam < -1e-12 * max(1.0, np.abs(M).max()):
         raise ValueError(f"{name} must be positive semidefinite, got eigenvalue {lam:.3g}")
@@ -356,7 +356,7 @@ def _riccati_step(A, C, Q, R, P, gamma):
     S = C @ P @ C.T + R
     correction = APCt @ np.linalg.solve(S, np.swapaxes(APCt, -1, -2))
     Pn = A @ P @ A.T + Q - gamma * correction
-    return 0.5 * (Pn + np.swapaxes(Pn, -1, -2))
+    return sym(Pn)
 
 
 def expected_covariance_bounds(
@@ -420,7 +420,7 @@ def expected_covariance_bounds(
         if not np.all(np.isfinite(V)):
             break
         if step <= rtol * np.linalg.norm(V):
-            return CovarianceBounds(lower=0.5 * (S + S.T), upper=V, arrival_probability=lam,
+            return CovarianceBounds(lower=sym(S), upper=V, arrival_probability=lam,
                                     iterations=k)
     raise ValueError(
         f"the modified algebraic Riccati iteration did not converge in {max_iter} steps at "
