@@ -147,6 +147,18 @@ class TestUBSDiscrete:
             bound = cert.transient_bound(x0, k, initial_mode=mode)
             assert np.all(bound >= exact * (1 - 1e-12))
         assert cert.transient_bound(x0) >= cert.transient_bound(x0, k).max() * (1 - 1e-12)
+        # with a sample period, t holds times (multiples of dt), as for moment_response
+        timed = mjls.MarkovJumpSystem(list(cl.A), np.zeros((2, 1)), np.eye(2), cl.generator,
+                                      process_noise=list(cl.process_noise), dt=0.1)
+        cert_t = mjls.ubs_analysis(timed)
+        t = 0.1 * k
+        exact = mjls.moment_response(timed, t, x0, initial_mode=0).mean_square
+        bound = cert_t.transient_bound(x0, t, initial_mode=0)
+        assert np.all(bound >= exact * (1 - 1e-12))
+        rho = cert_t.decay_rate
+        V0 = x0 @ cert_t.P[0] @ x0
+        expected = ((1 - rho) ** k * V0 + (1 - (1 - rho) ** k) * cert_t.c1 / rho) / cert_t.gamma2
+        np.testing.assert_allclose(bound, expected, rtol=1e-12)
 
     @settings(max_examples=15)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3),

@@ -171,16 +171,18 @@ class UBSCertificate:
             \le \max\Big(\frac{V_0}{\gamma_2}, \frac{c_1}{\rho \gamma_2}\Big),
 
         and the right-hand maximum, with :math:`\gamma_1/\gamma_3` in place of
-        :math:`\rho`, is Remark 3's bound over all time.  In discrete time ``t`` counts
-        steps and :math:`e^{-\rho t}` becomes :math:`(1-\rho)^t`.  Valid for ``d = 0``.
+        :math:`\rho`, is Remark 3's bound over all time.  In discrete time
+        :math:`e^{-\rho t}` becomes :math:`(1-\rho)^k` after :math:`k = t/dt` steps (as
+        for :func:`mjls.moment_response`, ``t`` holds multiples of ``dt``, or sample
+        indices when ``dt`` is True).  Valid for ``d = 0``.
 
         Parameters
         ----------
         x0 : array_like, shape (n,)
             Initial state.
         t : array_like, optional
-            Times (>= 0; discrete time: numbers of steps).  If omitted, return Remark
-            3's bound over all time.
+            Times (>= 0; discrete time: multiples of ``dt``).  If omitted, return
+            Remark 3's bound over all time.
         initial_mode : int, optional
             Known initial mode.
 
@@ -211,7 +213,11 @@ class UBSCertificate:
         if not np.all(np.isfinite(t)) or np.any(t < 0):
             raise ValueError("t must hold finite times >= 0")
         rho = self.decay_rate
-        decay = (1.0 - rho) ** t if self.dt else np.exp(-rho * t)
+        if self.dt:
+            steps = t if self.dt is True else t / float(self.dt)
+            decay = (1.0 - rho) ** steps
+        else:
+            decay = np.exp(-rho * t)
         return (decay * V0 + (1 - decay) * self.c1 / rho) / self.gamma2
 
     def _rows(self) -> list[_report.Row]:
