@@ -253,15 +253,21 @@ class UBSCertificate:
 def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, margin: float,
                      status: str, solver: str, solve_time: float,
                      what: str = "Proposition 1 certificate",
-                     verdict: StabilityResult | None = None) -> UBSCertificate:
+                     verdict: StabilityResult | None = None,
+                     checked: tuple[np.ndarray, float] | None = None) -> UBSCertificate:
     """Verify P for the loop cl in floating point and compute the Proposition 1 figures.
 
-    ``verdict`` is the loop's exact stability result if it has been computed already.
+    ``verdict`` is the loop's exact stability result and ``checked`` the (Qcal, decay
+    rate) of a :func:`check_certificate` that already passed for ``P`` at
+    ``cl.generator``, if the caller has them.
     """
     checks = Checks()
     P = sym(np.asarray(P, dtype=float))
     discrete = cl.isdtime()
-    Qcal, rho = check_certificate(checks, cl.stacked.A, P, cl.generator, "", discrete)
+    if checked is None:
+        Qcal, rho = check_certificate(checks, cl.stacked.A, P, cl.generator, "", discrete)
+    else:
+        Qcal, rho = checked
     verdict = ms_stability(cl) if verdict is None else verdict
     checks.require("exact mean-square test (abscissa < 0)", -verdict.abscissa)
     checks.raise_if_failed(what, status)

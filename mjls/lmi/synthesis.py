@@ -258,19 +258,23 @@ def _check_design(gamma1: Any, gamma2: Any, gamma3: Any,
 
 
 def _check_loop_at_vertices(checks: Checks, cl: MarkovJumpSystem, P: np.ndarray,
-                            vertices: np.ndarray, design) -> tuple[list, list]:
-    """Proposition 1 and the exact test on the recovered loop at every generator."""
-    rhos, verdicts = [], []
+                            vertices: np.ndarray, design) -> tuple[list, list, tuple]:
+    """Proposition 1 and the exact test on the recovered loop at every generator.
+
+    Returns the decay rates, the exact verdicts and (Qcal, rate) at ``sys.generator``.
+    """
+    rhos, verdicts, first = [], [], None
     for v, Q in enumerate(vertices):
         at = f" at generator {v}" if len(vertices) > 1 else ""
-        _, rho = check_certificate(checks, cl.stacked.A, P, Q, at, cl.isdtime())
+        Qcal, rho = check_certificate(checks, cl.stacked.A, P, Q, at, cl.isdtime())
+        first = (Qcal, rho) if first is None else first
         rhos.append(rho)
         if design is not None:
             checks.require(f"decay rate >= gamma1{at}", rho - design[0] * (1 - FEAS_RTOL))
         verdict = ms_stability(cl.with_generator(Q))
         checks.require(f"exact mean-square test{at} (abscissa < 0)", -verdict.abscissa)
         verdicts.append(verdict)
-    return rhos, verdicts
+    return rhos, verdicts, first
 
 
 def verify_synthesis(lmi: SynthesisLMI, status: str, solver: str, solve_time: float,
@@ -288,11 +292,12 @@ def verify_synthesis(lmi: SynthesisLMI, status: str, solver: str, solve_time: fl
     gains = np.stack([np.linalg.solve(Y[i].T, F[i].T).T for i in range(N)])
     cl = sys.feedback(gains)
     P = sym(np.linalg.inv(S))
-    rhos, verdicts = _check_loop_at_vertices(checks, cl, P, vertices, design)
+    rhos, verdicts, first = _check_loop_at_vertices(checks, cl, P, vertices, design)
     checks.raise_if_failed(what, status)
     certificate = make_certificate(cl, P, objective="synthesis", margin=lmi.margin,
                                    status=status, solver=solver, solve_time=solve_time,
-                                   what=f"{what}: Proposition 1 check", verdict=verdicts[0])
+                                   what=f"{what}: Proposition 1 check", verdict=verdicts[0],
+                                   checked=first)
     rho = min(rhos) if design is None else min(*rhos, design[0])
     g1 = g2 = g3 = gamma4 = None
     bound = certificate.bound
