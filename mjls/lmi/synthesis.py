@@ -330,7 +330,7 @@ def ssc_synthesis(
     generators: Sequence[Any] | None = None,
     solver_options: dict | None = None,
 ) -> SynthesisResult:
-    r"""Stochastic stabilising control by LMIs (Proposition 2, eqs. 23-24).
+    r"""Stochastic stabilising control by LMIs: Proposition 2 (paper equations 23 and 24).
 
     Solves the LMIs of eq. 24 (in discrete time their Schur-complement counterpart,
     module docstring) with :math:`C_i S_i = Y_i C_i`, :math:`Y_i` symmetric
