@@ -307,7 +307,7 @@ def critical_arrival_probability(
 # -- expected covariance bounds for i.i.d. arrivals -------------------------------------------
 @dataclass(frozen=True, repr=False)
 class CovarianceBounds:
-    r"""Bounds :math:`\bar S \le \lim E[P_t] \le \bar V` for independent, identically distributed arrivals.
+    r"""Bounds :math:`\bar S \le \lim E[P_t] \le \bar V` for independent arrivals.
 
     Attributes
     ----------

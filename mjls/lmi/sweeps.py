@@ -103,7 +103,7 @@ class PGCSweep:
         return "\n".join(lines)
 
     def plot(self, ax: Any = None) -> Axes:
-        """Plot the paper's bound (equation 41), the proven bound and the exact E|x|^2 against gamma1.
+        """Plot the paper's bound (equation 41), proven bound and exact E|x|^2 against gamma1.
 
         One set of curves per (gamma2, gamma3) pair; infeasible points are left
         out.  matplotlib is imported here.
