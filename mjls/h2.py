@@ -20,7 +20,11 @@ single mode it is the H2 norm of python-control's ``control.norm(sys, 2)`` with 
 matrix ``W`` and output matrix ``C``.
 
 The H2 norm is finite exactly when the loop is mean-square stable; :func:`h2_norm` returns
-``inf`` otherwise, as ``control.norm`` does for unstable systems.
+``inf`` otherwise, as ``control.norm`` does for unstable systems.  Stability is proven by
+the coupled Lyapunov certificate of ``mjls._lyapunov``, never inferred from an overflow:
+the output and noise matrices are scaled to unit size before the solve and the scales
+multiplied back at the end, so an H2 norm that is finite in floating point is returned
+whatever the size of ``C`` or ``W``, and one that is not raises ``OverflowError``.
 """
 
 from __future__ import annotations
@@ -30,9 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_mode_stack
+from ._lyapunov import certified_stationary
+from ._validation import as_mode_stack, check_system
 from .model import MarkovJumpSystem
-from .moments import _solve_stationary, ms_stability
+from .moments import ms_stability
 
 __all__ = ["h2_norm"]
 
@@ -65,6 +70,8 @@ def h2_norm(cl: MarkovJumpSystem, output: Any = None) -> float:
     ------
     ValueError
         If ``cl`` is not a MarkovJumpSystem or ``output`` has the wrong shape.
+    OverflowError
+        If the (finite) H2 norm is larger than the largest float.
 
     Examples
     --------
@@ -77,12 +84,30 @@ def h2_norm(cl: MarkovJumpSystem, output: Any = None) -> float:
     >>> print(f"{mjls.h2_norm(cl):.6f} {control.norm(control.ss(A, W, [[1, 0]], 0), 2):.6f}")
     0.288675 0.288675
     """
-    if not isinstance(cl, MarkovJumpSystem):
-        raise ValueError(f"cl must be a MarkovJumpSystem, got {type(cl).__name__}")
-    C = cl._C if output is None else as_mode_stack(output, "output", cl.nmodes,
-                                                   (None, cl.nstates))
-    if not ms_stability(cl).stable:
+    check_system(cl, "cl")
+    C = cl.stacked.C if output is None else as_mode_stack(output, "output", cl.nmodes,
+                                                          (None, cl.nstates))
+    G = cl.stacked.process_noise
+    c_scale, g_scale = _scale(C), _scale(G)
+    unit = MarkovJumpSystem(cl.stacked.A, np.zeros((cl.nstates, 0)), np.eye(cl.nstates),
+                            cl.generator, process_noise=G / g_scale, dt=cl.dt)
+    X, sign = certified_stationary(unit, unit.stationary_distribution())
+    if sign == 0:
+        sign = 1 if ms_stability(cl).stable else -1
+    if sign < 0:
         return math.inf
-    X = _solve_stationary(cl, cl.stationary_distribution())
-    power = float(np.einsum("iab,ibc,iac->", C, X, C))
-    return math.sqrt(max(power, 0.0))
+    Cu = C / c_scale
+    root = math.sqrt(max(float(np.einsum("iab,ibc,iac->", Cu, X, Cu)), 0.0))
+    with np.errstate(over="raise"):
+        try:
+            return float(np.float64(root) * c_scale * g_scale)
+        except FloatingPointError:
+            raise OverflowError(
+                f"the H2 norm of cl exceeds the floating-point range (it is {root:.4g} "
+                f"times {c_scale:.4g} times {g_scale:.4g})") from None
+
+
+def _scale(M: np.ndarray) -> float:
+    """The largest magnitude in M (1 if M is zero): a scale to divide out before squaring."""
+    top = float(np.abs(M).max()) if M.size else 0.0
+    return top if top > 0 else 1.0

@@ -31,8 +31,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import scipy.linalg
 
+from . import _markov
 from ._validation import as_mode_stack, check_generator, check_labels, check_mode
 
 if TYPE_CHECKING:
@@ -257,8 +257,10 @@ class MarkovJumpSystem:
         Raises
         ------
         ValueError
-            If the chain has more than one stationary distribution (it is reducible with
-            several closed classes).
+            If the chain has more than one stationary distribution (several closed
+            communicating classes, decided from the graph of positive rates; the message
+            names them).  The distribution is computed by GTH state reduction, accurate
+            for every entry however small (``mjls._markov``).
 
         Examples
         --------
@@ -267,15 +269,7 @@ class MarkovJumpSystem:
         >>> sys.stationary_distribution().round(4)
         array([0.1111, 0.8889])
         """
-        M = self.generator.T if self.isctime() else self.generator.T - np.eye(self.nmodes)
-        kernel = scipy.linalg.null_space(M, rcond=1e-10)
-        if kernel.shape[1] != 1:
-            raise ValueError(
-                f"generator has {kernel.shape[1]} independent stationary distributions; "
-                "the stationary distribution is not unique"
-            )
-        pi = kernel[:, 0] / kernel[:, 0].sum()
-        return np.clip(pi, 0.0, None) / np.clip(pi, 0.0, None).sum()
+        return _markov.stationary_distribution(self.generator, self.mode_names)
 
     def with_generator(self, generator: ArrayLike) -> MarkovJumpSystem:
         """The same system with another generator (or transition matrix).

@@ -22,11 +22,15 @@ spectral radius below one.
 Small problems are solved with the Kronecker (vectorised) form; from
 ``DENSE_LIMIT`` unknowns on, operators are applied matrix-free so that memory stays
 :math:`O(N n^2)`: Arnoldi iterations (ARPACK) for the spectrum and GMRES preconditioned by
-one Lyapunov solve per mode for the steady state.
+one Lyapunov solve per mode for the steady state.  Every verdict is certified by a
+shifted coupled Lyapunov solve whose residual is checked (``mjls._lyapunov``): a spectrum
+estimate is only a starting point, never the answer.
 """
 
 from __future__ import annotations
 
+import html
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -37,7 +41,23 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._validation import as_vector, check_distribution, check_timepts, disturbance_function
+from ._lyapunov import (
+    DENSE_LIMIT,
+    certified_spectrum,
+    certified_stationary,
+    noise_cov,
+    operator_matrix,
+    operator_sparse,
+    solve_stationary,
+)
+from ._validation import (
+    as_matrix,
+    as_vector,
+    check_distribution,
+    check_system,
+    check_timepts,
+    disturbance_function,
+)
 from .model import MarkovJumpSystem
 
 __all__ = [
@@ -48,69 +68,28 @@ __all__ = [
     "steady_state_moment",
 ]
 
-#: Number of second-moment unknowns N n^2 up to which dense Kronecker matrices are used.
-DENSE_LIMIT = 900
-
-#: Krylov subspace size of the matrix-free (ARPACK) stability test.
-ARNOLDI_NCV = 30
-
-#: Relative residual that the iterative steady-state solver must reach.
-STEADY_RTOL = 1e-12
+# Kept for the modules that have not moved to mjls._lyapunov and mjls._validation yet.
+_solve_stationary = solve_stationary
+_check_system = check_system
 
 
-def _check_system(sys: Any, name: str = "cl") -> MarkovJumpSystem:
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"{name} must be a MarkovJumpSystem, got {type(sys).__name__}")
-    return sys
+def _check_option(value: Any, name: str, options: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in options:
+        listed = ", ".join(repr(o) for o in options)
+        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
+    return value
 
 
-def _noise_cov(sys: MarkovJumpSystem) -> np.ndarray:
-    """Stacked G_i G_i^T, the state-noise intensity (covariance per step in discrete time)."""
-    return sys._G @ np.swapaxes(sys._G, 1, 2)
-
-
-# -- the second-moment operator, matrix-free ---------------------------------------------
-def apply_operator(sys: MarkovJumpSystem, X: np.ndarray) -> np.ndarray:
-    """The second-moment operator applied to a stack ``X`` of shape (N, n, n).
-
-    Continuous time: ``L(X)_i = A_i X_i + X_i A_i^T + sum_j q_ji X_j``.
-    Discrete time: ``T(X)_j = sum_i p_ij A_i X_i A_i^T``.
-    """
-    A, Q = sys._A, sys.generator
-    if sys.isctime():
-        return A @ X + X @ np.swapaxes(A, 1, 2) + np.einsum("ji,jab->iab", Q, X)
-    return np.einsum("ij,iab->jab", Q, A @ X @ np.swapaxes(A, 1, 2))
-
-
-def operator_matrix(sys: MarkovJumpSystem) -> np.ndarray:
-    """Dense matrix of the second-moment operator on ``vec`` of the stacked moments.
-
-    The ordering is row-major ``X.reshape(-1)`` of the (N, n, n) stack; the matrix is
-    ``blockdiag(I kron A_i + A_i kron I) + Q^T kron I`` in continuous time and
-    ``(P^T kron I) blockdiag(A_i kron A_i)`` in discrete time.
-    """
-    n = sys.nstates
-    eye_n, eye_nn = np.eye(n), np.eye(n * n)
-    if sys.isctime():
-        blocks = [np.kron(Ai, eye_n) + np.kron(eye_n, Ai) for Ai in sys._A]
-        return scipy.linalg.block_diag(*blocks) + np.kron(sys.generator.T, eye_nn)
-    blocks = [np.kron(Ai, Ai) for Ai in sys._A]
-    return np.kron(sys.generator.T, eye_nn) @ scipy.linalg.block_diag(*blocks)
-
-
-def _operator_sparse(sys: MarkovJumpSystem) -> scipy.sparse.csr_matrix:
-    """Sparse form of the continuous-time operator, for matrix exponentials at scale."""
-    n = sys.nstates
-    eye_n = scipy.sparse.identity(n, format="csr")
-    blocks = [scipy.sparse.kron(Ai, eye_n) + scipy.sparse.kron(eye_n, Ai) for Ai in sys._A]
-    return (scipy.sparse.block_diag(blocks)
-            + scipy.sparse.kron(sys.generator.T, scipy.sparse.identity(n * n))).tocsr()
+def _check_flag(value: Any, name: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 # -- stability -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class StabilityResult:
-    """Mean-square stability verdict.
+    """Mean-square stability verdict, certified by a coupled Lyapunov solve.
 
     Attributes
     ----------
@@ -124,7 +103,18 @@ class StabilityResult:
         Discrete time: spectral radius of the second-moment operator; None in continuous
         time.
     method : str
-        ``'dense'`` (Kronecker eigenvalues) or ``'arnoldi'`` (matrix-free ARPACK).
+        ``'dense'`` (Kronecker matrix) or ``'arnoldi'`` (matrix-free ARPACK estimate and
+        GMRES certificates).
+    tolerance : float
+        Proven bound on ``|abscissa - exact|``: the abscissa lies in a bracket whose ends
+        are certified by shifted coupled Lyapunov solves (or by a priori bounds).  At most
+        ``ABSCISSA_RTOL`` (1e-6) times ``|abscissa|`` unless the abscissa is ill-conditioned
+        (a defective eigenvalue of a very non-normal loop), then the width reached.
+    certified : bool
+        True if the verdict ``stable`` is proven by a positive definite solution of the
+        shifted coupled Lyapunov equation (stable) or by one with a negative eigenvalue
+        (not stable), each with a checked residual.  False only when that solve was
+        inconclusive and the verdict comes from the sign of ``abscissa``.
 
     Examples
     --------
@@ -132,33 +122,54 @@ class StabilityResult:
 
     >>> import mjls
     >>> res = mjls.ms_stability(mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]]))
-    >>> bool(res), res.abscissa
-    (True, -2.0)
+    >>> bool(res), res.abscissa, res.certified
+    (True, -2.0, True)
+    >>> res
+    StabilityResult: mean-square stable (certified)
+      abscissa -2 (within 0), method 'dense'
     """
 
     stable: bool
     abscissa: float
     radius: float | None
     method: str
+    tolerance: float = math.nan
+    certified: bool = False
 
     def __bool__(self) -> bool:
         return self.stable
+
+    def __repr__(self) -> str:
+        verdict = "mean-square stable" if self.stable else "not mean-square stable"
+        proof = "certified" if self.certified else "not certified"
+        radius = "" if self.radius is None else f", radius {self.radius:.4g}"
+        return (f"StabilityResult: {verdict} ({proof})\n"
+                f"  abscissa {self.abscissa:.4g} (within {self.tolerance:.2g}){radius}, "
+                f"method {self.method!r}")
+
+    def _repr_html_(self) -> str:
+        return f"<pre>{html.escape(repr(self))}</pre>"
 
 
 def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResult:
     """Exact mean-square stability test of a Markov jump linear system.
 
     The test is necessary and sufficient: it looks at the spectrum of the second-moment
-    operator (module docstring).  Inputs are taken as zero, so pass a closed loop.
+    operator (module docstring).  Inputs are taken as zero, so pass a closed loop.  The
+    verdict is proven by one shifted coupled Lyapunov solve (``mjls._lyapunov``), and the
+    abscissa is bracketed by such solves around a spectrum estimate, falling back to
+    bisection from a priori bounds when the estimate cannot be confirmed; the result
+    states the proven ``tolerance`` and whether the verdict is ``certified``.
 
     Parameters
     ----------
     cl : MarkovJumpSystem
         The system (usually a closed loop from :meth:`MarkovJumpSystem.feedback`).
     method : {'auto', 'dense', 'arnoldi'}
-        ``'dense'`` forms the N n^2 x N n^2 Kronecker matrix; ``'arnoldi'`` applies the
-        operator matrix-free with ARPACK (memory O(N n^2)).  ``'auto'`` picks dense up to
-        ``DENSE_LIMIT`` unknowns.
+        ``'dense'`` forms the N n^2 x N n^2 Kronecker matrix (in continuous time in
+        coordinates that keep fast switching exact); ``'arnoldi'`` applies the operator
+        matrix-free with ARPACK and GMRES (memory O(N n^2)).  ``'auto'`` picks dense up
+        to ``DENSE_LIMIT`` unknowns.
 
     Returns
     -------
@@ -174,56 +185,29 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
     ...                             [np.diag([0, 1]), np.eye(2)], [[-4, 4], [0.5, -0.5]])
     >>> cl = sys.feedback([[[0, -2.52]], [[-2.61, -1.76]]])
     >>> res = mjls.ms_stability(cl)
-    >>> res.stable, round(res.abscissa, 2)
-    (True, -1.69)
+    >>> res.stable, round(res.abscissa, 2), res.certified
+    (True, -1.69, True)
     """
-    cl = _check_system(cl)
+    cl = check_system(cl, "cl")
+    _check_option(method, "method", ("auto", "dense", "arnoldi"))
     dim = cl.nmodes * cl.nstates**2
-    if method not in ("auto", "dense", "arnoldi"):
-        raise ValueError(f"method must be 'auto', 'dense' or 'arnoldi', got {method!r}")
     if method == "auto":
         method = "dense" if dim <= DENSE_LIMIT else "arnoldi"
     if method == "arnoldi" and dim < 4:
         method = "dense"
-    if method == "dense":
-        eig = np.linalg.eigvals(operator_matrix(cl))
-    else:
-        eig = _arnoldi_extreme(cl)
-    if cl.isctime():
-        abscissa = float(np.max(eig.real))
-        return StabilityResult(abscissa < 0, abscissa, None, method)
-    radius = float(np.max(np.abs(eig)))
-    abscissa = float(np.log(radius)) if radius > 0 else -np.inf
-    return StabilityResult(radius < 1, abscissa, radius, method)
-
-
-def _arnoldi_extreme(cl: MarkovJumpSystem) -> np.ndarray:
-    N, n = cl.nmodes, cl.nstates
-    dim = N * n * n
-
-    def matvec(v: np.ndarray) -> np.ndarray:
-        return apply_operator(cl, v.reshape(N, n, n)).reshape(-1)
-
-    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
-    # The extreme eigenvalue is real with a positive semidefinite eigenvector (the operator
-    # is resolvent positive, Perron-Frobenius on the PSD cone), so one eigenvalue from a
-    # start near that cone suffices; asking ARPACK for more slows convergence several-fold.
-    which = "LR" if cl.isctime() else "LM"
-    rng = np.random.default_rng(0)
-    v0 = np.tile(np.eye(n).reshape(-1), N) + 1e-3 * rng.standard_normal(dim)
-    try:
-        return scipy.sparse.linalg.eigs(
-            op, k=1, which=which, v0=v0, ncv=min(dim, ARNOLDI_NCV),
-            tol=1e-12, maxiter=20 * dim, return_eigenvectors=False,
-        )
-    except scipy.sparse.linalg.ArpackNoConvergence:
-        # A cluster of near-extreme eigenvalues: a wider subspace converges where one
-        # wanted eigenvalue in a small one did not.
-        k = min(6, dim - 2)
-        return scipy.sparse.linalg.eigs(
-            op, k=k, which=which, v0=v0, ncv=min(dim, max(2 * k + 1, 4 * ARNOLDI_NCV)),
-            tol=1e-12, maxiter=50 * dim, return_eigenvectors=False,
-        )
+    discrete = cl.isdtime()
+    threshold = 1.0 if discrete else 0.0
+    lo, hi, est, _, below = certified_spectrum(cl.stacked.A, cl.generator, discrete,
+                                               method == "dense", threshold)
+    value = est if lo <= est <= hi else 0.5 * (lo + hi)
+    stable = below > 0 if below else value < threshold
+    if not discrete:
+        return StabilityResult(stable, value, None, method, max(hi - value, value - lo),
+                               below != 0)
+    abscissa = math.log(value) if value > 0 else -math.inf
+    tol = (max(math.log(hi) - abscissa, abscissa - math.log(lo)) if lo > 0 and value > 0
+           else math.inf)
+    return StabilityResult(stable, abscissa, value, method, tol, below != 0)
 
 
 # -- steady state ----------------------------------------------------------------------------
@@ -236,7 +220,10 @@ def steady_state_moment(
     :math:`X = \mathcal{T}(X) + (\sum_i p_{ij} \pi_i G_i G_i^T)_j` (discrete time) with
     :math:`\pi` the stationary distribution.  The noise is the closed loop's process
     noise, which for a loop made by :meth:`MarkovJumpSystem.feedback` includes the
-    measurement noise through the gains, ``B_i K_i D_i``.
+    measurement noise through the gains, ``B_i K_i D_i``.  Mean-square stability is
+    proven on the way by the same equation with right-hand side ``-I`` (its solution is
+    positive definite exactly when the loop is stable; ``mjls._lyapunov``); only when that
+    check is inconclusive is :func:`ms_stability` consulted.
 
     Parameters
     ----------
@@ -257,7 +244,8 @@ def steady_state_moment(
     Raises
     ------
     ValueError
-        If ``cl`` is not mean-square stable (no stationary moment exists).
+        If ``cl`` is not mean-square stable (no stationary moment exists), or an option
+        is not one of those listed (``per_mode`` must be a bool).
 
     Notes
     -----
@@ -276,106 +264,28 @@ def steady_state_moment(
     >>> np.allclose(mjls.steady_state_moment(sys), control.lyap(A, np.eye(2)))
     True
     """
-    cl = _check_system(cl)
-    if method not in ("auto", "dense", "iterative"):
-        raise ValueError(f"method must be 'auto', 'dense' or 'iterative', got {method!r}")
-    verdict = ms_stability(cl, method="auto" if method == "auto" else
-                           ("dense" if method == "dense" else "arnoldi"))
-    if not verdict.stable:
-        raise ValueError(
-            "cl is not mean-square stable (second-moment operator "
-            f"{'abscissa' if cl.isctime() else 'log spectral radius'} "
-            f"{verdict.abscissa:.4g} >= 0): it has no steady-state moment"
-        )
-    X = _solve_stationary(cl, cl.stationary_distribution(), method)
+    cl = check_system(cl, "cl")
+    per_mode = _check_flag(per_mode, "per_mode")
+    _check_option(method, "method", ("auto", "dense", "iterative"))
+    pi = cl.stationary_distribution()
+    try:
+        X, sign = certified_stationary(cl, pi, method)
+    except RuntimeError:
+        X, sign = None, 0
+    if sign == 0:
+        verdict = ms_stability(cl, method={"iterative": "arnoldi"}.get(method, method))
+        sign = 1 if verdict.stable else -1
+        detail = (f"{'abscissa' if cl.isctime() else 'log spectral radius'} "
+                  f"{verdict.abscissa:.4g} >= 0")
+    else:
+        detail = "the coupled Lyapunov equation with right-hand side -I has no positive " \
+                 "definite solution"
+    if sign < 0:
+        raise ValueError(f"cl is not mean-square stable ({detail}): it has no steady-state "
+                         "moment")
+    if X is None:
+        X = solve_stationary(cl, pi, method)
     return X if per_mode else X.sum(axis=0)
-
-
-def _stationary_rhs(cl: MarkovJumpSystem, pi: np.ndarray) -> np.ndarray:
-    R = pi[:, None, None] * _noise_cov(cl)
-    if cl.isctime():
-        return -R
-    return np.einsum("ij,iab->jab", cl.generator, R)
-
-
-def _solve_stationary(cl: MarkovJumpSystem, pi: np.ndarray, method: str = "auto") -> np.ndarray:
-    """Stack X solving L(X) = -R (continuous) or X - T(X) = R' (discrete)."""
-    N, n = cl.nmodes, cl.nstates
-    rhs = _stationary_rhs(cl, pi)
-    dim = N * n * n
-    if method == "auto":
-        method = "dense" if dim <= DENSE_LIMIT else "iterative"
-    if method == "dense":
-        M = operator_matrix(cl)
-        if cl.isdtime():
-            M = np.eye(dim) - M
-        X = np.linalg.solve(M, rhs.reshape(-1)).reshape(N, n, n)
-    else:
-        X = _solve_iterative(cl, rhs)
-    return 0.5 * (X + np.swapaxes(X, 1, 2))
-
-
-class _LyapunovBlocks:
-    """Solves (A_i + q_ii/2 I) Z + Z (A_i + q_ii/2 I)^T = Y_i with Schur forms computed once."""
-
-    def __init__(self, cl: MarkovJumpSystem) -> None:
-        n = cl.nstates
-        shifted = cl._A + 0.5 * np.diag(cl.generator)[:, None, None] * np.eye(n)
-        self.schur = [scipy.linalg.schur(Ai, output="real") for Ai in shifted]
-
-    def solve(self, Y: np.ndarray) -> np.ndarray:
-        out = np.empty_like(Y)
-        for i, (T, U) in enumerate(self.schur):
-            F = U.T @ Y[i] @ U
-            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F, tranb="T")
-            if info < 0:
-                raise RuntimeError(f"LAPACK trsyl failed with info={info}")
-            out[i] = U @ (Z / scale) @ U.T
-        return out
-
-
-def _solve_iterative(cl: MarkovJumpSystem, rhs: np.ndarray) -> np.ndarray:
-    N, n = cl.nmodes, cl.nstates
-    dim = N * n * n
-    shape = (N, n, n)
-    if cl.isctime():
-        # Regular splitting L = D + O: D(X)_i = Ã_i X_i + X_i Ã_i^T with Ã_i = A_i + q_ii I/2,
-        # O(X)_i = sum_{j != i} q_ji X_j >= 0.  L stable implies D stable and
-        # rho(D^-1 O) < 1 (Damm and Hinrichsen), so I + D^-1 O is well conditioned.
-        blocks = _LyapunovBlocks(cl)
-        offdiag = cl.generator - np.diag(np.diag(cl.generator))
-
-        def matvec(v: np.ndarray) -> np.ndarray:
-            X = v.reshape(shape)
-            return (X + blocks.solve(np.einsum("ji,jab->iab", offdiag, X))).reshape(-1)
-
-        b = blocks.solve(rhs).reshape(-1)
-    else:
-        def matvec(v: np.ndarray) -> np.ndarray:
-            return v - apply_operator(cl, v.reshape(shape)).reshape(-1)
-
-        b = rhs.reshape(-1)
-    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
-    x, info = scipy.sparse.linalg.gmres(op, b, rtol=STEADY_RTOL, atol=0.0, restart=60,
-                                         maxiter=200)
-    X = x.reshape(shape)
-    residual = _stationary_residual(cl, X, rhs)
-    if info != 0 and residual > 1e-9:
-        raise RuntimeError(
-            f"steady-state GMRES did not converge (info={info}, relative residual "
-            f"{residual:.2e})"
-        )
-    return X
-
-
-def _stationary_residual(cl: MarkovJumpSystem, X: np.ndarray, rhs: np.ndarray) -> float:
-    if cl.isctime():
-        res = apply_operator(cl, X) - rhs
-        scale = np.linalg.norm(rhs) + np.linalg.norm(apply_operator(cl, X))
-    else:
-        res = X - apply_operator(cl, X) - rhs
-        scale = np.linalg.norm(rhs) + np.linalg.norm(X)
-    return float(np.linalg.norm(res) / scale) if scale > 0 else 0.0
 
 
 # -- transient moments -------------------------------------------------------------------------
@@ -477,7 +387,7 @@ def moment_response(
     >>> print(f"{res.cov[0, 0, -1]:.6f} {(1 - np.exp(-2)) / 2:.6f}")
     0.432332 0.432332
     """
-    cl = _check_system(cl)
+    cl = check_system(cl, "cl")
     N, n, l = cl.nmodes, cl.nstates, cl.ndisturbances
     t = check_timepts(timepts)
     x0 = as_vector(initial_state, "initial_state", n)
@@ -501,8 +411,6 @@ def moment_response(
 
 
 def _check_cov(value: Any, n: int) -> np.ndarray:
-    from ._validation import as_matrix
-
     P = as_matrix(value, "initial_cov", (n, n))
     if not np.allclose(P, P.T, atol=1e-12) or np.linalg.eigvalsh(0.5 * (P + P.T)).min() < -1e-12:
         raise ValueError("initial_cov must be symmetric positive semidefinite")
@@ -515,14 +423,14 @@ def _augmented_matrix(cl: MarkovJumpSystem, d: np.ndarray | None, sparse: bool):
     Q = cl.generator
     lib = scipy.sparse if sparse else None
     eye_n = np.eye(n)
-    Mmm = scipy.linalg.block_diag(*cl._A) + np.kron(Q.T, eye_n)
-    Mxx = _operator_sparse(cl) if sparse else operator_matrix(cl)
-    GG = _noise_cov(cl).reshape(N, n * n)
+    Mmm = scipy.linalg.block_diag(*cl.stacked.A) + np.kron(Q.T, eye_n)
+    Mxx = operator_sparse(cl) if sparse else operator_matrix(cl)
+    GG = noise_cov(cl).reshape(N, n * n)
     Mxp = scipy.linalg.block_diag(*[g[:, None] for g in GG])  # (N n^2, N)
     Mmp = np.zeros((N * n, N))
     Mxm = np.zeros((N * n * n, N * n))
     if d is not None:
-        Ed = cl._E @ d  # (N, n)
+        Ed = cl.stacked.disturbance @ d  # (N, n)
         Mmp = scipy.linalg.block_diag(*[e[:, None] for e in Ed])
         # X_i += E_i d m_i^T + m_i d^T E_i^T, linear in m_i: kron(e, I) m + kron(I, e) m
         Mxm = scipy.linalg.block_diag(
@@ -600,8 +508,8 @@ def _moments_discrete(cl, t, pi0, m0, X0, dist):
         raise ValueError("timepts must be non-negative multiples of dt for a discrete-time system")
     if isinstance(dist, np.ndarray) and not np.all(np.diff(k_idx) == 1):
         raise ValueError("a sampled disturbance needs timepts at every step (consecutive samples)")
-    P, A, E = cl.generator, cl._A, cl._E
-    GG = _noise_cov(cl)
+    P, A, E = cl.generator, cl.stacked.A, cl.stacked.disturbance
+    GG = noise_cov(cl)
     AT = np.swapaxes(A, 1, 2)
     pi, m, X = pi0.copy(), m0.copy(), X0.copy()
     T = t.size

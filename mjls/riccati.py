@@ -69,7 +69,7 @@ Method.  Two phases, both built on ``scipy.linalg`` solvers.
    gains from it, repeat.  From a stabilising start the iterates stay stabilising, decrease
    monotonically and converge quadratically to the stabilising solution.  The coupled
    Lyapunov equations are solved by a Kronecker solve for small problems and, beyond
-   ``mjls.moments.DENSE_LIMIT`` unknowns, matrix-free by GMRES (continuous time
+   ``mjls._lyapunov.DENSE_LIMIT`` unknowns, matrix-free by GMRES (continuous time
    preconditioned with one Lyapunov solve per mode), so that memory stays
    :math:`O(N n^2)`.
 
@@ -98,16 +98,18 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
-from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
+from ._linalg import readonly, sym
+from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, operator_matrix
+from ._validation import (
+    as_mode_stack,
+    as_vector,
+    check_distribution,
+    check_positive,
+    check_system,
+)
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem
-from .moments import (
-    DENSE_LIMIT,
-    StabilityResult,
-    _LyapunovBlocks,
-    ms_stability,
-    operator_matrix,
-)
+from .moments import StabilityResult, ms_stability
 
 __all__ = ["LQRResult", "lqr"]
 
@@ -210,8 +212,7 @@ class LQRResult:
         True
         """
         sys = self.system if sys is None else sys
-        if not isinstance(sys, MarkovJumpSystem):
-            raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
+        check_system(sys, "sys")
         N, n, m = len(self.gains), *self.gains[0].shape[::-1]
         if (sys.nmodes, sys.nstates, sys.ninputs) != (N, n, m):
             raise ValueError(
@@ -219,8 +220,9 @@ class LQRResult:
                 f"gains were computed for, got {sys.nmodes}, {sys.nstates} and {sys.ninputs}"
             )
         state_output = MarkovJumpSystem(
-            sys._A, sys._B, np.eye(n), sys.generator, process_noise=sys._G,
-            disturbance=sys._E, dt=sys.dt, mode_names=sys.mode_names,
+            sys.stacked.A, sys.stacked.B, np.eye(n), sys.generator,
+            process_noise=sys.stacked.process_noise,
+            disturbance=sys.stacked.disturbance, dt=sys.dt, mode_names=sys.mode_names,
             states=sys.state_labels, inputs=sys.input_labels, outputs=sys.state_labels,
             disturbances=sys.disturbance_labels, name=sys.name,
         )
@@ -343,8 +345,7 @@ def lqr(
     Both modes share A and B here, so the gains equal the single-mode LQR gain; the
     closed loop is then ``sys.feedback(res.gains)`` because ``C_i = I``.
     """
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
+    check_system(sys, "sys")
     if sys.ninputs == 0:
         raise ValueError("sys must have at least one input (m >= 1), got m = 0")
     tol = check_positive(tol, "tol")
@@ -411,9 +412,7 @@ def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
 
 
 def _frozen(stack: np.ndarray) -> tuple[np.ndarray, ...]:
-    out = np.array(stack, dtype=float)
-    out.setflags(write=False)
-    return tuple(out)
+    return tuple(readonly(stack))
 
 
 # -- the problem in solver form ------------------------------------------------------------
@@ -425,8 +424,8 @@ class _Problem:
         self.sys = sys
         self.discrete = sys.isdtime()
         root = np.sqrt(beta)
-        self.A = root * sys._A if self.discrete else sys._A
-        self.B = root * sys._B if self.discrete else sys._B
+        self.A = root * sys.stacked.A if self.discrete else sys.stacked.A
+        self.B = root * sys.stacked.B if self.discrete else sys.stacked.B
         self.Q, self.R, self.S = Q, R, S
         self.G = sys.generator
         self.N, self.n = sys.nmodes, sys.nstates
@@ -482,10 +481,6 @@ def _T(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
-def _sym(stack: np.ndarray) -> np.ndarray:
-    return 0.5 * (stack + _T(stack))
-
-
 def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
     """True if Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
 
@@ -495,8 +490,8 @@ def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
     """
     if not np.all(np.isfinite(Y)):
         return False
-    eig_y = np.linalg.eigvalsh(_sym(Y))
-    eig_m = np.linalg.eigvalsh(_sym(prob.lyapunov(Y, K)))
+    eig_y = np.linalg.eigvalsh(sym(Y))
+    eig_m = np.linalg.eigvalsh(sym(prob.lyapunov(Y, K)))
     return bool(eig_y.min() > WEIGHT_RTOL * np.abs(eig_y).max()
                 and eig_m.max() < -WEIGHT_RTOL * np.abs(eig_m).max())
 
@@ -516,7 +511,7 @@ def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
 def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int]:
     """Decoupled Riccati sweeps from P = 0 until their gains are stabilising."""
     N, n = prob.N, prob.n
-    schur = _sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
+    schur = sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
     scale = max(1.0, max(np.linalg.norm(Qi, 2) for Qi in prob.Q))
     singular = np.linalg.eigvalsh(schur).min() <= WEIGHT_RTOL * scale
     Qhat = prob.Q + (scale if singular else 0.0) * np.eye(n)
@@ -636,8 +631,8 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> 
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:
-            Y = _cost_solve_iterative(prob, loop._A, sign * W, restarts)
-    return _sym(Y)
+            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts)
+    return sym(Y)
 
 
 def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
@@ -661,8 +656,7 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
     else:
         # Solves (Acl_i^T + q_ii/2) Z + Z (Acl_i + q_ii/2) = Y: the moments helper applied to
         # the transposed loop, which has the same generator.
-        blocks = _LyapunovBlocks(MarkovJumpSystem(_T(Acl), np.zeros((n, 0)), np.eye(n),
-                                                  prob.G))
+        blocks = LyapunovBlocks(_T(Acl), prob.G)
         off = prob.G - np.diag(np.diag(prob.G))
 
         def matvec(v: np.ndarray) -> np.ndarray:

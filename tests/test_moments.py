@@ -9,7 +9,9 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import mjls
-from mjls.moments import _stationary_residual, _stationary_rhs, apply_operator, operator_matrix
+from mjls._lyapunov import apply_operator, operator_matrix
+from mjls._lyapunov import stationary_residual as _stationary_residual
+from mjls._lyapunov import stationary_rhs as _stationary_rhs
 
 K_REF = [np.array([[0.0, -2.52]]), np.array([[-2.61, -1.76]])]
 

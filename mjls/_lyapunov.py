@@ -1,0 +1,515 @@
+r"""The second-moment operator of an MJLS and its coupled Lyapunov equations.
+
+Continuous time: :math:`\mathcal{L}(X)_i = A_i X_i + X_i A_i^T + \sum_j q_{ji} X_j`;
+discrete time: :math:`\mathcal{T}(X)_j = \sum_i p_{ij} A_i X_i A_i^T` (Costa, Fragoso and
+Todorov 2013, ch. 3; Costa, Fragoso and Marques 2005, ch. 3).  Both maps are positive on
+the cone of stacks of positive semidefinite matrices (:math:`\mathcal{L}` resolvent
+positive), so their spectral abscissa (radius) is a real eigenvalue with a semidefinite
+eigenvector, and for a real shift ``s`` the solution of the shifted equation
+
+.. math::
+
+    (\mathcal{L} - s)(X) = -I \quad (\text{discrete: } (\mathcal{T} - s)(X) = -I)
+
+is positive definite exactly when the abscissa (radius) lies below ``s`` (Damm 2004,
+ch. 3).  That is the certificate used here.  A computed ``X`` whose residual
+``E = (L - s)(X) + I`` (rounding of its evaluation included) has every block of spectral
+norm below :data:`CERTIFICATE_RESIDUAL` decides the question exactly: ``X`` positive
+definite means ``X`` and ``-(L - s)(X) = I - E`` are both positive definite, a Lyapunov
+certificate that the abscissa is below ``s``; ``X`` with a negative eigenvalue is
+impossible when the abscissa is below ``s`` (then ``-(L - s)^{-1}`` maps the positive
+definite ``I - E`` to a semidefinite stack), so the abscissa is at least ``s``.  Anything
+else is reported as inconclusive, never guessed.
+
+Dense equations use the Kronecker matrix.  In continuous time, when the chain has a unique
+stationary distribution :math:`\pi`, they are written in aggregated coordinates
+``y = sum_i X_i``, ``z_k = X_k - pi_k y``: the chain part then acts on ``z`` alone and is
+never added to the (possibly much smaller) mode dynamics of ``y``, which keeps the slow
+eigenvalue accurate under switching rates far above the modes' own rates.  From
+:data:`DENSE_LIMIT` unknowns on, equations are solved matrix-free by GMRES (continuous
+time preconditioned by one Lyapunov solve per mode, the regular splitting of Damm and
+Hinrichsen) and spectra estimated by ARPACK, with BLAS limited to one thread inside those
+loops (:func:`single_thread`), where the many small products otherwise lose more time to
+thread synchronisation than they gain.
+
+T. Damm, *Rational Matrix Equations in Stochastic Control*, Springer, 2004.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+import threadpoolctl
+
+from . import _markov
+from ._linalg import sym
+
+#: Number of second-moment unknowns N n^2 up to which dense Kronecker matrices are used.
+#: Chosen by ``benchmarks/bench_moments.py --switch`` (min of 5 runs, 2 cores, BLAS
+#: threads limited in the matrix-free loops): for ``ms_stability`` matrix-free was
+#: slower than dense below about 200 unknowns and faster from about 300 on (n = 12,
+#: N = 2, 288 unknowns: dense 0.061 s, matrix-free 0.021 s; n = 8, N = 2, 128 unknowns:
+#: dense 0.010 s, matrix-free 0.014 s).
+DENSE_LIMIT = 200
+
+#: Krylov subspace size of the matrix-free (ARPACK) spectrum estimate.
+ARNOLDI_NCV = 30
+
+#: Relative residual that the iterative steady-state solver must reach.
+STEADY_RTOL = 1e-12
+
+#: Target relative half-width of the certified bracket on the spectral abscissa (radius).
+ABSCISSA_RTOL = 1e-6
+
+#: Spectral norm of every block of the residual below which a shifted solve decides.
+CERTIFICATE_RESIDUAL = 0.5
+
+#: Bisection steps at most when the spectrum estimate cannot be certified directly.
+BISECTION_STEPS = 120
+
+_EPS = np.finfo(float).eps
+
+
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Limit BLAS to one thread for the small products of Krylov loops."""
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def noise_cov(sys: Any) -> np.ndarray:
+    """Stacked G_i G_i^T, the state-noise intensity (covariance per step in discrete time)."""
+    G = sys.stacked.process_noise
+    return G @ np.swapaxes(G, 1, 2)
+
+
+# -- the operator ----------------------------------------------------------------------------
+def _apply(A: np.ndarray, Q: np.ndarray, discrete: bool, X: np.ndarray) -> np.ndarray:
+    if discrete:
+        return np.einsum("ij,iab->jab", Q, A @ X @ np.swapaxes(A, 1, 2))
+    return A @ X + X @ np.swapaxes(A, 1, 2) + np.einsum("ji,jab->iab", Q, X)
+
+
+def apply_operator(sys: Any, X: np.ndarray) -> np.ndarray:
+    """The second-moment operator applied to a stack ``X`` of shape (N, n, n).
+
+    Continuous time: ``L(X)_i = A_i X_i + X_i A_i^T + sum_j q_ji X_j``.
+    Discrete time: ``T(X)_j = sum_i p_ij A_i X_i A_i^T``.
+    """
+    return _apply(sys.stacked.A, sys.generator, sys.isdtime(), X)
+
+
+def _kron_sums(A: np.ndarray) -> np.ndarray:
+    eye = np.eye(A.shape[1])
+    return np.array([np.kron(Ai, eye) + np.kron(eye, Ai) for Ai in A])
+
+
+def _matrix(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
+    m = A.shape[1] ** 2
+    if discrete:
+        blocks = [np.kron(Ai, Ai) for Ai in A]
+        return np.kron(Q.T, np.eye(m)) @ scipy.linalg.block_diag(*blocks)
+    return scipy.linalg.block_diag(*_kron_sums(A)) + np.kron(Q.T, np.eye(m))
+
+
+def operator_matrix(sys: Any) -> np.ndarray:
+    """Dense matrix of the second-moment operator on ``vec`` of the stacked moments.
+
+    The ordering is row-major ``X.reshape(-1)`` of the (N, n, n) stack; the matrix is
+    ``blockdiag(I kron A_i + A_i kron I) + Q^T kron I`` in continuous time and
+    ``(P^T kron I) blockdiag(A_i kron A_i)`` in discrete time.
+    """
+    return _matrix(sys.stacked.A, sys.generator, sys.isdtime())
+
+
+def operator_sparse(sys: Any) -> scipy.sparse.csr_matrix:
+    """Sparse form of the continuous-time operator, for matrix exponentials at scale."""
+    n = sys.nstates
+    eye_n = scipy.sparse.identity(n, format="csr")
+    blocks = [scipy.sparse.kron(Ai, eye_n) + scipy.sparse.kron(eye_n, Ai)
+              for Ai in sys.stacked.A]
+    return (scipy.sparse.block_diag(blocks)
+            + scipy.sparse.kron(sys.generator.T, scipy.sparse.identity(n * n))).tocsr()
+
+
+class LyapunovBlocks:
+    """Solves (A_i + (q_ii - s)/2 I) Z + Z (A_i + (q_ii - s)/2 I)^T = Y_i, Schur forms once."""
+
+    def __init__(self, A: np.ndarray, Q: np.ndarray, shift: float = 0.0) -> None:
+        n = A.shape[1]
+        shifted = A + 0.5 * (np.diag(Q) - shift)[:, None, None] * np.eye(n)
+        self.schur = [scipy.linalg.schur(Ai, output="real") for Ai in shifted]
+
+    def solve(self, Y: np.ndarray) -> np.ndarray:
+        out = np.empty_like(Y)
+        for i, (T, U) in enumerate(self.schur):
+            F = U.T @ Y[i] @ U
+            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F, tranb="T")
+            if info < 0:
+                raise RuntimeError(f"LAPACK trsyl failed with info={info}")
+            out[i] = U @ (Z / scale) @ U.T
+        return out
+
+
+def gmres_shifted(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
+                  rhs: np.ndarray, rtol: float = STEADY_RTOL, maxiter: int = 200
+                  ) -> tuple[np.ndarray, int]:
+    """GMRES for (L - s)(X) = rhs or (T - s)(X) = rhs, matrix-free; returns (X, info).
+
+    Continuous time: the regular splitting L - s = D + O with D(X)_i the Lyapunov operator
+    of A_i + (q_ii - s)/2 I and O(X)_i = sum_{j != i} q_ji X_j >= 0; when the abscissa is
+    below s, rho(D^-1 O) < 1 and GMRES runs on the well-conditioned I + D^-1 O.
+    """
+    shape = rhs.shape
+    dim = rhs.size
+    if discrete:
+        def matvec(v: np.ndarray) -> np.ndarray:
+            X = v.reshape(shape)
+            return (X - _apply(A, Q, True, X) / shift).reshape(-1)
+
+        b = (-rhs / shift).reshape(-1)
+    else:
+        blocks = LyapunovBlocks(A, Q, shift)
+        off = Q - np.diag(np.diag(Q))
+
+        def matvec(v: np.ndarray) -> np.ndarray:
+            X = v.reshape(shape)
+            return (X + blocks.solve(np.einsum("ji,jab->iab", off, X))).reshape(-1)
+
+        b = blocks.solve(rhs).reshape(-1)
+    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
+    with single_thread(), np.errstate(all="ignore"):
+        x, info = scipy.sparse.linalg.gmres(op, b, rtol=rtol, atol=0.0, restart=60,
+                                            maxiter=maxiter)
+    return x.reshape(shape), info
+
+
+# -- dense shifted solves, aggregated in continuous time -------------------------------------
+class DenseOperator:
+    """The operator's dense matrix, in aggregated coordinates when that is possible."""
+
+    def __init__(self, A: np.ndarray, Q: np.ndarray, discrete: bool) -> None:
+        self.N, self.n = A.shape[0], A.shape[1]
+        self.pi = None if discrete or self.N == 1 else _unique_pi(Q)
+        if self.pi is None:
+            self.M = _matrix(A, Q, discrete)
+        else:
+            self.ref = int(np.argmax(self.pi))
+            self.rest = np.array([k for k in range(self.N) if k != self.ref])
+            self.M = self._aggregated(A, Q)
+
+    def _aggregated(self, A: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """Matrix in coordinates (y, z): y = sum_i X_i, z_k = X_k - pi_k y (k != ref)."""
+        N, m, r, F, pi = self.N, self.n**2, self.ref, self.rest, self.pi
+        K = _kron_sums(A)
+        Kbar = np.einsum("i,iab->ab", pi, K)
+        dK = K[F] - K[r]
+        M = np.empty((N * m, N * m))
+        M[:m, :m] = Kbar
+        M[:m, m:] = np.concatenate(list(dK), axis=1)
+        M[m:, :m] = np.concatenate(list(pi[F, None, None] * (K[F] - Kbar)), axis=0)
+        ff = -np.einsum("a,kxy->axky", pi[F], dK).reshape((N - 1) * m, (N - 1) * m)
+        ff += scipy.linalg.block_diag(*K[F])
+        # Chain on the sum-zero subspace: (Q^T W)_ak = q_ka - q_ra (its pi-part is zero).
+        ff += np.kron((Q[F][:, F] - Q[r, F][None, :]).T, np.eye(m))
+        M[m:, m:] = ff
+        return M
+
+    def to_vec(self, X: np.ndarray) -> np.ndarray:
+        if self.pi is None:
+            return X.reshape(-1)
+        y = X.sum(axis=0)
+        z = X[self.rest] - self.pi[self.rest, None, None] * y
+        return np.concatenate([y[None], z]).reshape(-1)
+
+    def from_vec(self, v: np.ndarray) -> np.ndarray:
+        N, n = self.N, self.n
+        if self.pi is None:
+            return v.reshape(N, n, n)
+        parts = v.reshape(N, n, n)
+        y, z = parts[0], parts[1:]
+        X = np.empty((N, n, n))
+        X[self.rest] = self.pi[self.rest, None, None] * y + z
+        X[self.ref] = self.pi[self.ref] * y - z.sum(axis=0)
+        return X
+
+    def solve(self, shift: float, rhs: list[np.ndarray]) -> list[tuple[np.ndarray, float]]:
+        """Solve (M - s)(X) = R for each stack R; return each X with its residual bound.
+
+        The bound is the largest Frobenius norm over the modes of the residual plus a
+        bound on the rounding of its evaluation; X is symmetrised before it is measured.
+        """
+        dim = self.M.shape[0]
+        Ms = self.M - shift * np.eye(dim)
+        B = np.stack([self.to_vec(R) for R in rhs], axis=1)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            try:
+                V = scipy.linalg.lu_solve(scipy.linalg.lu_factor(Ms, check_finite=False), B,
+                                          check_finite=False)
+            except (ValueError, np.linalg.LinAlgError):
+                return [(np.full_like(R, np.nan), np.inf) for R in rhs]
+            V = sym(V.T.reshape(len(rhs), self.N, self.n, self.n)).reshape(len(rhs), -1).T
+            E = Ms @ V - B
+            bound = (dim + 2) * _EPS * (np.abs(Ms) @ np.abs(V) + np.abs(B))
+        out = []
+        for k in range(len(rhs)):
+            res = self._modes_abs(E[:, k]) + self._modes_abs(bound[:, k])
+            out.append((self.from_vec(V[:, k]), float(res.max())))
+        return out
+
+    def _modes_abs(self, v: np.ndarray) -> np.ndarray:
+        """Per-mode Frobenius norm of the stack with coordinates v (an upper bound)."""
+        parts = np.abs(v).reshape(self.N, -1)
+        if self.pi is None:
+            return np.linalg.norm(parts, axis=1)
+        y, z = parts[0], parts[1:]
+        modes = np.empty_like(parts)
+        modes[self.rest] = self.pi[self.rest, None] * y + z
+        modes[self.ref] = self.pi[self.ref] * y + z.sum(axis=0)
+        return np.linalg.norm(modes, axis=1)
+
+    def estimate(self, discrete: bool) -> float:
+        eig = np.linalg.eigvals(self.M)
+        return float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
+
+
+def _unique_pi(Q: np.ndarray) -> np.ndarray | None:
+    try:
+        return _markov.stationary_distribution(Q)
+    except ValueError:
+        return None
+
+
+# -- the certified spectrum ------------------------------------------------------------------
+class Shifted:
+    """Shifted solves (L - s)(X) = R of one system, dense or matrix-free, with residuals."""
+
+    def __init__(self, A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool) -> None:
+        self.A, self.Q, self.discrete = A, Q, discrete
+        self.dense = DenseOperator(A, Q, discrete) if dense else None
+        # Norm-based bound on the rounding of one evaluation of the operator.
+        self._scale = (2 * np.linalg.norm(A, axis=(1, 2)).max() if not discrete else
+                       np.linalg.norm(A, axis=(1, 2)).max() ** 2) + np.abs(Q).max()
+
+    def solve(self, shift: float, rhs: list[np.ndarray]) -> list[tuple[np.ndarray, float]]:
+        if self.dense is not None:
+            return self.dense.solve(shift, rhs)
+        out = []
+        n = self.A.shape[1]
+        for R in rhs:
+            X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R, rtol=1e-10)
+            X = sym(X)
+            with np.errstate(all="ignore"):
+                E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
+                norms = np.linalg.norm(X, axis=(1, 2))
+                res = (np.linalg.norm(E, axis=(1, 2))
+                       + 8 * n * _EPS * (self._scale + abs(shift)) * norms.max())
+            out.append((X, float(res.max()) if np.all(np.isfinite(res)) else np.inf))
+        return out
+
+    def sign(self, shift: float) -> int:
+        """+1 if the abscissa (radius) is certified below ``shift``, -1 if at least, else 0."""
+        eye = np.broadcast_to(np.eye(self.A.shape[1]), self.A.shape)
+        X, res = self.solve(shift, [-eye])[0]
+        return certificate_sign(X, res)
+
+    def estimate(self) -> float:
+        if self.dense is not None:
+            return self.dense.estimate(self.discrete)
+        return _arnoldi_estimate(self.A, self.Q, self.discrete)
+
+
+def certificate_sign(X: np.ndarray, residual: float) -> int:
+    """Decide from a solve of (L - s)(X) = -I with the given residual bound (module doc)."""
+    if not (residual < CERTIFICATE_RESIDUAL and np.all(np.isfinite(X))):
+        return 0
+    low = np.linalg.eigvalsh(sym(X))[:, 0]
+    margin = 64 * X.shape[1] * _EPS * np.linalg.norm(X, axis=(1, 2))
+    if np.all(low > margin):
+        return 1
+    return -1 if np.any(low < -margin) else 0
+
+
+def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool) -> float:
+    N, n = A.shape[0], A.shape[1]
+    dim = N * n * n
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        return _apply(A, Q, discrete, v.reshape(N, n, n)).reshape(-1)
+
+    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
+    # The extreme eigenvalue is real with a semidefinite eigenvector, so one eigenvalue
+    # from a start near that cone suffices; asking ARPACK for more slows it several-fold.
+    which = "LM" if discrete else "LR"
+    v0 = np.tile(np.eye(n).reshape(-1), N) + 1e-3 * np.random.default_rng(0).standard_normal(dim)
+    kwargs = dict(which=which, v0=v0, tol=1e-12, return_eigenvectors=False)
+    with single_thread():
+        try:
+            eig = scipy.sparse.linalg.eigs(op, k=1, ncv=min(dim, ARNOLDI_NCV),
+                                           maxiter=20 * dim, **kwargs)
+        except scipy.sparse.linalg.ArpackNoConvergence as exc:
+            eig = exc.eigenvalues
+            if eig.size == 0:
+                k = min(6, dim - 2)
+                try:
+                    eig = scipy.sparse.linalg.eigs(op, k=k, ncv=min(dim, 4 * ARNOLDI_NCV),
+                                                   maxiter=50 * dim, **kwargs)
+                except scipy.sparse.linalg.ArpackNoConvergence as exc2:
+                    eig = exc2.eigenvalues
+    if eig.size == 0:
+        return np.nan
+    return float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
+
+
+def a_priori_bracket(A: np.ndarray, discrete: bool) -> tuple[float, float]:
+    """Bounds on the abscissa (radius) from the trace of the moments alone.
+
+    ``d/dt sum_i tr X_i = sum_i tr((A_i + A_i^T) X_i)`` (the chain term sums to zero), so
+    the abscissa lies between twice the smallest and twice the largest eigenvalue of the
+    ``sym(A_i)``; in discrete time the radius lies between the smallest ``sigma_min(A_i)^2``
+    and the largest ``sigma_max(A_i)^2``.
+    """
+    if discrete:
+        sv = np.linalg.svd(A, compute_uv=False)
+        lo, hi = float(sv[:, -1].min() ** 2), float(sv[:, 0].max() ** 2)
+        return lo * (1 - 1e-12), hi * (1 + 1e-12)
+    eig = np.linalg.eigvalsh(sym(A))
+    lo, hi = 2 * float(eig.min()), 2 * float(eig.max())
+    pad = 1e-12 * max(abs(lo), abs(hi))
+    return lo - pad, hi + pad
+
+
+def balanced(A: np.ndarray) -> np.ndarray:
+    """``D^-1 A_i D`` for one diagonal D of powers of two that balances ``sum_i |A_i|``.
+
+    A similarity common to all modes leaves the operator's spectrum unchanged (the cone is
+    mapped to itself) and is exact in floating point; it tames non-normal A_i whose large
+    off-diagonal entries would otherwise swamp the certificate's residual in rounding.
+    """
+    _, (scale, _) = scipy.linalg.matrix_balance(np.abs(A).sum(axis=0), permute=False,
+                                                separate=True)
+    return A * scale[None, None, :] / scale[None, :, None]
+
+
+def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool,
+                       threshold: float) -> tuple[float, float, float, bool, int]:
+    """Certified bracket ``lo <= value <= hi`` on the abscissa (radius), and the verdict.
+
+    Returns ``(lo, hi, estimate, tight, below)``: the bracket is proven (a priori bounds,
+    narrowed only by decisive shifted solves); ``tight`` is False if a shifted solve was
+    inconclusive before the bracket reached the relative width ``2 ABSCISSA_RTOL``;
+    ``below`` is +1 if the value is proven below ``threshold``, -1 if proven at least
+    ``threshold``, 0 if undecided.
+    """
+    A = balanced(A)
+    shifted = Shifted(A, Q, discrete, dense)
+    lo, hi = a_priori_bracket(A, discrete)
+    est = shifted.estimate()
+    floor = 1e-12 * max(abs(lo), abs(hi)) + 1e-300
+
+    def narrow_enough() -> bool:
+        return hi - lo <= 2 * ABSCISSA_RTOL * max(abs(0.5 * (lo + hi)), floor)
+
+    def probe(point: float) -> int:
+        nonlocal lo, hi
+        verdict = shifted.sign(point)
+        if verdict > 0:
+            hi = min(hi, point)
+        elif verdict < 0:
+            lo = max(lo, point)
+        return verdict
+
+    if np.isfinite(est) and lo < est < hi and not narrow_enough():
+        half = ABSCISSA_RTOL * max(abs(est), floor)
+        for point in (est + half, est - half):
+            if lo < point < hi:
+                probe(point)
+    tight = True
+    for _ in range(BISECTION_STEPS):
+        if narrow_enough():
+            break
+        if probe(0.5 * (lo + hi)) == 0:
+            tight = False
+            break
+    tight = tight and narrow_enough()
+    if hi < threshold:
+        below = 1
+    elif lo >= threshold:
+        below = -1
+    else:
+        below = shifted.sign(threshold)
+    return lo, hi, est, tight, below
+
+
+# -- the stationary second moment ------------------------------------------------------------
+def stationary_rhs(cl: Any, pi: np.ndarray) -> np.ndarray:
+    """Right-hand side: L(X) = rhs (continuous) or X - T(X) = rhs (discrete)."""
+    R = pi[:, None, None] * noise_cov(cl)
+    if cl.isctime():
+        return -R
+    return np.einsum("ij,iab->jab", cl.generator, R)
+
+
+def stationary_residual(cl: Any, X: np.ndarray, rhs: np.ndarray) -> float:
+    """Relative residual of the stationary equation at X."""
+    LX = apply_operator(cl, X)
+    if cl.isctime():
+        res, scale = LX - rhs, np.linalg.norm(rhs) + np.linalg.norm(LX)
+    else:
+        res, scale = X - LX - rhs, np.linalg.norm(rhs) + np.linalg.norm(X)
+    return float(np.linalg.norm(res) / scale) if scale > 0 else 0.0
+
+
+def _resolve(method: str, dim: int) -> str:
+    if method not in ("auto", "dense", "iterative"):
+        raise ValueError(f"method must be 'auto', 'dense' or 'iterative', got {method!r}")
+    if method == "auto":
+        return "dense" if dim <= DENSE_LIMIT else "iterative"
+    return method
+
+
+def solve_stationary(cl: Any, pi: np.ndarray, method: str = "auto") -> np.ndarray:
+    """Stack X solving L(X) = -(pi_i G_i G_i^T)_i (continuous) or X = T(X) + R' (discrete).
+
+    The caller has established mean-square stability; see :func:`certified_stationary`
+    for a solve that proves it on the way.
+    """
+    return certified_stationary(cl, pi, method, certify=False)[0]
+
+
+def certified_stationary(cl: Any, pi: np.ndarray, method: str = "auto",
+                         certify: bool = True) -> tuple[np.ndarray, int]:
+    """The stationary moments and, with ``certify``, the sign of the stability certificate.
+
+    The certificate is the shifted solve at s = 0 (continuous) or 1 (discrete) with
+    right-hand side -I, decided by :func:`certificate_sign`: +1 proves mean-square
+    stability, -1 proves its absence, 0 is inconclusive (sign 0 without ``certify``).
+    """
+    A, Q, discrete = cl.stacked.A, cl.generator, cl.isdtime()
+    shift = 1.0 if discrete else 0.0
+    target = -stationary_rhs(cl, pi) if discrete else stationary_rhs(cl, pi)
+    rhs = [target]
+    if certify:
+        rhs.append(-np.broadcast_to(np.eye(cl.nstates), A.shape))
+    if _resolve(method, cl.nmodes * cl.nstates**2) == "dense":
+        solved = DenseOperator(A, Q, discrete).solve(shift, rhs)
+        X = solved[0][0]
+    else:
+        X, info = gmres_shifted(A, Q, discrete, shift, target)
+        X = sym(X)
+        residual = stationary_residual(cl, X, stationary_rhs(cl, pi))
+        if info != 0 and residual > 1e-9:
+            raise RuntimeError(f"steady-state GMRES did not converge (info={info}, "
+                               f"relative residual {residual:.2e})")
+        if certify:
+            solved = [None, Shifted(A, Q, discrete, dense=False).solve(shift, rhs[1:])[0]]
+    sign = certificate_sign(*solved[1]) if certify else 0
+    return sym(X), sign
