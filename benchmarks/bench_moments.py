@@ -1,19 +1,29 @@
-"""Time and peak memory of the exact mean-square analysis at growing size.
+"""Time and peak memory of the exact mean-square analysis, and the two choices it rests on.
 
-Run: ``python benchmarks/bench_moments.py``.  For each n in {2, 10, 30, 60} and
-N in {2, 4} a random mean-square-stable MJLS is analysed with ``ms_stability`` and
-``steady_state_moment``; peak memory is the largest traced allocation (``tracemalloc``).
-A dense Kronecker matrix for n = 60, N = 4 would need (N n^2)^2 * 8 bytes = 1.66 GB.
+Run from a checkout::
+
+    python benchmarks/bench_moments.py            # time and memory at growing size
+    python benchmarks/bench_moments.py --switch   # dense vs matrix-free across DENSE_LIMIT
+    python benchmarks/bench_moments.py --threads  # BLAS limited to one thread vs default
+    python benchmarks/bench_moments.py --certify  # steady_state_moment vs a plain solve
+
+For each size a random mean-square-stable MJLS is analysed.  Every comparison is measured
+within one run, alternating the two variants, and reported as min and median of the
+repeats (``--repeat``, default 5); ratios above 1 mean the first variant is slower.  A
+dense Kronecker matrix for n = 60, N = 4 would need (N n^2)^2 * 8 bytes = 1.66 GB.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 import tracemalloc
 
 import numpy as np
+import scipy.linalg
 
 import mjls
+from mjls import _lyapunov
 
 
 def random_stable(n: int, N: int, seed: int = 0) -> mjls.MarkovJumpSystem:
@@ -26,30 +36,118 @@ def random_stable(n: int, N: int, seed: int = 0) -> mjls.MarkovJumpSystem:
     return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), Q, process_noise=G)
 
 
-def measure(func, *args, repeat: int = 3):
-    best = np.inf
+def timed(func, *args, **kwargs) -> float:
+    start = time.perf_counter()
+    func(*args, **kwargs)
+    return time.perf_counter() - start
+
+
+def compare(first, second, repeat: int) -> tuple[np.ndarray, np.ndarray]:
+    """Times of two zero-argument callables, alternated ``repeat`` times after a warm-up."""
+    first(), second()
+    a, b = [], []
     for _ in range(repeat):
-        start = time.perf_counter()
-        func(*args)
-        best = min(best, time.perf_counter() - start)
-    tracemalloc.start()
-    func(*args)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return best, peak / 2**20
+        a.append(timed(first))
+        b.append(timed(second))
+    return np.array(a), np.array(b)
 
 
-def main() -> None:
+def line(label: str, a: np.ndarray, b: np.ndarray) -> str:
+    ratio = a / b
+    return (f"{label:<34} {np.min(a):9.4f} {np.median(a):9.4f} | {np.min(b):9.4f} "
+            f"{np.median(b):9.4f} | ratio min {np.min(a) / np.min(b):6.2f} "
+            f"median {np.median(ratio):6.2f}")
+
+
+def sizes_table(repeat: int) -> None:
     print(f"{'n':>3} {'N':>2} {'unknowns':>9} | {'ms_stability s':>14} {'MB':>7} | "
           f"{'steady_state s':>14} {'MB':>7} | method")
     for n in (2, 10, 30, 60):
         for N in (2, 4):
             sys = random_stable(n, N)
-            t1, m1 = measure(mjls.ms_stability, sys)
-            t2, m2 = measure(mjls.steady_state_moment, sys)
+            t1 = min(timed(mjls.ms_stability, sys) for _ in range(repeat))
+            t2 = min(timed(mjls.steady_state_moment, sys) for _ in range(repeat))
+            m1, m2 = peak(mjls.ms_stability, sys), peak(mjls.steady_state_moment, sys)
             method = mjls.ms_stability(sys).method
             print(f"{n:>3} {N:>2} {N * n * n:>9} | {t1:>14.4f} {m1:>7.1f} | {t2:>14.4f} "
                   f"{m2:>7.1f} | {method}")
+
+
+def peak(func, *args) -> float:
+    tracemalloc.start()
+    func(*args)
+    out = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return out / 2**20
+
+
+def switch(repeat: int) -> None:
+    print(f"dense vs matrix-free (DENSE_LIMIT = {_lyapunov.DENSE_LIMIT}); columns: dense "
+          "min/median s | matrix-free min/median s")
+    for n, N in ((6, 2), (8, 2), (10, 2), (8, 4), (12, 2), (10, 4), (14, 2), (12, 4),
+                 (16, 2), (20, 2), (16, 4)):
+        sys = random_stable(n, N)
+        a, b = compare(lambda s=sys: mjls.ms_stability(s, method="dense"),
+                       lambda s=sys: mjls.ms_stability(s, method="arnoldi"), repeat)
+        print(line(f"ms_stability n={n} N={N} ({N * n * n})", a, b))
+        a, b = compare(lambda s=sys: mjls.steady_state_moment(s, method="dense"),
+                       lambda s=sys: mjls.steady_state_moment(s, method="iterative"), repeat)
+        print(line(f"steady_state n={n} N={N} ({N * n * n})", a, b))
+
+
+def threads(repeat: int) -> None:
+    print("default BLAS threads vs one thread in the Krylov loops; columns: default "
+          "min/median s | one thread min/median s")
+
+    def run(func, sys, limit):
+        _lyapunov.KRYLOV_BLAS_THREADS = limit
+        try:
+            func(sys)
+        finally:
+            _lyapunov.KRYLOV_BLAS_THREADS = 1
+
+    for n, N in ((60, 2), (100, 2), (100, 4)):
+        sys = random_stable(n, N)
+        for name, func in (("ms_stability", lambda s: mjls.ms_stability(s, method="arnoldi")),
+                           ("steady_state", lambda s: mjls.steady_state_moment(
+                               s, method="iterative"))):
+            a, b = compare(lambda f=func, s=sys: run(f, s, None),
+                           lambda f=func, s=sys: run(f, s, 1), repeat)
+            print(line(f"{name} n={n} N={N} ({N * n * n})", a, b))
+
+
+def certify(repeat: int) -> None:
+    print("steady_state_moment (certified solve) vs a plain dense Kronecker solve; columns: "
+          "steady_state min/median s | plain solve min/median s")
+    for n, N in ((10, 2), (10, 4), (10, 8)):
+        sys = random_stable(n, N)
+        if N * n * n > _lyapunov.DENSE_LIMIT:
+            method = "dense"
+        else:
+            method = "auto"
+
+        def plain(s=sys):
+            pi = s.stationary_distribution()
+            M = _lyapunov.operator_matrix(s)
+            rhs = _lyapunov.stationary_rhs(s, pi)
+            return scipy.linalg.solve(M, rhs.reshape(-1))
+
+        a, b = compare(lambda s=sys, m=method: mjls.steady_state_moment(s, method=m), plain,
+                       repeat)
+        print(line(f"dense steady_state n={n} N={N} ({N * n * n})", a, b))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--switch", action="store_true")
+    parser.add_argument("--threads", action="store_true")
+    parser.add_argument("--certify", action="store_true")
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+    chosen = [f for f, on in ((switch, args.switch), (threads, args.threads),
+                              (certify, args.certify)) if on]
+    for func in chosen or [sizes_table]:
+        func(args.repeat)
 
 
 if __name__ == "__main__":

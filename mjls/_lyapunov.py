@@ -71,16 +71,28 @@ ABSCISSA_RTOL = 1e-6
 #: Spectral norm of every block of the residual below which a shifted solve decides.
 CERTIFICATE_RESIDUAL = 0.5
 
+#: Relative residual asked of GMRES in a certificate solve: the decision needs only the
+#: residual bound below CERTIFICATE_RESIDUAL, which is checked on the result.
+CERTIFICATE_RTOL = 1e-4
+
 #: Bisection steps at most when the spectrum estimate cannot be certified directly.
 BISECTION_STEPS = 120
+
+#: BLAS threads inside the matrix-free Krylov loops and the dense solves of at most
+#: DENSE_LIMIT unknowns (None: leave BLAS alone).  One thread is faster there, several-fold
+#: on a loaded machine: see ``benchmarks/bench_moments.py --threads``.
+KRYLOV_BLAS_THREADS: int | None = 1
 
 _EPS = np.finfo(float).eps
 
 
 @contextlib.contextmanager
 def single_thread() -> Iterator[None]:
-    """Limit BLAS to one thread for the small products of Krylov loops."""
-    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+    """Limit BLAS to ``KRYLOV_BLAS_THREADS`` for the small products of Krylov loops."""
+    if KRYLOV_BLAS_THREADS is None:
+        yield
+        return
+    with threadpoolctl.threadpool_limits(limits=KRYLOV_BLAS_THREADS, user_api="blas"):
         yield
 
 
@@ -249,7 +261,7 @@ class DenseOperator:
         dim = self.M.shape[0]
         Ms = self.M - shift * np.eye(dim)
         B = np.stack([self.to_vec(R) for R in rhs], axis=1)
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
+        with warnings.catch_warnings(), np.errstate(all="ignore"), single_thread():
             warnings.simplefilter("ignore")
             try:
                 V = scipy.linalg.lu_solve(scipy.linalg.lu_factor(Ms, check_finite=False), B,
@@ -258,7 +270,9 @@ class DenseOperator:
                 return [(np.full_like(R, np.nan), np.inf) for R in rhs]
             V = sym(V.T.reshape(len(rhs), self.N, self.n, self.n)).reshape(len(rhs), -1).T
             E = Ms @ V - B
-            bound = (dim + 2) * _EPS * (np.abs(Ms) @ np.abs(V) + np.abs(B))
+            # Rounding of the residual: dot products of at most `terms` nonzero products.
+            terms = 2 * self.n * self.N + self.N + 2
+            bound = terms * _EPS * (np.abs(Ms) @ np.abs(V) + np.abs(B))
         out = []
         for k in range(len(rhs)):
             res = self._modes_abs(E[:, k]) + self._modes_abs(bound[:, k])
@@ -277,7 +291,8 @@ class DenseOperator:
         return np.linalg.norm(modes, axis=1)
 
     def estimate(self, discrete: bool) -> float:
-        eig = np.linalg.eigvals(self.M)
+        with single_thread():
+            eig = np.linalg.eigvals(self.M)
         return float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
 
 
@@ -305,7 +320,8 @@ class Shifted:
         out = []
         n = self.A.shape[1]
         for R in rhs:
-            X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R, rtol=1e-10)
+            X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R,
+                                rtol=CERTIFICATE_RTOL, maxiter=20)
             X = sym(X)
             with np.errstate(all="ignore"):
                 E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
@@ -321,10 +337,12 @@ class Shifted:
         X, res = self.solve(shift, [-eye])[0]
         return certificate_sign(X, res)
 
-    def estimate(self) -> float:
+    def estimate(self) -> tuple[float, tuple[float, float] | None]:
+        """A spectrum estimate and, matrix-free, Collatz-Wielandt bounds (or None)."""
         if self.dense is not None:
-            return self.dense.estimate(self.discrete)
-        return _arnoldi_estimate(self.A, self.Q, self.discrete)
+            return self.dense.estimate(self.discrete), None
+        value, V = _arnoldi_estimate(self.A, self.Q, self.discrete)
+        return value, collatz_wielandt(self.A, self.Q, self.discrete, V)
 
 
 def certificate_sign(X: np.ndarray, residual: float) -> int:
@@ -338,7 +356,9 @@ def certificate_sign(X: np.ndarray, residual: float) -> int:
     return -1 if np.any(low < -margin) else 0
 
 
-def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool) -> float:
+def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool
+                      ) -> tuple[float, np.ndarray | None]:
+    """ARPACK estimate of the abscissa (radius) and its eigenvector (None if not real)."""
     N, n = A.shape[0], A.shape[1]
     dim = N * n * n
 
@@ -348,25 +368,60 @@ def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool) -> float:
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     # The extreme eigenvalue is real with a semidefinite eigenvector, so one eigenvalue
     # from a start near that cone suffices; asking ARPACK for more slows it several-fold.
-    which = "LM" if discrete else "LR"
     v0 = np.tile(np.eye(n).reshape(-1), N) + 1e-3 * np.random.default_rng(0).standard_normal(dim)
-    kwargs = dict(which=which, v0=v0, tol=1e-12, return_eigenvectors=False)
+    kwargs = dict(which="LM" if discrete else "LR", v0=v0, tol=1e-12)
+    eig, vec = np.array([]), None
     with single_thread():
-        try:
-            eig = scipy.sparse.linalg.eigs(op, k=1, ncv=min(dim, ARNOLDI_NCV),
-                                           maxiter=20 * dim, **kwargs)
-        except scipy.sparse.linalg.ArpackNoConvergence as exc:
-            eig = exc.eigenvalues
-            if eig.size == 0:
-                k = min(6, dim - 2)
-                try:
-                    eig = scipy.sparse.linalg.eigs(op, k=k, ncv=min(dim, 4 * ARNOLDI_NCV),
-                                                   maxiter=50 * dim, **kwargs)
-                except scipy.sparse.linalg.ArpackNoConvergence as exc2:
-                    eig = exc2.eigenvalues
+        for k, ncv, rounds in ((1, ARNOLDI_NCV, 20), (min(6, dim - 2), 4 * ARNOLDI_NCV, 50)):
+            try:
+                eig, vec = scipy.sparse.linalg.eigs(op, k=k, ncv=min(dim, ncv),
+                                                    maxiter=rounds * dim, **kwargs)
+                break
+            except scipy.sparse.linalg.ArpackNoConvergence as exc:
+                eig, vec = exc.eigenvalues, exc.eigenvectors
+                if eig.size:
+                    break
     if eig.size == 0:
-        return np.nan
-    return float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
+        return np.nan, None
+    best = int(np.argmax(np.abs(eig) if discrete else eig.real))
+    value = float(np.abs(eig[best]) if discrete else eig[best].real)
+    v = vec[:, best]
+    if abs(eig[best].imag) > 1e-8 * abs(eig[best]):
+        return value, None
+    v = v.real if np.abs(v.real).max() >= np.abs(v.imag).max() else v.imag
+    return value, sym(v.reshape(N, n, n))
+
+
+def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray | None
+                     ) -> tuple[float, float] | None:
+    """Proven bounds on the abscissa (radius) from a positive definite stack V.
+
+    With ``L(V)_i - s V_i`` negative definite in every mode, ``V`` is a Lyapunov
+    certificate that the abscissa is below ``s``; with it positive semidefinite the
+    abscissa is at least ``s`` (``-(L - s)^{-1}`` would map it to ``-V``, outside the cone,
+    were the abscissa below ``s``).  The extreme ``s`` are generalized eigenvalues of the
+    pairs ``(L(V)_i, V_i)``, widened by a bound on the rounding; tight when ``V`` is the
+    (definite) Perron eigenvector.  None if V is not definite.
+    """
+    if V is None or not np.all(np.isfinite(V)):
+        return None
+    V = V if np.trace(V.sum(axis=0)) > 0 else -V
+    LV = _apply(A, Q, discrete, V)
+    n = A.shape[1]
+    lo, hi = np.inf, -np.inf
+    try:
+        for Vi, LVi in zip(V, LV, strict=True):
+            w = scipy.linalg.eigh(sym(LVi), Vi, eigvals_only=True)
+            low = np.linalg.eigvalsh(Vi)[0]
+            if not low > 0:
+                return None
+            scale = (2 * np.linalg.norm(A, axis=(1, 2)).max() if not discrete else
+                     np.linalg.norm(A, axis=(1, 2)).max() ** 2) + np.abs(Q).max()
+            pad = 64 * n * _EPS * (scale + abs(w).max()) * np.linalg.norm(V) / low
+            lo, hi = min(lo, w[0] - pad), max(hi, w[-1] + pad)
+    except np.linalg.LinAlgError:
+        return None
+    return lo, hi
 
 
 def a_priori_bracket(A: np.ndarray, discrete: bool) -> tuple[float, float]:
@@ -412,7 +467,9 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     A = balanced(A)
     shifted = Shifted(A, Q, discrete, dense)
     lo, hi = a_priori_bracket(A, discrete)
-    est = shifted.estimate()
+    est, bounds = shifted.estimate()
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
     floor = 1e-12 * max(abs(lo), abs(hi)) + 1e-300
 
     def narrow_enough() -> bool:
@@ -428,10 +485,12 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
         return verdict
 
     if np.isfinite(est) and lo < est < hi and not narrow_enough():
-        half = ABSCISSA_RTOL * max(abs(est), floor)
-        for point in (est + half, est - half):
-            if lo < point < hi:
-                probe(point)
+        half = 0.999 * ABSCISSA_RTOL * max(abs(est), floor)
+        for side in (1, -1):
+            step = half
+            # Widen geometrically until the shifted solve on this side of est decides.
+            while lo < est + side * step < hi and probe(est + side * step) != side:
+                step *= 4.0
     tight = True
     for _ in range(BISECTION_STEPS):
         if narrow_enough():
