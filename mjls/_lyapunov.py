@@ -68,12 +68,21 @@ STEADY_RTOL = 1e-12
 #: Target relative half-width of the certified bracket on the spectral abscissa (radius).
 ABSCISSA_RTOL = 1e-6
 
+#: Relative half-width up to which a Collatz-Wielandt bracket from the ARPACK Perron vector
+#: is accepted without further (matrix-free, slow near the abscissa) shifted solves.
+PERRON_RTOL = 1e-4
+
 #: Spectral norm of every block of the residual below which a shifted solve decides.
 CERTIFICATE_RESIDUAL = 0.5
 
 #: Relative residual asked of GMRES in a certificate solve: the decision needs only the
 #: residual bound below CERTIFICATE_RESIDUAL, which is checked on the result.
 CERTIFICATE_RTOL = 1e-4
+
+#: Power-iteration steps of the splitting test tried before a matrix-free shifted solve,
+#: and the relative margin from 1 that its Collatz-Wielandt ratios must clear.
+SPLITTING_STEPS = 25
+SPLITTING_MARGIN = 1e-6
 
 #: Bisection steps at most when the spectrum estimate cannot be certified directly.
 BISECTION_STEPS = 120
@@ -321,7 +330,7 @@ class Shifted:
         n = self.A.shape[1]
         for R in rhs:
             X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R,
-                                rtol=CERTIFICATE_RTOL, maxiter=20)
+                                rtol=CERTIFICATE_RTOL, maxiter=5)
             X = sym(X)
             with np.errstate(all="ignore"):
                 E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
@@ -333,6 +342,10 @@ class Shifted:
 
     def sign(self, shift: float) -> int:
         """+1 if the abscissa (radius) is certified below ``shift``, -1 if at least, else 0."""
+        if self.dense is None:
+            quick = splitting_sign(self.A, self.Q, self.discrete, shift)
+            if quick:
+                return quick
         eye = np.broadcast_to(np.eye(self.A.shape[1]), self.A.shape)
         X, res = self.solve(shift, [-eye])[0]
         return certificate_sign(X, res)
@@ -343,6 +356,50 @@ class Shifted:
             return self.dense.estimate(self.discrete), None
         value, V = _arnoldi_estimate(self.A, self.Q, self.discrete)
         return value, collatz_wielandt(self.A, self.Q, self.discrete, V)
+
+
+def splitting_sign(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
+                   steps: int = SPLITTING_STEPS) -> int:
+    """Decide the sign of ``shift - abscissa`` by power iteration on a positive splitting.
+
+    Continuous time: with ``D`` the mode-diagonal part of ``L - s`` (one Lyapunov operator
+    per mode, stable when every ``A_i + (q_ii - s)/2 I`` is) and ``O >= 0`` the rest,
+    ``P = -D^{-1} O`` is positive and ``L - s`` is stable if and only if ``rho(P) < 1``
+    (Damm 2004, ch. 3).  Discrete time: ``P = T / s``.  For a positive definite iterate X,
+    ``P(X) < X`` proves ``rho(P) < 1`` and ``P(X) > X`` proves ``rho(P) > 1``
+    (Collatz-Wielandt); each step costs one operator application.  0 if undecided.
+    """
+    n = A.shape[1]
+    if discrete:
+        def positive(X: np.ndarray) -> np.ndarray:
+            return _apply(A, Q, True, X) / shift
+    else:
+        if np.any(2 * np.linalg.eigvals(A).real.max(axis=1) + np.diag(Q) >= shift):
+            return 0
+        blocks = LyapunovBlocks(A, Q, shift)
+        off = Q - np.diag(np.diag(Q))
+
+        def positive(X: np.ndarray) -> np.ndarray:
+            return -blocks.solve(np.einsum("ji,jab->iab", off, X))
+
+    X = np.broadcast_to(np.eye(n), A.shape).copy()
+    with np.errstate(all="ignore"):
+        for _ in range(steps):
+            Y = sym(positive(X))
+            try:
+                w = [scipy.linalg.eigh(Yi, Xi, eigvals_only=True)
+                     for Yi, Xi in zip(Y, X, strict=True)]
+            except (np.linalg.LinAlgError, ValueError):
+                return 0
+            if max(wi[-1] for wi in w) < 1 - SPLITTING_MARGIN:
+                return 1
+            if min(wi[0] for wi in w) > 1 + SPLITTING_MARGIN:
+                return -1
+            scale = np.abs(Y).max()
+            if not (np.isfinite(scale) and scale > 0):
+                return 0
+            X = Y / scale
+    return 0
 
 
 def certificate_sign(X: np.ndarray, residual: float) -> int:
@@ -424,22 +481,25 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
     return lo, hi
 
 
-def a_priori_bracket(A: np.ndarray, discrete: bool) -> tuple[float, float]:
-    """Bounds on the abscissa (radius) from the trace of the moments alone.
+def a_priori_bracket(A: np.ndarray, Q: np.ndarray, discrete: bool) -> tuple[float, float]:
+    """Bounds on the abscissa (radius) that need no solve.
 
-    ``d/dt sum_i tr X_i = sum_i tr((A_i + A_i^T) X_i)`` (the chain term sums to zero), so
-    the abscissa lies between twice the smallest and twice the largest eigenvalue of the
-    ``sym(A_i)``; in discrete time the radius lies between the smallest ``sigma_min(A_i)^2``
-    and the largest ``sigma_max(A_i)^2``.
+    Upper: ``d/dt sum_i tr X_i = sum_i tr((A_i + A_i^T) X_i)`` (the chain term sums to
+    zero), so the abscissa is at most twice the largest eigenvalue of the ``sym(A_i)``;
+    in discrete time the radius is at most the largest ``sigma_max(A_i)^2``.  Lower: the
+    operator dominates its mode-diagonal part (the rest is positive), so the abscissa is
+    at least the largest ``2 alpha(A_i) + q_ii`` and the radius at least the largest
+    ``p_ii rho(A_i)^2``.
     """
+    eig = np.linalg.eigvals(A)
+    diag = np.diag(Q)
     if discrete:
-        sv = np.linalg.svd(A, compute_uv=False)
-        lo, hi = float(sv[:, -1].min() ** 2), float(sv[:, 0].max() ** 2)
-        return lo * (1 - 1e-12), hi * (1 + 1e-12)
-    eig = np.linalg.eigvalsh(sym(A))
-    lo, hi = 2 * float(eig.min()), 2 * float(eig.max())
-    pad = 1e-12 * max(abs(lo), abs(hi))
-    return lo - pad, hi + pad
+        hi = float(np.linalg.norm(A, 2, axis=(1, 2)).max() ** 2) * (1 + 1e-12)
+        lo = float((diag * np.abs(eig).max(axis=1) ** 2).max()) * (1 - 1e-12)
+        return lo, hi
+    hi = 2 * float(np.linalg.eigvalsh(sym(A)).max())
+    lo = float((2 * eig.real.max(axis=1) + diag).max())
+    return lo - 1e-12 * (abs(lo) + np.abs(diag).max()), hi + 1e-12 * abs(hi)
 
 
 def balanced(A: np.ndarray) -> np.ndarray:
@@ -466,14 +526,17 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     """
     A = balanced(A)
     shifted = Shifted(A, Q, discrete, dense)
-    lo, hi = a_priori_bracket(A, discrete)
+    lo, hi = a_priori_bracket(A, Q, discrete)
     est, bounds = shifted.estimate()
     if bounds is not None:
         lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
     floor = 1e-12 * max(abs(lo), abs(hi)) + 1e-300
 
-    def narrow_enough() -> bool:
-        return hi - lo <= 2 * ABSCISSA_RTOL * max(abs(0.5 * (lo + hi)), floor)
+    def narrow_enough(rtol: float = ABSCISSA_RTOL) -> bool:
+        return hi - lo <= 2 * rtol * max(abs(0.5 * (lo + hi)), floor)
+
+    if bounds is not None and narrow_enough(PERRON_RTOL) and not lo < threshold <= hi:
+        return lo, hi, est, True, 1 if hi < threshold else -1
 
     def probe(point: float) -> int:
         nonlocal lo, hi
@@ -506,6 +569,17 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     else:
         below = shifted.sign(threshold)
     return lo, hi, est, tight, below
+
+
+def decide_below(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool,
+                 threshold: float) -> int:
+    """Certified sign of ``threshold - abscissa`` (+1 below, -1 not below, 0 undecided)."""
+    lo, hi = a_priori_bracket(A, Q, discrete)
+    if lo >= threshold:
+        return -1
+    if hi < threshold:
+        return 1
+    return Shifted(balanced(A), Q, discrete, dense).sign(threshold)
 
 
 # -- the stationary second moment ------------------------------------------------------------

@@ -99,7 +99,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, operator_matrix
+from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, decide_below, operator_matrix, single_thread
 from ._validation import (
     as_mode_stack,
     as_vector,
@@ -129,6 +129,12 @@ LYAPUNOV_ACCEPT = 1e-9
 #: and in the start-up's stability test of the gains of a sweep.
 NEWTON_RESTARTS = 200
 TRIAL_RESTARTS = 5
+
+#: Stability test of the start-up sweeps' gains: ``"certificate"``, one shifted solve
+#: decided by its residual (``mjls._lyapunov``, GMRES to a loose tolerance suffices), or
+#: ``"solve"``, an accurate cost solve checked as a Lyapunov certificate (the former
+#: default, kept for ``benchmarks/bench_riccati.py --compare``).
+STARTUP_TEST = "certificate"
 
 #: Relative tolerance of the symmetry and semidefiniteness checks on the weights.
 WEIGHT_RTOL = 1e-10
@@ -499,10 +505,17 @@ def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
 def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     """Exact mean-square stability test of u = K x through one coupled Lyapunov solve.
 
-    The loop is stable if and only if the solution Y of the cost equation with unit stage
-    weight (continuous: L*(Y) = -I; discrete: Y = I + T*(Y)) is positive definite; the
-    certificate is checked on the computed Y, so an inaccurate solve can only say "no".
+    The loop is stable if and only if the shifted equation of its moment operator with
+    right-hand side -I has a positive definite solution; ``mjls._lyapunov`` decides that
+    from the residual of the computed solution, so a loose solve suffices and an
+    inconclusive one counts as "no" (the sweeps go on).  With ``STARTUP_TEST = "solve"``
+    the cost equation with unit stage weight is solved accurately instead and its solution
+    checked to be a Lyapunov certificate.
     """
+    if STARTUP_TEST == "certificate":
+        dense = prob.N * prob.n**2 <= DENSE_LIMIT
+        return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
+                            1.0 if prob.discrete else 0.0) > 0
     eye = np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n))
     return _certifies(prob, _cost_solve(prob, K, eye, TRIAL_RESTARTS), K)
 
@@ -665,6 +678,7 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
 
         b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
-    x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
-                                     maxiter=restarts)
+    with single_thread():
+        x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
+                                         maxiter=restarts)
     return x.reshape(shape)
