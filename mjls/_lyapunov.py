@@ -509,8 +509,12 @@ def balanced(A: np.ndarray) -> np.ndarray:
     mapped to itself) and is exact in floating point; it tames non-normal A_i whose large
     off-diagonal entries would otherwise swamp the certificate's residual in rounding.
     """
-    _, (scale, _) = scipy.linalg.matrix_balance(np.abs(A).sum(axis=0), permute=False,
-                                                separate=True)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        _, (scale, _) = scipy.linalg.matrix_balance(np.abs(A).sum(axis=0), permute=False,
+                                                    separate=True)
+    if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+        return A
     return A * scale[None, None, :] / scale[None, :, None]
 
 
@@ -530,7 +534,9 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     est, bounds = shifted.estimate()
     if bounds is not None:
         lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
-    floor = 1e-12 * max(abs(lo), abs(hi)) + 1e-300
+    # Absolute floor of the tolerance, from the size of the modes (not of the rates).
+    size = float(np.linalg.norm(A, 2, axis=(1, 2)).max())
+    floor = 1e-12 * (size**2 if discrete else 2 * size) + 1e-300
 
     def narrow_enough(rtol: float = ABSCISSA_RTOL) -> bool:
         return hi - lo <= 2 * rtol * max(abs(0.5 * (lo + hi)), floor)

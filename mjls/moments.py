@@ -126,7 +126,7 @@ class StabilityResult:
     (True, -2.0, True)
     >>> res
     StabilityResult: mean-square stable (certified)
-      abscissa -2 (within 0), method 'dense'
+      abscissa -2 (within 2e-12), method 'dense'
     """
 
     stable: bool
@@ -316,6 +316,13 @@ class MomentResponse:
     >>> lower, upper = res.mean - res.std, res.mean + res.std
     >>> res.std.shape, res.mean_square.shape
     ((1, 3), (3,))
+
+    Printed, it summarises shapes and the final values rather than the arrays:
+
+    >>> res
+    MomentResponse: 1 state, 1 mode, 3 time points in [0, 2]
+      mean (1, 3), cov (1, 1, 3), second_moment (1, 1, 3), mode_probabilities (1, 3)
+      at t = 2: E|x|^2 = 0.5047, trace Cov = 0.4908
     """
 
     time: np.ndarray
@@ -334,6 +341,24 @@ class MomentResponse:
     def mean_square(self) -> np.ndarray:
         """E|x(t)|^2, shape (T,)."""
         return np.einsum("iit->t", self.second_moment)
+
+    def __repr__(self) -> str:
+        n, T = self.mean.shape
+        N = self.mode_probabilities.shape[0]
+        shapes = ", ".join(f"{name} {getattr(self, name).shape}" for name in
+                           ("mean", "cov", "second_moment", "mode_probabilities"))
+        return (f"MomentResponse: {_count(n, 'state')}, {_count(N, 'mode')}, "
+                f"{_count(T, 'time point')} in [{self.time[0]:.4g}, {self.time[-1]:.4g}]\n"
+                f"  {shapes}\n"
+                f"  at t = {self.time[-1]:.4g}: E|x|^2 = {self.mean_square[-1]:.4g}, "
+                f"trace Cov = {np.trace(self.cov[:, :, -1]):.4g}")
+
+    def _repr_html_(self) -> str:
+        return f"<pre>{html.escape(repr(self))}</pre>"
+
+
+def _count(k: int, noun: str) -> str:
+    return f"{k} {noun}{'' if k == 1 else 's'}"
 
 
 def moment_response(

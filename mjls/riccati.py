@@ -91,6 +91,7 @@ computations", IEEE Trans. Automatic Control 13(1), 1968.
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -178,6 +179,11 @@ class LQRResult:
     (2, (1, 1), True)
     >>> res.residual < 1e-12
     True
+
+    Printed, it gives sizes and the convergence record, not the arrays:
+
+    >>> print(repr(res).splitlines()[0])
+    LQRResult: 2 modes, gains of shape (1, 1), discount 1
     """
 
     gains: tuple[np.ndarray, ...]
@@ -188,6 +194,17 @@ class LQRResult:
     stability: StabilityResult
     discount: float
     system: MarkovJumpSystem = field(repr=False)
+
+    def __repr__(self) -> str:
+        verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
+        return (f"LQRResult: {len(self.gains)} modes, gains of shape {self.gains[0].shape}, "
+                f"discount {self.discount:.4g}\n"
+                f"  residual {self.residual:.2e} after {self.startup_iterations} start-up "
+                f"sweeps and {self.iterations} Newton steps\n"
+                f"  loop {verdict}: abscissa {self.stability.abscissa:.4g}")
+
+    def _repr_html_(self) -> str:
+        return f"<pre>{html.escape(repr(self))}</pre>"
 
     def closed_loop(self, sys: MarkovJumpSystem | None = None) -> MarkovJumpSystem:
         """The state-feedback loop ``A_i + B_i K_i`` as a :class:`MarkovJumpSystem`.

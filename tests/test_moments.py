@@ -9,7 +9,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import mjls
-from mjls._lyapunov import apply_operator, operator_matrix
+from mjls._lyapunov import apply_operator
 from mjls._lyapunov import stationary_residual as _stationary_residual
 from mjls._lyapunov import stationary_rhs as _stationary_rhs
 
@@ -21,6 +21,35 @@ def acc_loop(Q=((-4.0, 4.0), (0.5, -0.5))):
         [[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)], np.array(Q),
         noise=[np.diag([1, 1]), np.diag([0.05, 0.5])], disturbance=[[0], [-1]])
     return sys.feedback(K_REF)
+
+
+def kron_reference(sys):
+    """The second-moment operator built here from numpy's kron (row-major vec of X_i)."""
+    n, I = sys.nstates, np.eye(sys.nstates)
+    A, P = np.array(sys.A), sys.generator
+    if sys.isdtime():
+        return np.kron(P.T, np.eye(n * n)) @ scipy.linalg.block_diag(
+            *[np.kron(a, a) for a in A])
+    return (scipy.linalg.block_diag(*[np.kron(a, I) + np.kron(I, a) for a in A])
+            + np.kron(P.T, np.eye(n * n)))
+
+
+def reference_steady_state(sys):
+    """Stationary E[x x^T] by one numpy solve of the Kronecker system (no mjls solver)."""
+    M, N, n = kron_reference(sys), sys.nmodes, sys.nstates
+    pi = sys.stationary_distribution()
+    R = pi[:, None, None] * np.array([G @ G.T for G in sys.process_noise])
+    if sys.isdtime():
+        rhs = np.einsum("ij,iab->jab", sys.generator, R).reshape(-1)
+        X = np.linalg.solve(np.eye(M.shape[0]) - M, rhs)
+    else:
+        X = np.linalg.solve(M, -R.reshape(-1))
+    return X.reshape(N, n, n).sum(axis=0)
+
+
+def reference_abscissa(sys):
+    eig = np.linalg.eigvals(kron_reference(sys))
+    return np.log(np.abs(eig).max()) if sys.isdtime() else eig.real.max()
 
 
 def random_generator(rng, N):
@@ -136,7 +165,7 @@ class TestRandomSystems:
     def test_operator_matrix_matches_matrix_free_operator(self, sys):
         rng = np.random.default_rng(0)
         X = rng.standard_normal((sys.nmodes, sys.nstates, sys.nstates))
-        np.testing.assert_allclose(operator_matrix(sys) @ X.reshape(-1),
+        np.testing.assert_allclose(kron_reference(sys) @ X.reshape(-1),
                                    apply_operator(sys, X).reshape(-1), atol=1e-12)
 
     @given(st.integers(0, 2**32 - 1), st.floats(0.3, 3.0))
@@ -152,21 +181,22 @@ class TestMatrixFree:
     """The structured solvers agree with the Kronecker forms where both can run."""
 
     @pytest.mark.parametrize("dt", [0, 1])
-    def test_iterative_equals_dense(self, dt):
+    @pytest.mark.parametrize("method", ["iterative", "dense"])
+    def test_steady_state_equals_kronecker_reference(self, dt, method):
         sys = random_mjls(11, 3, 9, 4.0 if not dt else 0.7, dt=dt)
-        assert mjls.ms_stability(sys).stable
-        np.testing.assert_allclose(
-            mjls.steady_state_moment(sys, method="iterative"),
-            mjls.steady_state_moment(sys, method="dense"), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(mjls.steady_state_moment(sys, method=method),
+                                   reference_steady_state(sys), rtol=1e-10, atol=1e-12)
 
     @pytest.mark.parametrize(("dt", "shift"), [(0, 2.0), (0, 0.5), (1, 0.7), (1, 1.3)])
-    def test_arnoldi_equals_dense(self, dt, shift):
+    @pytest.mark.parametrize("method", ["arnoldi", "dense"])
+    def test_abscissa_equals_kronecker_eigenvalues(self, dt, shift, method):
         sys = random_mjls(5, 3, 8, shift, dt=dt)
-        dense = mjls.ms_stability(sys, method="dense")
-        arnoldi = mjls.ms_stability(sys, method="arnoldi")
-        assert arnoldi.method == "arnoldi"
-        assert arnoldi.abscissa == pytest.approx(dense.abscissa, abs=1e-8)
-        assert arnoldi.stable == dense.stable
+        res = mjls.ms_stability(sys, method=method)
+        exact = reference_abscissa(sys)
+        assert res.method == method and res.certified
+        assert abs(res.abscissa - exact) <= res.tolerance + 1e-12 * abs(exact)
+        assert res.tolerance <= 1e-4 * abs(exact)
+        assert res.stable == (exact < 0)
 
     def test_large_system_uses_structured_methods(self):
         sys = random_mjls(2, 4, 40, 8.0)
