@@ -137,6 +137,13 @@ TRIAL_RESTARTS = 5
 #: default, kept for ``benchmarks/bench_riccati.py --compare``).
 STARTUP_TEST = "certificate"
 
+#: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
+#: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
+#: Value iteration was 5-40x faster at n = 10-30, N = 2-4 (``benchmarks/bench_riccati.py
+#: --compare``); both results are verified the same way.
+DISCRETE_METHOD = "auto"
+VALUE_ITERATION_STEPS = 300
+
 #: Relative tolerance of the symmetry and semidefiniteness checks on the weights.
 WEIGHT_RTOL = 1e-10
 
@@ -169,6 +176,10 @@ class LQRResult:
         The discount factor (1 in continuous time).
     system : MarkovJumpSystem
         The system the gains were computed for.
+    method : str
+        ``'newton'`` (start-up sweeps then Newton-Kleinman) or, in discrete time,
+        ``'value iteration'`` (the coupled Riccati map iterated from 0; then
+        ``startup_iterations`` counts its steps and ``iterations`` is 0).
 
     Examples
     --------
@@ -194,13 +205,14 @@ class LQRResult:
     stability: StabilityResult
     discount: float
     system: MarkovJumpSystem = field(repr=False)
+    method: str = "newton"
 
     def __repr__(self) -> str:
         verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
         return (f"LQRResult: {len(self.gains)} modes, gains of shape {self.gains[0].shape}, "
                 f"discount {self.discount:.4g}\n"
-                f"  residual {self.residual:.2e} after {self.startup_iterations} start-up "
-                f"sweeps and {self.iterations} Newton steps\n"
+                f"  residual {self.residual:.2e} by {self.method}: "
+                f"{self.startup_iterations} start-up steps, {self.iterations} Newton steps\n"
                 f"  loop {verdict}: abscissa {self.stability.abscissa:.4g}")
 
     def _repr_html_(self) -> str:
@@ -377,9 +389,15 @@ def lqr(
         raise ValueError(f"maxiter must be a positive integer, got {maxiter!r}")
     beta = _check_discount(discount, sys)
     prob = _Problem(sys, *_check_weights(sys, Q, R, N), beta)
-    K, sweeps = _startup(prob, int(maxiter))
-    P, K, newton, residual = _newton(prob, K, tol, int(maxiter))
-    verdict = ms_stability(prob.loop(K))
+    found = _value_iteration(prob, tol) if prob.discrete and DISCRETE_METHOD == "auto" else None
+    verdict = None if found is None else ms_stability(prob.loop(found[1]))
+    if verdict is not None and verdict.stable:
+        P, K, sweeps, residual = found
+        newton, method = 0, "value iteration"
+    else:
+        K, sweeps = _startup(prob, int(maxiter))
+        P, K, newton, residual = _newton(prob, K, tol, int(maxiter))
+        verdict, method = ms_stability(prob.loop(K)), "newton"
     if not verdict.stable:
         raise InfeasibleError(
             "the coupled Riccati solution does not give a mean-square stabilising loop "
@@ -389,7 +407,29 @@ def lqr(
     return LQRResult(
         gains=_frozen(K), P=_frozen(P), residual=residual, iterations=newton,
         startup_iterations=sweeps, stability=verdict, discount=beta, system=sys,
+        method=method,
     )
+
+
+def _value_iteration(prob: _Problem, tol: float):
+    """Discrete time: iterate the coupled Riccati map from P = 0 until the residual <= tol.
+
+    ``P <- W(K(P)) + Acl^T E(P) Acl`` with ``K(P)`` the optimal gains for P: the value
+    iteration of dynamic programming, monotone from P = 0.  Returns (P, K, steps, residual)
+    or None if ``VALUE_ITERATION_STEPS`` do not reach ``tol`` (then Newton-Kleinman runs);
+    the caller verifies that the gains are mean-square stabilising.
+    """
+    P = np.zeros((prob.N, prob.n, prob.n))
+    with np.errstate(all="ignore"):
+        for step in range(1, VALUE_ITERATION_STEPS + 1):
+            K, residual = prob.gains_and_residual(P)
+            if not np.isfinite(residual):
+                return None
+            if residual <= tol and step > 1:
+                return P, K, step - 1, residual
+            Acl = prob.loop_matrices(K)
+            P = sym(prob.stage_weight(K) + _T(Acl) @ prob.coupling(P) @ Acl)
+    return None
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -657,7 +697,8 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> 
             if prob.discrete:
                 M = np.eye(M.shape[0]) - M
             try:
-                Y = np.linalg.solve(M, sign * W.reshape(-1)).reshape(N, n, n)
+                with single_thread():
+                    Y = np.linalg.solve(M, sign * W.reshape(-1)).reshape(N, n, n)
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:

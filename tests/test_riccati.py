@@ -214,7 +214,8 @@ def test_coupled_riccati_residual_below_1e_9(seed, N, n, discrete):
     assert riccati_residual(sys, res, Q, R, Nw, beta) < 1e-9
     assert all(np.linalg.eigvalsh(Pi).min() > -1e-10 * np.abs(Pi).max() for Pi in res.P)
     assert res.stability.stable
-    assert res.iterations >= 1 and res.startup_iterations >= 1
+    assert res.startup_iterations >= 1
+    assert res.iterations >= 1 or (discrete and res.method == "value iteration")
 
 
 @pytest.mark.parametrize("discrete", [False, True])

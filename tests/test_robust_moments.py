@@ -271,3 +271,19 @@ def test_birth_death_stationary_distribution_by_detailed_balance(up, down, discr
     pi = _markov.stationary_distribution(Q)
     keep = expected > 1e-300
     np.testing.assert_allclose(pi[keep], expected[keep], rtol=1e-12)
+
+
+def test_discrete_value_iteration_agrees_with_newton(monkeypatch):
+    rng = np.random.default_rng(5)
+    n, N = 8, 3
+    A = 1.05 * rng.standard_normal((N, n, n)) / np.sqrt(n)
+    chain = rng.uniform(0.5, 2.0, (N, N))
+    chain /= chain.sum(axis=1, keepdims=True)
+    sys = mjls.MarkovJumpSystem(list(A), list(rng.standard_normal((N, n, 2))), np.eye(n),
+                                chain, dt=True)
+    fast = lqr(sys, np.eye(n), np.eye(2))
+    monkeypatch.setattr(mjls.riccati, "DISCRETE_METHOD", "newton")
+    slow = lqr(sys, np.eye(n), np.eye(2))
+    assert (fast.method, slow.method) == ("value iteration", "newton")
+    for a, b in zip(fast.P + fast.gains, slow.P + slow.gains, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11 * np.abs(b).max())
