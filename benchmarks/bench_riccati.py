@@ -12,6 +12,13 @@ Run as a script, ``python benchmarks/bench_riccati.py``: it prints the best of
 open- and closed-loop mean-square rates and the load average (the machine may be shared).
 Or with pytest-benchmark: ``pytest benchmarks/bench_riccati.py --benchmark-only
 -p no:cacheprovider``.
+
+``python benchmarks/bench_riccati.py --compare`` measures the choices made in
+``mjls.riccati`` within one run, alternating the variants (min and median of
+``--repeat`` runs, default 5): the start-up stability test (the cheap certified test
+against the former accurate cost solve, ``STARTUP_TEST``), on the stability tests of the
+sweeps alone and on the whole continuous-time solve; and in discrete time value iteration
+against Newton-Kleinman (``DISCRETE_METHOD``) at n = 10-30, N = 2-4.
 """
 
 from __future__ import annotations
@@ -63,10 +70,78 @@ def test_discrete_n30_N4(benchmark):
     assert res.stability.stable and res.residual < 1e-9
 
 
+def _alternate(variants, repeat: int) -> dict:
+    times: dict = {name: [] for name, _ in variants}
+    for _name, func in variants:      # warm-up
+        func()
+    for _ in range(repeat):
+        for name, func in variants:
+            start = time.perf_counter()
+            func()
+            times[name].append(time.perf_counter() - start)
+    return {name: np.array(t) for name, t in times.items()}
+
+
+def _ratio_line(label: str, old: np.ndarray, new: np.ndarray) -> str:
+    return (f"{label:<40} before min {old.min():7.3f} s median {np.median(old):7.3f} s | "
+            f"after min {new.min():7.3f} s median {np.median(new):7.3f} s | speed-up min "
+            f"{old.min() / new.min():5.2f} median {np.median(old / new):5.2f}")
+
+
+def compare(repeat: int) -> None:
+    import mjls.riccati as ric
+
+    def with_setting(name, value, func):
+        def run():
+            saved = getattr(ric, name)
+            setattr(ric, name, value)
+            try:
+                return func()
+            finally:
+                setattr(ric, name, saved)
+        return run
+
+    sys = instance()
+    prob = ric._Problem(sys, *ric._check_weights(sys, np.eye(30), np.eye(3), None), 1.0)
+    gains = []
+    original = ric._stabilises
+    ric._stabilises = lambda p, K: gains.append(K) or original(p, K)
+    try:
+        ric._startup(prob, 100)
+    finally:
+        ric._stabilises = original
+
+    def tests():
+        return [ric._stabilises(prob, K) for K in gains]
+
+    t = _alternate([("solve", with_setting("STARTUP_TEST", "solve", tests)),
+                    ("certificate", with_setting("STARTUP_TEST", "certificate", tests))],
+                   repeat)
+    print(_ratio_line(f"start-up stability tests ({len(gains)} sweeps)", t["solve"],
+                      t["certificate"]))
+    t = _alternate([("solve", with_setting("STARTUP_TEST", "solve", lambda: solve(sys))),
+                    ("certificate", with_setting("STARTUP_TEST", "certificate",
+                                                 lambda: solve(sys)))], repeat)
+    print(_ratio_line("lqr continuous n=30 N=4", t["solve"], t["certificate"]))
+    for n, N in ((10, 2), (10, 4), (30, 2), (30, 4)):
+        dsys = instance(n, N, 3, discrete=True)
+        t = _alternate([("newton", with_setting("DISCRETE_METHOD", "newton",
+                                                lambda s=dsys: solve(s))),
+                        ("auto", with_setting("DISCRETE_METHOD", "auto",
+                                              lambda s=dsys: solve(s)))], repeat)
+        print(_ratio_line(f"lqr discrete n={n} N={N} (Newton -> value it.)", t["newton"],
+                          t["auto"]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=None)
+    parser.add_argument("--compare", action="store_true")
     args = parser.parse_args()
+    if args.compare:
+        compare(args.repeat or 5)
+        return
+    args.repeat = args.repeat or 3
     for discrete in (False, True):
         sys = instance(discrete=discrete)
         open_loop = mjls.ms_stability(sys)
