@@ -32,6 +32,10 @@ Hinrichsen) and spectra estimated by ARPACK, with BLAS limited to one thread ins
 loops (:func:`single_thread`), where the many small products otherwise lose more time to
 thread synchronisation than they gain.
 
+The module is somewhat over 600 lines because it is one idea: the certificate and the
+solves it checks belong together, and splitting them would make each half import the
+other's internals.
+
 T. Damm, *Rational Matrix Equations in Stochastic Control*, Springer, 2004.
 """
 

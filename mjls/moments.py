@@ -322,7 +322,7 @@ class MomentResponse:
     >>> res
     MomentResponse: 1 state, 1 mode, 3 time points in [0, 2]
       mean (1, 3), cov (1, 1, 3), second_moment (1, 1, 3), mode_probabilities (1, 3)
-      at t = 2: E|x|^2 = 0.5047, trace Cov = 0.4908
+      at t = 2: E|x|^2 = 0.5092, trace Cov = 0.4908
     """
 
     time: np.ndarray

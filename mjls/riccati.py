@@ -79,6 +79,9 @@ the equations) is at most ``tol``.  A system that is not mean-square stabilisabl
 :class:`mjls.InfeasibleError`, as does a solve that does not reach ``tol``: no gains are
 returned that have not been verified.
 
+The module holds the whole solver (validation of the weights, both phases, the value
+iteration and their verification) and is therefore somewhat over 600 lines.
+
 References
 ----------
 O. L. V. Costa, M. D. Fragoso and M. G. Todorov, *Continuous-Time Markov Jump Linear
