@@ -106,7 +106,7 @@ def threads(repeat: int) -> None:
         finally:
             _lyapunov.KRYLOV_BLAS_THREADS = 1
 
-    for n, N in ((60, 2), (100, 2), (100, 4)):
+    for n, N in ((40, 2), (60, 2), (100, 2)):
         sys = random_stable(n, N)
         for name, func in (("ms_stability", lambda s: mjls.ms_stability(s, method="arnoldi")),
                            ("steady_state", lambda s: mjls.steady_state_moment(

@@ -72,8 +72,9 @@ STEADY_RTOL = 1e-12
 #: Target relative half-width of the certified bracket on the spectral abscissa (radius).
 ABSCISSA_RTOL = 1e-6
 
-#: Relative half-width up to which a Collatz-Wielandt bracket from the ARPACK Perron vector
-#: is accepted without further (matrix-free, slow near the abscissa) shifted solves.
+#: Target relative half-width of the bracket matrix-free, where shifted solves near the
+#: abscissa are slow (GMRES on a nearly singular system): a Collatz-Wielandt bracket from
+#: the ARPACK Perron vector this narrow is accepted, and probes are placed this far out.
 PERRON_RTOL = 1e-4
 
 #: Spectral norm of every block of the residual below which a shifted solve decides.
@@ -347,7 +348,8 @@ class Shifted:
     def sign(self, shift: float) -> int:
         """+1 if the abscissa (radius) is certified below ``shift``, -1 if at least, else 0."""
         if self.dense is None:
-            quick = splitting_sign(self.A, self.Q, self.discrete, shift)
+            with single_thread():
+                quick = splitting_sign(self.A, self.Q, self.discrete, shift)
             if quick:
                 return quick
         eye = np.broadcast_to(np.eye(self.A.shape[1]), self.A.shape)
@@ -359,7 +361,8 @@ class Shifted:
         if self.dense is not None:
             return self.dense.estimate(self.discrete), None
         value, V = _arnoldi_estimate(self.A, self.Q, self.discrete)
-        return value, collatz_wielandt(self.A, self.Q, self.discrete, V)
+        with single_thread():
+            return value, collatz_wielandt(self.A, self.Q, self.discrete, V)
 
 
 def splitting_sign(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
@@ -528,7 +531,8 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
 
     Returns ``(lo, hi, estimate, tight, below)``: the bracket is proven (a priori bounds,
     narrowed only by decisive shifted solves); ``tight`` is False if a shifted solve was
-    inconclusive before the bracket reached the relative width ``2 ABSCISSA_RTOL``;
+    inconclusive before the bracket reached the relative width ``2 ABSCISSA_RTOL``
+    (matrix-free ``2 PERRON_RTOL``);
     ``below`` is +1 if the value is proven below ``threshold``, -1 if proven at least
     ``threshold``, 0 if undecided.
     """
@@ -542,7 +546,9 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     size = float(np.linalg.norm(A, 2, axis=(1, 2)).max())
     floor = 1e-12 * (size**2 if discrete else 2 * size) + 1e-300
 
-    def narrow_enough(rtol: float = ABSCISSA_RTOL) -> bool:
+    target = ABSCISSA_RTOL if dense else PERRON_RTOL
+
+    def narrow_enough(rtol: float = target) -> bool:
         return hi - lo <= 2 * rtol * max(abs(0.5 * (lo + hi)), floor)
 
     if bounds is not None and narrow_enough(PERRON_RTOL) and not lo < threshold <= hi:
@@ -558,7 +564,7 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
         return verdict
 
     if np.isfinite(est) and lo < est < hi and not narrow_enough():
-        half = 0.999 * ABSCISSA_RTOL * max(abs(est), floor)
+        half = 0.999 * target * max(abs(est), floor)
         for side in (1, -1):
             step = half
             # Widen geometrically until the shifted solve on this side of est decides.
