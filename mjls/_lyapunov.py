@@ -56,12 +56,15 @@ from . import _markov
 from ._linalg import sym
 
 #: Number of second-moment unknowns N n^2 up to which dense Kronecker matrices are used.
-#: Chosen by ``benchmarks/bench_moments.py --switch`` (min of 5 runs, 2 cores, BLAS
-#: threads limited in the matrix-free loops): for ``ms_stability`` matrix-free was
-#: slower than dense below about 200 unknowns and faster from about 300 on (n = 12,
-#: N = 2, 288 unknowns: dense 0.061 s, matrix-free 0.021 s; n = 8, N = 2, 128 unknowns:
-#: dense 0.010 s, matrix-free 0.014 s).
-DENSE_LIMIT = 200
+#: Chosen by ``benchmarks/bench_moments.py --switch`` (min of 5 runs, 2 shared cores, one
+#: BLAS thread in both paths): the steady-state solve was faster dense up to 288 unknowns
+#: (n = 12, N = 2: dense 4.8 ms, matrix-free 6.9 ms) and matrix-free from 392 on (n = 14,
+#: N = 2: 7.5 ms vs 5.4 ms; n = 20, N = 2: 36 ms vs 11 ms).  The certified stability test
+#: is faster matrix-free already from about 100 unknowns (n = 12, N = 2: 37 ms vs 7.6 ms),
+#: but up to this limit its dense form costs at most tens of milliseconds and keeps the
+#: tighter tolerance (ABSCISSA_RTOL instead of PERRON_RTOL) and the aggregated
+#: coordinates that make fast switching exact, so one switch serves both.
+DENSE_LIMIT = 300
 
 #: Krylov subspace size of the matrix-free (ARPACK) spectrum estimate.
 ARNOLDI_NCV = 30

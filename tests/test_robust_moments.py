@@ -231,7 +231,7 @@ def test_one_state_abscissa_over_twenty_decades_of_rates(log_a, data):
 def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
     # Every mode has the same upper-triangular A: the operator's abscissa is exactly
     # 2 max(diag A) whatever the chain (its eigenvalues are those of A (+) A plus Q's).
-    n = 12 if N > 1 else 15
+    n = 13 if N > 1 else 18
     rng = np.random.default_rng(seed)
     diag = -rng.uniform(0.5, 2.0, n)
     diag[0] = -(10.0**log_gap) if rng.random() < 0.8 else 10.0**log_gap
