@@ -101,6 +101,7 @@ BISECTION_STEPS = 120
 KRYLOV_BLAS_THREADS: int | None = 1
 
 _EPS = np.finfo(float).eps
+_CONTROLLER: threadpoolctl.ThreadpoolController | None = None
 
 
 @contextlib.contextmanager
@@ -109,7 +110,10 @@ def single_thread() -> Iterator[None]:
     if KRYLOV_BLAS_THREADS is None:
         yield
         return
-    with threadpoolctl.threadpool_limits(limits=KRYLOV_BLAS_THREADS, user_api="blas"):
+    global _CONTROLLER
+    if _CONTROLLER is None:     # inspecting the loaded libraries costs about a millisecond
+        _CONTROLLER = threadpoolctl.ThreadpoolController()
+    with _CONTROLLER.limit(limits=KRYLOV_BLAS_THREADS, user_api="blas"):
         yield
 
 
