@@ -69,7 +69,7 @@ Method.  Two phases, both built on ``scipy.linalg`` solvers.
    gains from it, repeat.  From a stabilising start the iterates stay stabilising, decrease
    monotonically and converge quadratically to the stabilising solution.  The coupled
    Lyapunov equations are solved by a Kronecker solve for small problems and, beyond
-   ``mjls.moments.DENSE_LIMIT`` unknowns, matrix-free by GMRES (continuous time
+   ``mjls._lyapunov.DENSE_LIMIT`` unknowns, matrix-free by GMRES (continuous time
    preconditioned with one Lyapunov solve per mode), so that memory stays
    :math:`O(N n^2)`.
 
@@ -78,6 +78,9 @@ Frobenius norm of the stacked residual divided by the sum of the norms of the te
 the equations) is at most ``tol``.  A system that is not mean-square stabilisable raises
 :class:`mjls.InfeasibleError`, as does a solve that does not reach ``tol``: no gains are
 returned that have not been verified.
+
+The module holds the whole solver (validation of the weights, both phases, the value
+iteration and their verification) and is therefore somewhat over 600 lines.
 
 References
 ----------
@@ -91,6 +94,7 @@ computations", IEEE Trans. Automatic Control 13(1), 1968.
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -98,16 +102,18 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg
 
-from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
+from ._linalg import readonly, sym
+from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, decide_below, operator_matrix, single_thread
+from ._validation import (
+    as_mode_stack,
+    as_vector,
+    check_distribution,
+    check_positive,
+    check_system,
+)
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem
-from .moments import (
-    DENSE_LIMIT,
-    StabilityResult,
-    _LyapunovBlocks,
-    ms_stability,
-    operator_matrix,
-)
+from .moments import StabilityResult, ms_stability
 
 __all__ = ["LQRResult", "lqr"]
 
@@ -127,6 +133,19 @@ LYAPUNOV_ACCEPT = 1e-9
 #: and in the start-up's stability test of the gains of a sweep.
 NEWTON_RESTARTS = 200
 TRIAL_RESTARTS = 5
+
+#: Stability test of the start-up sweeps' gains: ``"certificate"``, one shifted solve
+#: decided by its residual (``mjls._lyapunov``, GMRES to a loose tolerance suffices), or
+#: ``"solve"``, an accurate cost solve checked as a Lyapunov certificate (the former
+#: default, kept for ``benchmarks/bench_riccati.py --compare``).
+STARTUP_TEST = "certificate"
+
+#: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
+#: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
+#: Value iteration was 5-40x faster at n = 10-30, N = 2-4 (``benchmarks/bench_riccati.py
+#: --compare``); both results are verified the same way.
+DISCRETE_METHOD = "auto"
+VALUE_ITERATION_STEPS = 300
 
 #: Relative tolerance of the symmetry and semidefiniteness checks on the weights.
 WEIGHT_RTOL = 1e-10
@@ -160,6 +179,10 @@ class LQRResult:
         The discount factor (1 in continuous time).
     system : MarkovJumpSystem
         The system the gains were computed for.
+    method : str
+        ``'newton'`` (start-up sweeps then Newton-Kleinman) or, in discrete time,
+        ``'value iteration'`` (the coupled Riccati map iterated from 0; then
+        ``startup_iterations`` counts its steps and ``iterations`` is 0).
 
     Examples
     --------
@@ -170,6 +193,11 @@ class LQRResult:
     (2, (1, 1), True)
     >>> res.residual < 1e-12
     True
+
+    Printed, it gives sizes and the convergence record, not the arrays:
+
+    >>> print(repr(res).splitlines()[0])
+    LQRResult: 2 modes, gains of shape (1, 1), discount 1
     """
 
     gains: tuple[np.ndarray, ...]
@@ -180,6 +208,18 @@ class LQRResult:
     stability: StabilityResult
     discount: float
     system: MarkovJumpSystem = field(repr=False)
+    method: str = "newton"
+
+    def __repr__(self) -> str:
+        verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
+        return (f"LQRResult: {len(self.gains)} modes, gains of shape {self.gains[0].shape}, "
+                f"discount {self.discount:.4g}\n"
+                f"  residual {self.residual:.2e} by {self.method}: "
+                f"{self.startup_iterations} start-up steps, {self.iterations} Newton steps\n"
+                f"  loop {verdict}: abscissa {self.stability.abscissa:.4g}")
+
+    def _repr_html_(self) -> str:
+        return f"<pre>{html.escape(repr(self))}</pre>"
 
     def closed_loop(self, sys: MarkovJumpSystem | None = None) -> MarkovJumpSystem:
         """The state-feedback loop ``A_i + B_i K_i`` as a :class:`MarkovJumpSystem`.
@@ -210,8 +250,7 @@ class LQRResult:
         True
         """
         sys = self.system if sys is None else sys
-        if not isinstance(sys, MarkovJumpSystem):
-            raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
+        check_system(sys, "sys")
         N, n, m = len(self.gains), *self.gains[0].shape[::-1]
         if (sys.nmodes, sys.nstates, sys.ninputs) != (N, n, m):
             raise ValueError(
@@ -219,8 +258,9 @@ class LQRResult:
                 f"gains were computed for, got {sys.nmodes}, {sys.nstates} and {sys.ninputs}"
             )
         state_output = MarkovJumpSystem(
-            sys._A, sys._B, np.eye(n), sys.generator, process_noise=sys._G,
-            disturbance=sys._E, dt=sys.dt, mode_names=sys.mode_names,
+            sys.stacked.A, sys.stacked.B, np.eye(n), sys.generator,
+            process_noise=sys.stacked.process_noise,
+            disturbance=sys.stacked.disturbance, dt=sys.dt, mode_names=sys.mode_names,
             states=sys.state_labels, inputs=sys.input_labels, outputs=sys.state_labels,
             disturbances=sys.disturbance_labels, name=sys.name,
         )
@@ -343,8 +383,7 @@ def lqr(
     Both modes share A and B here, so the gains equal the single-mode LQR gain; the
     closed loop is then ``sys.feedback(res.gains)`` because ``C_i = I``.
     """
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
+    check_system(sys, "sys")
     if sys.ninputs == 0:
         raise ValueError("sys must have at least one input (m >= 1), got m = 0")
     tol = check_positive(tol, "tol")
@@ -353,9 +392,15 @@ def lqr(
         raise ValueError(f"maxiter must be a positive integer, got {maxiter!r}")
     beta = _check_discount(discount, sys)
     prob = _Problem(sys, *_check_weights(sys, Q, R, N), beta)
-    K, sweeps = _startup(prob, int(maxiter))
-    P, K, newton, residual = _newton(prob, K, tol, int(maxiter))
-    verdict = ms_stability(prob.loop(K))
+    found = _value_iteration(prob, tol) if prob.discrete and DISCRETE_METHOD == "auto" else None
+    verdict = None if found is None else ms_stability(prob.loop(found[1]))
+    if verdict is not None and verdict.stable:
+        P, K, sweeps, residual = found
+        newton, method = 0, "value iteration"
+    else:
+        K, sweeps = _startup(prob, int(maxiter))
+        P, K, newton, residual = _newton(prob, K, tol, int(maxiter))
+        verdict, method = ms_stability(prob.loop(K)), "newton"
     if not verdict.stable:
         raise InfeasibleError(
             "the coupled Riccati solution does not give a mean-square stabilising loop "
@@ -365,7 +410,29 @@ def lqr(
     return LQRResult(
         gains=_frozen(K), P=_frozen(P), residual=residual, iterations=newton,
         startup_iterations=sweeps, stability=verdict, discount=beta, system=sys,
+        method=method,
     )
+
+
+def _value_iteration(prob: _Problem, tol: float):
+    """Discrete time: iterate the coupled Riccati map from P = 0 until the residual <= tol.
+
+    ``P <- W(K(P)) + Acl^T E(P) Acl`` with ``K(P)`` the optimal gains for P: the value
+    iteration of dynamic programming, monotone from P = 0.  Returns (P, K, steps, residual)
+    or None if ``VALUE_ITERATION_STEPS`` do not reach ``tol`` (then Newton-Kleinman runs);
+    the caller verifies that the gains are mean-square stabilising.
+    """
+    P = np.zeros((prob.N, prob.n, prob.n))
+    with np.errstate(all="ignore"):
+        for step in range(1, VALUE_ITERATION_STEPS + 1):
+            K, residual = prob.gains_and_residual(P)
+            if not np.isfinite(residual):
+                return None
+            if residual <= tol and step > 1:
+                return P, K, step - 1, residual
+            Acl = prob.loop_matrices(K)
+            P = sym(prob.stage_weight(K) + _T(Acl) @ prob.coupling(P) @ Acl)
+    return None
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -411,9 +478,7 @@ def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
 
 
 def _frozen(stack: np.ndarray) -> tuple[np.ndarray, ...]:
-    out = np.array(stack, dtype=float)
-    out.setflags(write=False)
-    return tuple(out)
+    return tuple(readonly(stack))
 
 
 # -- the problem in solver form ------------------------------------------------------------
@@ -425,8 +490,8 @@ class _Problem:
         self.sys = sys
         self.discrete = sys.isdtime()
         root = np.sqrt(beta)
-        self.A = root * sys._A if self.discrete else sys._A
-        self.B = root * sys._B if self.discrete else sys._B
+        self.A = root * sys.stacked.A if self.discrete else sys.stacked.A
+        self.B = root * sys.stacked.B if self.discrete else sys.stacked.B
         self.Q, self.R, self.S = Q, R, S
         self.G = sys.generator
         self.N, self.n = sys.nmodes, sys.nstates
@@ -482,10 +547,6 @@ def _T(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
-def _sym(stack: np.ndarray) -> np.ndarray:
-    return 0.5 * (stack + _T(stack))
-
-
 def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
     """True if Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
 
@@ -495,8 +556,8 @@ def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
     """
     if not np.all(np.isfinite(Y)):
         return False
-    eig_y = np.linalg.eigvalsh(_sym(Y))
-    eig_m = np.linalg.eigvalsh(_sym(prob.lyapunov(Y, K)))
+    eig_y = np.linalg.eigvalsh(sym(Y))
+    eig_m = np.linalg.eigvalsh(sym(prob.lyapunov(Y, K)))
     return bool(eig_y.min() > WEIGHT_RTOL * np.abs(eig_y).max()
                 and eig_m.max() < -WEIGHT_RTOL * np.abs(eig_m).max())
 
@@ -504,10 +565,17 @@ def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
 def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     """Exact mean-square stability test of u = K x through one coupled Lyapunov solve.
 
-    The loop is stable if and only if the solution Y of the cost equation with unit stage
-    weight (continuous: L*(Y) = -I; discrete: Y = I + T*(Y)) is positive definite; the
-    certificate is checked on the computed Y, so an inaccurate solve can only say "no".
+    The loop is stable if and only if the shifted equation of its moment operator with
+    right-hand side -I has a positive definite solution; ``mjls._lyapunov`` decides that
+    from the residual of the computed solution, so a loose solve suffices and an
+    inconclusive one counts as "no" (the sweeps go on).  With ``STARTUP_TEST = "solve"``
+    the cost equation with unit stage weight is solved accurately instead and its solution
+    checked to be a Lyapunov certificate.
     """
+    if STARTUP_TEST == "certificate":
+        dense = prob.N * prob.n**2 <= DENSE_LIMIT
+        return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
+                            1.0 if prob.discrete else 0.0) > 0
     eye = np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n))
     return _certifies(prob, _cost_solve(prob, K, eye, TRIAL_RESTARTS), K)
 
@@ -516,7 +584,7 @@ def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
 def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int]:
     """Decoupled Riccati sweeps from P = 0 until their gains are stabilising."""
     N, n = prob.N, prob.n
-    schur = _sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
+    schur = sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
     scale = max(1.0, max(np.linalg.norm(Qi, 2) for Qi in prob.Q))
     singular = np.linalg.eigvalsh(schur).min() <= WEIGHT_RTOL * scale
     Qhat = prob.Q + (scale if singular else 0.0) * np.eye(n)
@@ -632,12 +700,13 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> 
             if prob.discrete:
                 M = np.eye(M.shape[0]) - M
             try:
-                Y = np.linalg.solve(M, sign * W.reshape(-1)).reshape(N, n, n)
+                with single_thread():
+                    Y = np.linalg.solve(M, sign * W.reshape(-1)).reshape(N, n, n)
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:
-            Y = _cost_solve_iterative(prob, loop._A, sign * W, restarts)
-    return _sym(Y)
+            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts)
+    return sym(Y)
 
 
 def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
@@ -661,8 +730,7 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
     else:
         # Solves (Acl_i^T + q_ii/2) Z + Z (Acl_i + q_ii/2) = Y: the moments helper applied to
         # the transposed loop, which has the same generator.
-        blocks = _LyapunovBlocks(MarkovJumpSystem(_T(Acl), np.zeros((n, 0)), np.eye(n),
-                                                  prob.G))
+        blocks = LyapunovBlocks(_T(Acl), prob.G)
         off = prob.G - np.diag(np.diag(prob.G))
 
         def matvec(v: np.ndarray) -> np.ndarray:
@@ -671,6 +739,7 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
 
         b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
-    x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
-                                     maxiter=restarts)
+    with single_thread():
+        x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
+                                         maxiter=restarts)
     return x.reshape(shape)
