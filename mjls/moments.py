@@ -68,11 +68,6 @@ __all__ = [
     "steady_state_moment",
 ]
 
-# Kept for the modules that have not moved to mjls._lyapunov and mjls._validation yet.
-_solve_stationary = solve_stationary
-_check_system = check_system
-
-
 def _check_option(value: Any, name: str, options: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in options:
         listed = ", ".join(repr(o) for o in options)

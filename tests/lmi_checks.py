@@ -10,7 +10,13 @@ import scipy.linalg
 
 
 def stationary_distribution(Q, discrete):
-    """pi with pi Q = 0 (continuous) or pi P = pi (discrete), sum 1, by a null space."""
+    """pi with pi Q = 0 (continuous) or pi P = pi (discrete), sum 1.
+
+    Two modes: the closed form pi = (q_10, q_01) / (q_01 + q_10), exact even when the
+    chain almost never leaves a mode; more modes: a null space.
+    """
+    if len(Q) == 2:
+        return np.array([Q[1, 0], Q[0, 1]]) / (Q[0, 1] + Q[1, 0])
     M = (Q - np.eye(len(Q))) if discrete else Q
     v = scipy.linalg.null_space(M.T)[:, 0]
     return v / v.sum()

@@ -23,10 +23,10 @@ import numpy as np
 import scipy.linalg
 
 from .._linalg import sym
+from .._lyapunov import solve_stationary
 from .._sdp import EIG_RTOL, Checks, norm2
 from .._validation import check_generator, check_positive, check_system
 from ..model import MarkovJumpSystem
-from ..moments import steady_state_moment
 
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
 #: :math:`P_i \ge I` (any positive value gives the same feasibility verdict).
@@ -156,7 +156,8 @@ def stationary_mean_square(cl: MarkovJumpSystem) -> float:
         else ["iterative", "dense"]
     for method in methods:
         try:
-            return float(np.trace(steady_state_moment(cl, method=method)))
+            pi = cl.stationary_distribution()
+            return float(np.trace(solve_stationary(cl, pi, method).sum(axis=0)))
         except (ValueError, RuntimeError):
             continue
     return float("nan")
