@@ -4,7 +4,7 @@ All metrics are computed from the paths at the sample times ``t_k`` (uniform, pe
 with the sign convention of :mod:`mjls.acc.model`: gap error ``e = gap - 5 = -x1``.
 
 * ``rms_gap_error``: root mean square of ``e`` over all paths and the samples of the last
-  half of the run (``t >= t_end / 2``).
+  half of the run (``t >= t_end / 2``; ``steady_window``, 10-20 s in the study).
 * ``ss_mean_gap_error``, ``ss_std_gap_error``: mean and standard deviation of ``e`` over
   the same pooled samples (``rms^2 = mean^2 + std^2``).
 * ``settling_time``: first time after which the Monte Carlo mean of ``e`` stays within
@@ -134,6 +134,9 @@ def settling_time(error: Any, time: Any, tolerance: float = SETTLING_TOLERANCE,
 class ACCMetrics:
     """Metrics of one controller in one scenario (module docstring for definitions).
 
+    ``steady_window`` is the (start, end) time in seconds of the window of the RMS, mean
+    and std of the gap error (the last half of the run).
+
     Examples
     --------
     :func:`acc_metrics` returns one; here four paths that stay 1 m too close (gap 4 m)
@@ -163,19 +166,21 @@ class ACCMetrics:
     collision_rate: float
     median_collision_time: float
     n_paths: int
+    steady_window: tuple[float, float] = (math.nan, math.nan)
 
 
-#: (field, header, format) of the metrics in table order.
+#: (field, header, format) of the metrics in table order.  ``{window}`` in a header is
+#: replaced by the steady-state window of the run, e.g. "10-20".
 METRIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
-    ("rms_gap_error", "RMS gap err [m]", ".3f"),
-    ("ss_mean_gap_error", "ss mean gap err [m]", "+.3f"),
-    ("ss_std_gap_error", "ss std gap err [m]", ".3f"),
-    ("settling_time", "settling [s]", ".2f"),
-    ("rms_accel", "RMS u [m/s^2]", ".2f"),
+    ("rms_gap_error", "RMS gap error, {window} s [m]", ".3f"),
+    ("ss_mean_gap_error", "mean gap error, {window} s [m]", "+.3f"),
+    ("ss_std_gap_error", "std gap error, {window} s [m]", ".3f"),
+    ("settling_time", "settling time: mean gap error within 0.25 m to the end [s]", ".2f"),
+    ("rms_accel", "RMS accel [m/s^2]", ".2f"),
     ("rms_jerk", "RMS jerk [m/s^3]", ".1f"),
-    ("peak_accel", "peak abs(u) [m/s^2]", ".1f"),
-    ("collision_rate", "collision rate", ".3f"),
-    ("median_collision_time", "median t collision [s]", ".2f"),
+    ("peak_accel", "peak abs(accel) [m/s^2]", ".1f"),
+    ("collision_rate", "share of paths with gap <= 0", ".3f"),
+    ("median_collision_time", "median first collision [s]", ".2f"),
 )
 
 
@@ -235,6 +240,7 @@ def acc_metrics(time: Any, states: Any, inputs: Any) -> ACCMetrics:
         collision_rate=float(np.mean(collided)),
         median_collision_time=float(np.median(hits[collided])) if collided.any() else math.nan,
         n_paths=int(x.shape[0]),
+        steady_window=(float(t[0] + half), float(t[-1])),
     )
 
 
@@ -242,30 +248,74 @@ def _format(value: float, spec: str) -> str:
     return "n/a" if math.isnan(value) else format(value, spec)
 
 
-def markdown_table(rows: Iterable[tuple[str, str, ACCMetrics]]) -> str:
+def _window(rows: Sequence[tuple[str, str, ACCMetrics]]) -> str:
+    windows = {m.steady_window for _, _, m in rows}
+    if len(windows) == 1:
+        (start, end), = windows
+        if not (math.isnan(start) or math.isnan(end)):
+            return f"{start:g}-{end:g}"
+    return "last half"
+
+
+def _limit_cell(limits: tuple[float, float] | None) -> str:
+    if limits is None:
+        return "none (linear loop, see note)"
+    return f"[{limits[0]:g}, {limits[1]:g}]"
+
+
+def markdown_table(rows: Iterable[tuple[str, str, ACCMetrics]],
+                   limits: dict[str, tuple[float, float] | None] | None = None) -> str:
     """A Markdown table with one row per (scenario, controller, metrics).
+
+    The headers name the steady-state window of the runs (``{window}`` of
+    :data:`METRIC_COLUMNS`) and the settling definition.
+
+    Parameters
+    ----------
+    rows : iterable of (str, str, ACCMetrics)
+    limits : dict, optional
+        Controller name -> acceleration range or None (not limited); adds a column.
 
     Examples
     --------
     >>> import math
     >>> from mjls.acc.metrics import ACCMetrics, markdown_table
-    >>> m = ACCMetrics(0.1, 0.0, 0.1, 2.0, 1.0, 10.0, 4.0, 0.0, math.nan, 10)
-    >>> print(markdown_table([("1", "PGC", m)]).splitlines()[2])
-    | 1 | PGC | 0.100 | +0.000 | 0.100 | 2.00 | 1.00 | 10.0 | 4.0 | 0.000 | n/a |
+    >>> m = ACCMetrics(0.1, 0.0, 0.1, 2.0, 1.0, 10.0, 4.0, 0.0, math.nan, 10, (10.0, 20.0))
+    >>> lines = markdown_table([("1", "PGC", m)], limits={"PGC": None}).splitlines()
+    >>> lines[0].split(" | ")[2]
+    'RMS gap error, 10-20 s [m]'
+    >>> print(lines[2][:56])
+    | 1 | PGC | none (linear loop, see note) | 0.100 | +0.000
+    >>> lines[2].count("|"), lines[2].endswith("| 0.000 | n/a |")
+    (13, True)
     """
-    header = ["scenario", "controller"] + [h for _, h, _ in METRIC_COLUMNS]
+    rows = list(rows)
+    window = _window(rows)
+    extra = ["accel limit [m/s^2]"] if limits is not None else []
+    header = ["scenario", "controller", *extra]
+    header += [h.format(window=window) for _, h, _ in METRIC_COLUMNS]
     lines = ["| " + " | ".join(header) + " |",
-             "|" + "|".join([" --- "] * 2 + [" ---: "] * len(METRIC_COLUMNS)) + "|"]
+             "|" + "|".join([" --- "] * (2 + len(extra)) + [" ---: "] * len(METRIC_COLUMNS))
+             + "|"]
     for scenario, name, m in rows:
-        cells = [scenario, name] + [_format(getattr(m, f), spec) for f, _, spec in METRIC_COLUMNS]
+        cells = [scenario, name]
+        if limits is not None:
+            cells.append(_limit_cell(limits.get(name)))
+        cells += [_format(getattr(m, f), spec) for f, _, spec in METRIC_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _csv_cell(value: Any) -> str:
+    if isinstance(value, tuple):
+        return "-".join(f"{v:g}" for v in value)
+    return "" if isinstance(value, float) and math.isnan(value) else repr(value)
 
 
 def write_csv(path: str | Path, rows: Sequence[tuple[str, str, ACCMetrics]]) -> Path:
     """Write the metrics as CSV with columns scenario, controller and every metric field.
 
-    NaN is written as an empty cell.
+    NaN is written as an empty cell, the steady-state window as ``start-end``.
 
     Parameters
     ----------
@@ -300,7 +350,5 @@ def write_csv(path: str | Path, rows: Sequence[tuple[str, str, ACCMetrics]]) -> 
         writer.writerow(["scenario", "controller", *names])
         for scenario, name, m in rows:
             values = asdict(m)
-            writer.writerow([scenario, name] + [
-                "" if isinstance(values[k], float) and math.isnan(values[k]) else repr(values[k])
-                for k in names])
+            writer.writerow([scenario, name] + [_csv_cell(values[k]) for k in names])
     return path

@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_positive, check_timepts
+from .._validation import MEASUREMENTS as _MEASUREMENTS
+from .._validation import check_measurement, check_positive, check_system, check_timepts
 from ..model import MarkovJumpSystem
 
 __all__ = [
@@ -101,8 +102,9 @@ INITIAL_STATE = np.array([
 #: Perception mode at t = 0: detected (the paper does not say; the leader is in view).
 INITIAL_MODE = 1
 
-#: Measurement models: ``'white'`` (per-sample covariance D D^T / h) and ``'sampled'``.
-MEASUREMENTS = ("white", "sampled")
+#: Measurement models: ``'white'`` (per-sample covariance D D^T / h) and ``'sampled'``
+#: (D D^T); the package's one tuple of names (:data:`mjls._validation.MEASUREMENTS`).
+MEASUREMENTS = _MEASUREMENTS
 
 _C = (np.diag([0.0, 1.0]), np.eye(2))
 _MODE_NAMES = ("misdetected", "detected")
@@ -165,12 +167,12 @@ def ideal_perception_system(sys: MarkovJumpSystem) -> MarkovJumpSystem:
     (array([[1., 0.],
            [0., 1.]]), (2, 0))
     """
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
-    n = sys.nstates
+    check_system(sys, "sys")
+    n, stacked = sys.nstates, sys.stacked
     return MarkovJumpSystem(
-        sys._A, sys._B, np.eye(n), sys.generator, process_noise=sys._G,
-        disturbance=sys._E, dt=sys.dt, mode_names=sys.mode_names, states=sys.state_labels,
+        stacked.A, stacked.B, np.eye(n), sys.generator, process_noise=stacked.process_noise,
+        disturbance=stacked.disturbance, dt=sys.dt, mode_names=sys.mode_names,
+        states=sys.state_labels,
         inputs=sys.input_labels, disturbances=sys.disturbance_labels,
         name=f"{sys.name}-ideal-perception" if sys.name else None,
     )
@@ -205,14 +207,11 @@ def measurement_covariance(
     array([0.05, 5.  ])
     """
     h = check_positive(sample_period, "sample_period")
-    _check_measurement(measurement)
-    DD = sys._D @ np.swapaxes(sys._D, 1, 2)
+    check_system(sys, "sys")
+    check_measurement(measurement)
+    D = sys.stacked.noise
+    DD = D @ np.swapaxes(D, 1, 2)
     return DD / h if measurement == "white" else DD.copy()
-
-
-def _check_measurement(measurement: str) -> None:
-    if measurement not in MEASUREMENTS:
-        raise ValueError(f"measurement must be 'white' or 'sampled', got {measurement!r}")
 
 
 # -- conversions --------------------------------------------------------------------------

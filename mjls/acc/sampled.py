@@ -42,19 +42,41 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_vector, check_distribution, check_timepts
+from .._validation import (
+    as_mode_stack,
+    as_vector,
+    check_distribution,
+    check_measurement,
+    check_system,
+    check_timepts,
+)
 from ..estimation import discretize
 from ..model import MarkovJumpSystem
 from ..moments import moment_response
-from .model import _check_measurement
 
 __all__ = [
     "SampledMoments",
     "discretize_plant",
+    "mode_gains",
     "sampled_closed_loop",
     "sampled_moments",
     "sampled_plant",
 ]
+
+
+def mode_gains(sys: MarkovJumpSystem, gains: Any) -> np.ndarray:
+    """Static gains ``K_i`` of ``u = K_i y`` for ``sys`` as an (N, m, p) stack.
+
+    One (m, p) gain is repeated for every mode; a sequence of N gains is stacked.
+
+    Examples
+    --------
+    >>> from mjls.acc import acc_system
+    >>> from mjls.acc.sampled import mode_gains
+    >>> mode_gains(acc_system(), [[-1.0, -2.0]]).shape
+    (2, 1, 2)
+    """
+    return as_mode_stack(gains, "gains", sys.nmodes, (sys.ninputs, sys.noutputs))
 
 
 def discretize_plant(
@@ -93,22 +115,21 @@ def discretize_plant(
     """
     _check_shared_flow(sys)
     sampled = discretize(sys, sample_period)
-    return sampled._A[0], sampled._B[0], sampled._E[0], sampled.generator
+    stacked = sampled.stacked
+    return stacked.A[0], stacked.B[0], stacked.disturbance[0], sampled.generator
 
 
 def _check_shared_flow(sys: MarkovJumpSystem) -> None:
     """The exact sampled-data model needs A, B, E equal in every mode and no process noise."""
-    if not isinstance(sys, MarkovJumpSystem):
-        raise ValueError(f"sys must be a MarkovJumpSystem, got {type(sys).__name__}")
-    if not sys.isctime():
-        raise ValueError(f"sys must be continuous-time (dt = 0), got dt = {sys.dt!r}")
-    for label, stack in (("A", sys._A), ("B", sys._B), ("disturbance", sys._E)):
+    check_system(sys, "sys", time="continuous")
+    stacked = sys.stacked
+    for label, stack in (("A", stacked.A), ("B", stacked.B), ("disturbance", stacked.disturbance)):
         if not np.all(stack == stack[0]):
             raise ValueError(
                 f"sys.{label} must be the same in every mode for the exact sampled-data "
                 "model (a jump inside a hold interval would change the flow)"
             )
-    if sys._G.shape[2] and np.any(sys._G):
+    if stacked.process_noise.shape[2] and np.any(stacked.process_noise):
         raise ValueError("sys must have no process noise for the exact sampled-data model")
 
 
@@ -144,7 +165,7 @@ def sampled_plant(
     >>> plant.dt, plant.noise[1].diagonal().round(3)
     (0.04, array([0.25, 2.5 ]))
     """
-    _check_measurement(measurement)
+    check_measurement(measurement)
     _check_shared_flow(sys)
     return discretize(sys, sample_period, measurement=measurement)
 
@@ -196,16 +217,17 @@ def sampled_closed_loop(
     >>> print(res.stable, f"{res.abscissa / 0.05:.2f}")
     True -1.70
     """
-    _check_measurement(measurement)
+    check_measurement(measurement)
     Phi, Gamma, Gamma_d, P = discretize_plant(sys, sample_period)
     h = float(sample_period)
-    K = sys._check_gains(gains)
+    K = mode_gains(sys, gains)
     scale = 1.0 / np.sqrt(h) if measurement == "white" else 1.0
-    KC = K @ sys._C
-    KD = scale * (K @ sys._D)
+    stacked = sys.stacked
+    KC = K @ stacked.C
+    KD = scale * (K @ stacked.noise)
     Acl = Phi + Gamma @ KC
     W = Gamma @ KD
-    C, E = sys._C, np.broadcast_to(Gamma_d, sys._E.shape)
+    C, E = stacked.C, np.broadcast_to(Gamma_d, stacked.disturbance.shape)
     states = list(sys.state_labels)
     if input_states:
         N, n, m = sys.nmodes, sys.nstates, sys.ninputs

@@ -1,11 +1,24 @@
 """The ACC case study: every scenario, every controller, Monte Carlo and exact bands.
 
-:func:`run_study` simulates each controller of :data:`~mjls.acc.controllers.CONTROLLERS`
+:func:`run_study` simulates the controllers of :data:`~mjls.acc.controllers.CONTROLLERS`
 in each scenario with :func:`mjls.simulate` (zero-order hold at the perception period,
 exact integration between samples), computes the metrics of :mod:`mjls.acc.metrics` and,
 for the static-gain controllers, the exact moment bands of the sampled-data loop
 (:func:`~mjls.acc.sampled.sampled_moments`).  :func:`write_results` writes the figures,
-a CSV and a Markdown table.
+a CSV and a Markdown report (:mod:`mjls.acc.report`).
+
+Two setups (:data:`SETUPS`)
+---------------------------
+``robust`` (default)
+    Every controller of the registry; white measurement noise of intensity ``D_i D_i^T``
+    (:func:`~mjls.acc.model.measurement_covariance`, ``'white'``); IDM and RBC
+    dead-reckon the gap through a misdetection.  Stronger baselines than the paper's.
+``paper``
+    The paper's comparison as its Section 5 describes it: PGC, IDM, RBC and LBC only;
+    a per-sample ``N(0, sigma^2)`` measurement error, ``y_k = C_i x_k + D_i xi_k``
+    (``'sampled'``); baselines that take the corrupted measurement for the truth
+    (perception-unaware: during a misdetection they read the noise-only distance channel
+    ``y1 = xi_1`` as the gap error).
 
 Conventions of the study
 ------------------------
@@ -25,35 +38,111 @@ Conventions of the study
 * Common random numbers: within a scenario every controller sees the same mode paths and
   the same noise draws (the same seed), so differences between rows are not sampling
   luck of different paths.
+* Parallel runs: the (scenario, controller) jobs are independent.  With ``jobs > 1`` the
+  controllers are built (and designed) in the calling process, then simulated in a
+  process pool; each job's random numbers depend on the seed and the scenario only, so
+  the results are identical to the serial run's.
 """
 
 from __future__ import annotations
 
+import os
 import sys as _sys
 import time as _time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._validation import check_measurement
 from ..moments import ms_stability
-from .controllers import CONTROLLERS, Setting, plant_for
-from .metrics import ACCMetrics, acc_metrics, markdown_table, write_csv
+from ..simulation import Controller, StaticGain, simulate
+from .controllers import CONTROLLERS, plant_for
+from .metrics import ACCMetrics, acc_metrics, markdown_table
 from .model import (
     HIGH_MISDETECTION,
     INITIAL_MODE,
     INITIAL_STATE,
     LOW_MISDETECTION,
     SCENARIOS,
-    _check_measurement,
     acc_system,
     get_scenario,
 )
-from .sampled import SampledMoments, sampled_closed_loop, sampled_moments, sampled_plant
+from .sampled import (
+    SampledMoments,
+    mode_gains,
+    sampled_closed_loop,
+    sampled_moments,
+    sampled_plant,
+)
+from .setting import Setting, time_grid
 
-__all__ = ["ControllerRun", "StudyResult", "run_study", "write_results"]
+__all__ = [
+    "PAPER_CONTROLLERS",
+    "SETUPS",
+    "ControllerRun",
+    "Setup",
+    "StudyResult",
+    "default_jobs",
+    "run_study",
+    "write_results",
+]
+
+#: The four controllers of the paper's Figures 2, 3 and 5, in its order.
+PAPER_CONTROLLERS = ("PGC", "IDM", "RBC", "LBC")
+
+
+@dataclass(frozen=True)
+class Setup:
+    """How a study compares the controllers: measurement model, baselines, controllers.
+
+    Attributes
+    ----------
+    name : str
+    description : str
+        One sentence for the report.
+    measurement : {'white', 'sampled'}
+        Default measurement-noise model.
+    dead_reckoning : bool
+        Whether IDM and RBC propagate the gap through a misdetection
+        (:attr:`~mjls.acc.setting.Setting.dead_reckoning`).
+    controllers : tuple of str or None
+        Default controllers; None means every controller of the registry.
+
+    Examples
+    --------
+    >>> from mjls.acc.study import SETUPS
+    >>> paper = SETUPS["paper"]
+    >>> paper.measurement, paper.dead_reckoning, paper.controllers
+    ('sampled', False, ('PGC', 'IDM', 'RBC', 'LBC'))
+    >>> SETUPS["robust"].controller_names()[:3]
+    ('PGC', 'SSC', 'IDM')
+    """
+
+    name: str
+    description: str
+    measurement: str
+    dead_reckoning: bool
+    controllers: tuple[str, ...] | None = None
+
+    def controller_names(self) -> tuple[str, ...]:
+        """The default controllers, in table order."""
+        return tuple(CONTROLLERS) if self.controllers is None else self.controllers
+
+
+#: The study's setups by name (module docstring).
+SETUPS: dict[str, Setup] = {
+    "robust": Setup(
+        "robust", "every controller; white measurement noise of intensity D D^T; IDM and "
+        "RBC dead-reckon the gap through a misdetection", "white", True),
+    "paper": Setup(
+        "paper", "the paper's four controllers; per-sample N(0, sigma^2) measurement error; "
+        "perception-unaware baselines that read the corrupted measurement as the truth",
+        "sampled", False, PAPER_CONTROLLERS),
+}
 
 
 @dataclass(frozen=True)
@@ -79,6 +168,8 @@ class ControllerRun:
     abscissa : float or None
         Exact mean-square decay rate per second of the sampled loop (log spectral radius
         over h) for a static-gain controller; negative means mean-square stable.
+    limits : (float, float) or None
+        The controller's acceleration range, or None if it is not limited.
 
     Examples
     --------
@@ -108,6 +199,7 @@ class ControllerRun:
     exact: SampledMoments | None = None
     gains: tuple[np.ndarray, ...] | None = None
     abscissa: float | None = None
+    limits: tuple[float, float] | None = None
 
 
 @dataclass
@@ -123,7 +215,8 @@ class StudyResult:
     designs : dict
         Text lines describing the designs (gains, policy, parameters).
     config : dict
-        The arguments of :func:`run_study`.
+        The arguments of :func:`run_study` (``setup`` and the resolved ``measurement``
+        and ``controllers`` included).
     elapsed : float
         Wall-clock seconds.
 
@@ -151,11 +244,15 @@ class StudyResult:
 
     def table(self) -> str:
         """The metrics as a Markdown table."""
-        return markdown_table(self.rows())
+        return markdown_table(self.rows(), limits=self.limits())
 
     def rows(self) -> list[tuple[str, str, ACCMetrics]]:
         """(scenario, controller, metrics) for every run."""
         return [(str(r.scenario), r.controller, r.metrics) for r in self.runs]
+
+    def limits(self) -> dict[str, tuple[float, float] | None]:
+        """Controller name -> its acceleration range (None: not limited)."""
+        return {r.controller: r.limits for r in self.runs}
 
     def run(self, scenario: int, controller: str) -> ControllerRun:
         """The run of one controller in one scenario."""
@@ -165,9 +262,10 @@ class StudyResult:
         raise KeyError(f"no run for scenario {scenario} and controller {controller!r}")
 
 
-def _check_choice(values: Sequence[Any] | None, allowed: Sequence[Any], name: str) -> list:
+def _check_choice(values: Sequence[Any] | None, allowed: Sequence[Any], name: str,
+                  default: Sequence[Any] | None = None) -> list:
     if values is None:
-        return list(allowed)
+        return list(allowed if default is None else default)
     chosen = list(values)
     bad = [v for v in chosen if v not in allowed]
     if bad or not chosen:
@@ -175,43 +273,97 @@ def _check_choice(values: Sequence[Any] | None, allowed: Sequence[Any], name: st
     return chosen
 
 
+def _check_count(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def _stderr(message: str) -> None:
     print(message, file=_sys.stderr, flush=True)
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One (scenario, controller) simulation, picklable for a process pool."""
+
+    scenario: int
+    controller_name: str
+    controller: Controller
+    plant: Any
+    simulated: Any
+    time: np.ndarray
+    disturbance: np.ndarray
+    n_paths: int
+    seed: int
+    measurement: str
+
+
+def _run_job(job: _Job) -> tuple[ControllerRun, float]:
+    """Simulate one job and summarise it; returns the run and the seconds it took."""
+    tick = _time.perf_counter()
+    sim = simulate(
+        job.simulated, job.time, INITIAL_STATE, INITIAL_MODE, n_paths=job.n_paths,
+        rng=np.random.default_rng([job.seed, job.scenario]), disturbance=job.disturbance,
+        controller=job.controller, measurement=job.measurement,
+    )
+    run = _summarise(job, sim)
+    return run, _time.perf_counter() - tick
+
+
+def _resolve(setup: str, controllers: Sequence[str] | None, measurement: str | None
+             ) -> tuple[Setup, list[str], str]:
+    if not isinstance(setup, str) or setup not in SETUPS:
+        raise ValueError(f"setup must be one of {list(SETUPS)}, got {setup!r}")
+    chosen = SETUPS[setup]
+    names = _check_choice(controllers, list(CONTROLLERS), "controllers",
+                          chosen.controller_names())
+    measurement = chosen.measurement if measurement is None else measurement
+    return chosen, names, check_measurement(measurement)
+
+
 def run_study(
     *,
+    setup: str = "robust",
     scenarios: Sequence[int] | None = None,
     controllers: Sequence[str] | None = None,
     n_paths: int = 500,
     horizon: float = 20.0,
     sample_period: float = 0.05,
-    measurement: str = "white",
+    measurement: str | None = None,
     seed: int = 0,
     engine: str = "continuous",
+    jobs: int = 1,
     progress: Callable[[str], None] | None = _stderr,
 ) -> StudyResult:
     """Run the ACC case study.
 
     Parameters
     ----------
+    setup : {'robust', 'paper'}
+        The comparison (:data:`SETUPS`, module docstring): its default controllers,
+        measurement model and baselines.
     scenarios : sequence of int, optional
         Subset of (1, 2, 3); default all.
     controllers : sequence of str, optional
-        Subset of the names in :data:`~mjls.acc.controllers.CONTROLLERS`; default all.
+        Names in :data:`~mjls.acc.controllers.CONTROLLERS`; default the setup's.
     n_paths : int
         Monte Carlo paths per scenario and controller.
     horizon : float
         Length of each run in seconds.
     sample_period : float
         Perception and control period ``h``; ``horizon`` must be a multiple of it.
-    measurement : {'white', 'sampled'}
-        Measurement-noise model (see :func:`~mjls.acc.model.measurement_covariance`).
+    measurement : {'white', 'sampled'}, optional
+        Measurement-noise model (:func:`~mjls.acc.model.measurement_covariance`);
+        default the setup's.
     seed : int
         Seed of everything random (paths and the learned policy).
     engine : {'continuous', 'discrete'}
         Simulate the continuous-time plant (default) or the exact discrete-time
         equivalent of the sampled-data plant (module docstring).
+    jobs : int
+        Processes that simulate the (scenario, controller) jobs; 1 runs them here, one
+        after the other.  The results do not depend on it.
     progress : callable or None
         Called with a line of text after each step (default: print to stderr).
 
@@ -222,8 +374,9 @@ def run_study(
     Raises
     ------
     ValueError
-        For an unknown scenario or controller, a non-positive ``n_paths``, ``horizon`` or
-        ``sample_period``, or a horizon that is not a multiple of the period.
+        For an unknown setup, scenario or controller, a non-positive ``n_paths``,
+        ``horizon``, ``sample_period`` or ``jobs``, or a horizon that is not a multiple
+        of the period.
 
     Examples
     --------
@@ -234,105 +387,138 @@ def run_study(
     ['PGC', 'IDM']
     >>> res.run(1, "PGC").exact is not None, res.run(1, "IDM").exact is None
     (True, True)
-    """
-    import mjls
 
+    The paper's setup runs its four controllers on the per-sample measurement error:
+
+    >>> paper = run_study(setup="paper", scenarios=[3], n_paths=5, horizon=1.0,
+    ...                   progress=None)
+    >>> [r.controller for r in paper.runs], paper.config["measurement"]
+    (['PGC', 'IDM', 'RBC', 'LBC'], 'sampled')
+    """
     start = _time.perf_counter()
+    chosen_setup, chosen, measurement = _resolve(setup, controllers, measurement)
     chosen_scenarios = _check_choice(scenarios, sorted(SCENARIOS), "scenarios")
-    chosen = _check_choice(controllers, list(CONTROLLERS), "controllers")
-    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
-        raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    _check_measurement(measurement)
+    n_paths = _check_count(n_paths, "n_paths", 1)
+    seed = _check_count(seed, "seed", 0)
+    jobs = _check_count(jobs, "jobs", 1)
     if engine not in ("continuous", "discrete"):
         raise ValueError(f"engine must be 'continuous' or 'discrete', got {engine!r}")
-    h = float(sample_period)
-    if not np.isfinite(h) or h <= 0:
-        raise ValueError(f"sample_period must be a positive number, got {sample_period!r}")
-    if not np.isfinite(horizon) or horizon <= 0:
-        raise ValueError(f"horizon must be a positive number, got {horizon!r}")
-    steps = round(horizon / h)
-    if steps < 2 or abs(steps * h - horizon) > 1e-9 * max(1.0, horizon):
-        raise ValueError(
-            f"horizon ({horizon} s) must be a multiple (at least 2) of sample_period ({h} s)"
-        )
-    time = np.arange(steps + 1) * h
+    time = time_grid(horizon, sample_period)
+    h = float(time[1])
     say = progress if progress is not None else (lambda message: None)
     cache: dict = {}
-    runs: list[ControllerRun] = []
-    described: dict[str, str] = {}
+    work, described = [], {}
     for number in chosen_scenarios:
         scenario = get_scenario(number)
-        setting = Setting.default(scenario, h, measurement=measurement, seed=seed, cache=cache)
-        d = scenario.disturbance(time)
+        setting = Setting.default(scenario, h, measurement=measurement, seed=seed, cache=cache,
+                                  dead_reckoning=chosen_setup.dead_reckoning)
         for name in chosen:
-            tick = _time.perf_counter()
-            controller = CONTROLLERS[name](setting)
-            describe = getattr(controller, "describe", None)
+            job = _make_job(number, name, setting, time, n_paths, engine)
+            describe = getattr(job.controller, "describe", None)
             if callable(describe) and name not in described:
                 described[name] = str(describe())
-            plant = plant_for(controller, setting)
-            simulated = (sampled_plant(plant, h, measurement) if engine == "discrete"
-                         else plant)
-            sim = mjls.simulate(
-                simulated, time, INITIAL_STATE, INITIAL_MODE, n_paths=n_paths,
-                rng=np.random.default_rng([seed, number]), disturbance=d,
-                controller=controller, measurement=measurement,
-            )
-            runs.append(_summarise(number, name, sim, controller, plant, setting, d))
-            m = runs[-1].metrics
-            say(f"scenario {number} {name:>9}: {n_paths} paths in "
-                f"{_time.perf_counter() - tick:5.2f} s, collision rate {m.collision_rate:.3f}, "
-                f"RMS gap error {m.rms_gap_error:.3f} m")
+            work.append(job)
+    runs = _execute(work, jobs, say)
     mode_paths = _mode_paths(time, seed)
     designs = _describe_designs(runs, cache)
     designs.update((k, v) for k, v in described.items() if k not in designs)
-    config = dict(scenarios=chosen_scenarios, controllers=chosen, n_paths=n_paths,
-                  horizon=float(horizon), sample_period=h, measurement=measurement, seed=seed,
-                  engine=engine)
+    config = dict(setup=chosen_setup.name, scenarios=chosen_scenarios, controllers=chosen,
+                  n_paths=n_paths, horizon=float(time[-1]), sample_period=h,
+                  measurement=measurement, seed=seed, engine=engine, jobs=jobs)
     elapsed = _time.perf_counter() - start
     say(f"study finished in {elapsed:.1f} s")
     return StudyResult(runs, mode_paths, designs, config, elapsed)
 
 
-def _summarise(number, name, sim, controller, plant, setting, d) -> ControllerRun:
-    from ..simulation import StaticGain
+def _make_job(number: int, name: str, setting: Setting, time: np.ndarray, n_paths: int,
+              engine: str) -> _Job:
+    controller = CONTROLLERS[name](setting)
+    plant = plant_for(controller, setting)
+    simulated = (sampled_plant(plant, setting.sample_period, setting.measurement)
+                 if engine == "discrete" else plant)
+    return _Job(number, name, controller, plant, simulated, time,
+                setting.scenario.disturbance(time), n_paths, setting.seed, setting.measurement)
 
+
+def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]) -> list[ControllerRun]:
+    """Run the jobs here (``jobs == 1``) or in a process pool; results in ``work`` order."""
+    def report(run: ControllerRun, seconds: float) -> None:
+        m = run.metrics
+        say(f"scenario {run.scenario} {run.controller:>9}: {m.n_paths} paths in "
+            f"{seconds:5.2f} s, collision rate {m.collision_rate:.3f}, "
+            f"RMS gap error {m.rms_gap_error:.3f} m")
+
+    if jobs == 1 or len(work) == 1:
+        runs = []
+        for job in work:
+            run, seconds = _run_job(job)
+            report(run, seconds)
+            runs.append(run)
+        return runs
+    # Longest jobs first, so that no core idles at the end while one long job runs.
+    order = sorted(range(len(work)), key=lambda k: -_cost(work[k]))
+    results: list[ControllerRun | None] = [None] * len(work)
+    with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
+        futures = {pool.submit(_run_job, work[k]): k for k in order}
+        try:
+            for future in as_completed(futures):
+                run, seconds = future.result()
+                report(run, seconds)
+                results[futures[future]] = run
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+    return [r for r in results if r is not None]
+
+
+def _cost(job: _Job) -> float:
+    """Relative cost of a job for scheduling: a QP per decision, a filter, or neither."""
+    from .kalman import KalmanController
+    from .mpc import KalmanMPC
+
+    weight = (10.0 if isinstance(job.controller, KalmanMPC)
+              else 2.0 if isinstance(job.controller, KalmanController) else 1.0)
+    return weight * job.n_paths
+
+
+def _summarise(job: _Job, sim: Any) -> ControllerRun:
     t = np.asarray(sim.time)
     x = np.asarray(sim.states)
     u = np.asarray(sim.inputs)
     metrics = acc_metrics(t, x, u)
     e, w, a = -x[:, 0, :], -x[:, 1, :], u[:, 0, :]
     exact = gains = abscissa = None
+    controller, plant = job.controller, job.plant
     if isinstance(controller, StaticGain):
-        gains = tuple(np.asarray(k) for k in plant._check_gains(controller.gains))
-        exact = sampled_moments(plant, gains, t, INITIAL_STATE, INITIAL_MODE, d,
-                                measurement=setting.measurement)
-        loop = sampled_closed_loop(plant, gains, setting.sample_period,
-                                   measurement=setting.measurement)
-        abscissa = ms_stability(loop).abscissa / setting.sample_period
+        h = float(t[1] - t[0])
+        gains = tuple(np.asarray(k) for k in mode_gains(plant, controller.gains))
+        exact = sampled_moments(plant, gains, t, INITIAL_STATE, INITIAL_MODE, job.disturbance,
+                                measurement=job.measurement)
+        loop = sampled_closed_loop(plant, gains, h, measurement=job.measurement)
+        abscissa = ms_stability(loop).abscissa / h
+    limits = getattr(controller, "limits", None) or getattr(controller, "accel_limits", None)
     return ControllerRun(
-        number, name, t, (e.mean(0), e.std(0)), (w.mean(0), w.std(0)), (a.mean(0), a.std(0)),
-        metrics, exact, gains, abscissa,
+        job.scenario, job.controller_name, t, (e.mean(0), e.std(0)), (w.mean(0), w.std(0)),
+        (a.mean(0), a.std(0)), metrics, exact, gains, abscissa,
+        None if limits is None else tuple(float(v) for v in limits),
     )
 
 
 def _mode_paths(time: np.ndarray, seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """One sample path of the mode chain for each generator (paper Figs. 1 and 4)."""
-    import mjls
-
     out = {}
     for k, (label, Q) in enumerate((("low", LOW_MISDETECTION), ("high", HIGH_MISDETECTION))):
         loop = acc_system(Q).feedback(np.zeros((2, 1, 2)))
-        sim = mjls.simulate(loop, time, INITIAL_STATE, INITIAL_MODE, n_paths=1,
-                            rng=np.random.default_rng([seed, 100 + k]))
+        sim = simulate(loop, time, INITIAL_STATE, INITIAL_MODE, n_paths=1,
+                       rng=np.random.default_rng([seed, 100 + k]))
         out[label] = (np.asarray(sim.time), np.asarray(sim.modes)[0])
     return out
 
 
 def _describe_designs(runs: list[ControllerRun], cache: dict) -> dict[str, str]:
-    from .controllers import ACCEL_LIMITS, IDMParameters, RuleParameters
+    from .baselines import IDMParameters, RuleParameters
+    from .setting import ACCEL_LIMITS
 
     lines: dict[str, str] = {}
     with np.printoptions(precision=4, suppress=True):
@@ -365,6 +551,10 @@ def _describe_designs(runs: list[ControllerRun], cache: dict) -> dict[str, str]:
 def write_results(result: StudyResult, out: str | Path) -> list[Path]:
     """Write figures (PNG), ``metrics.csv`` and ``metrics.md`` into ``out``.
 
+    ``scenario<k>.png`` shows the paper's four controllers (its Figures 2, 3 and 5),
+    ``scenario<k>_extended.png`` PGC and the other controllers of the run (if any);
+    ``modes.png`` the mode paths (its Figures 1 and 4).
+
     Parameters
     ----------
     result : StudyResult
@@ -381,48 +571,48 @@ def write_results(result: StudyResult, out: str | Path) -> list[Path]:
     >>> import tempfile
     >>> from pathlib import Path
     >>> from mjls.acc.study import run_study, write_results
-    >>> res = run_study(scenarios=[1], controllers=["RBC"], n_paths=5, horizon=1.0,
+    >>> res = run_study(scenarios=[1], controllers=["RBC", "KF-LQR"], n_paths=5, horizon=1.0,
     ...                 progress=None)
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     files = write_results(res, Path(tmp) / "acc")
     ...     print(sorted(f.name for f in files), all(f.exists() for f in files))
-    ['metrics.csv', 'metrics.md', 'modes.png', 'scenario1.png'] True
+    ['metrics.csv', 'metrics.md', 'modes.png', 'scenario1.png', 'scenario1_extended.png'] True
     """
     from .figures import plot_mode_paths, plot_scenario
+    from .metrics import write_csv
+    from .report import metrics_report
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     written = [plot_mode_paths(result.mode_paths, folder / "modes.png")]
     for number in result.config["scenarios"]:
         runs = [r for r in result.runs if r.scenario == number]
-        written.append(plot_scenario(runs, get_scenario(number), folder / f"scenario{number}.png"))
+        paper = [r for r in runs if r.controller in PAPER_CONTROLLERS]
+        extended = [r for r in runs if r.controller not in PAPER_CONTROLLERS]
+        if paper:
+            written.append(plot_scenario(paper, get_scenario(number),
+                                         folder / f"scenario{number}.png"))
+        if extended:
+            pgc = [r for r in runs if r.controller == "PGC"]
+            written.append(plot_scenario(pgc + extended, get_scenario(number),
+                                         folder / f"scenario{number}_extended.png"))
     written.append(write_csv(folder / "metrics.csv", result.rows()))
     md = folder / "metrics.md"
-    c = result.config
-    text = [
-        "# ACC case study: metrics",
-        "",
-        f"{c['n_paths']} paths per scenario and controller, horizon {c['horizon']:g} s, "
-        f"period {c['sample_period']:g} s, measurement model '{c['measurement']}', "
-        f"seed {c['seed']}, engine '{c['engine']}'.",
-        "",
-        "Scenarios: " + "; ".join(f"{n}: {get_scenario(n).title}" for n in c["scenarios"]) + ".",
-        "",
-        result.table(),
-        "",
-        "Gap error = gap - 5 m (negative: too close).  RMS, steady-state (ss) mean and std: "
-        "pooled over the paths and the last half of the run.  Settling: first time after "
-        "which the Monte Carlo mean gap error stays within 0.25 m to the end, reported if "
-        "that holds over at least the last half of the run.  RMS u and jerk "
-        "((u_k - u_(k-1)) / h) and peak abs(u): all paths and samples.  Collision: gap <= 0 "
-        "at a sample time; rate = share of paths, median over colliding paths of the first "
-        "contact time.  PGC, SSC and LQ-ideal are not limited; IDM, RBC and LBC are.",
-        "",
-        "## Designs",
-        "",
-        *[f"* {key}: {value}" for key, value in result.designs.items()],
-        "",
-    ]
-    md.write_text("\n".join(text))
+    md.write_text(metrics_report(result))
     written.append(md)
     return written
+
+
+def default_jobs() -> int:
+    """Number of cores this process may use (the CLI's default ``--jobs``).
+
+    Examples
+    --------
+    >>> from mjls.acc.study import default_jobs
+    >>> default_jobs() >= 1
+    True
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on every platform
+        return max(1, os.cpu_count() or 1)

@@ -1,0 +1,265 @@
+"""The report of the ACC study: the paper's claims checked against the metrics, and ``metrics.md``.
+
+:func:`paper_claims` states each claim of the paper's Section 5 about its Figures 2, 3
+and 5 as a criterion on the metrics of :mod:`mjls.acc.metrics` and says, from the
+numbers of a :class:`~mjls.acc.study.StudyResult`, whether it holds.  Nothing is
+hard-coded: a claim whose scenarios or controllers were not run is "not evaluated".
+
+The criteria (the paper argues from the plotted mean and std bands; these are the
+closest statements on the metrics):
+
+1. *PGC converges fastest with the best steady-state accuracy* (scenarios 1 and 2):
+   PGC has the smallest RMS gap error over the steady-state window, and a settling time
+   no later than any of IDM, RBC, LBC (a controller that never settles counts as
+   infinitely slow; if PGC never settles the claim fails).
+2. *PGC is the smoothest* (every scenario run): PGC has the smallest RMS jerk of the four.
+3. *LBC is the jerkiest* (every scenario run): LBC has the largest RMS jerk of the four.
+4. *Under high misdetection only PGC stays stable* (scenario 3): no PGC path collides,
+   and each of IDM, RBC, LBC collides on at least half of its paths.
+5. *The others collide around 4 and 7 s* (scenario 3): the median first-collision time
+   of each of IDM, RBC, LBC lies within 3-8 s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from .metrics import ACCMetrics
+from .model import get_scenario
+
+if TYPE_CHECKING:
+    from .study import StudyResult
+
+__all__ = ["Claim", "claims_table", "metrics_report", "paper_claims"]
+
+_OTHERS = ("IDM", "RBC", "LBC")
+_FOUR = ("PGC", *_OTHERS)
+HOLDS, FAILS, UNKNOWN = "holds", "does not hold", "not evaluated"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper, its criterion on the metrics, and the verdict.
+
+    Attributes
+    ----------
+    claim : str
+    criterion : str
+    verdict : {'holds', 'does not hold', 'not evaluated'}
+    measured : str
+        The numbers the verdict rests on.
+
+    Examples
+    --------
+    >>> from mjls.acc.report import Claim
+    >>> Claim("PGC is the smoothest", "smallest RMS jerk", "holds", "12 vs 24 m/s^3").verdict
+    'holds'
+    """
+
+    claim: str
+    criterion: str
+    verdict: str
+    measured: str
+
+
+def _table(result: StudyResult) -> dict[tuple[int, str], ACCMetrics]:
+    return {(r.scenario, r.controller): r.metrics for r in result.runs}
+
+
+def _have(table: dict, scenarios: Sequence[int], names: Sequence[str]) -> list[int]:
+    return [s for s in scenarios if all((s, c) in table for c in names)]
+
+
+def _settle(m: ACCMetrics) -> float:
+    return math.inf if math.isnan(m.settling_time) else m.settling_time
+
+
+def _fmt_s(value: float) -> str:
+    return "never" if math.isinf(value) or math.isnan(value) else f"{value:.2f} s"
+
+
+def _fastest(table: dict, scenarios: list[int]) -> tuple[bool, str]:
+    ok, parts = True, []
+    for s in scenarios:
+        pgc = table[s, "PGC"]
+        rms_other = min(_OTHERS, key=lambda c: table[s, c].rms_gap_error)
+        settle_other = min(_OTHERS, key=lambda c: _settle(table[s, c]))
+        good = (pgc.rms_gap_error < table[s, rms_other].rms_gap_error
+                and _settle(pgc) <= _settle(table[s, settle_other])
+                and not math.isinf(_settle(pgc)))
+        ok &= good
+        parts.append(
+            f"scenario {s}: PGC settles {_fmt_s(_settle(pgc))} (best other {settle_other} "
+            f"{_fmt_s(_settle(table[s, settle_other]))}), RMS {pgc.rms_gap_error:.3f} m "
+            f"(best other {rms_other} {table[s, rms_other].rms_gap_error:.3f} m)")
+    return ok, "; ".join(parts)
+
+
+def _jerk(table: dict, scenarios: list[int], who: str, largest: bool) -> tuple[bool, str]:
+    ok, parts = True, []
+    for s in scenarios:
+        others = [c for c in _FOUR if c != who]
+        pick = max if largest else min
+        rival = pick(others, key=lambda c: table[s, c].rms_jerk)
+        mine, theirs = table[s, who].rms_jerk, table[s, rival].rms_jerk
+        ok &= mine > theirs if largest else mine < theirs
+        parts.append(f"scenario {s}: {who} {mine:.1f}, {'next' if largest else 'best other'} "
+                     f"{rival} {theirs:.1f} m/s^3")
+    return ok, "; ".join(parts)
+
+
+def _collisions(m: ACCMetrics) -> str:
+    when = "" if math.isnan(m.median_collision_time) else \
+        f" (median {m.median_collision_time:.1f} s)"
+    return f"{m.collision_rate:.1%}{when}"
+
+
+def _stable(table: dict) -> tuple[bool, str]:
+    pgc = table[3, "PGC"]
+    ok = pgc.collision_rate == 0.0 and all(table[3, c].collision_rate >= 0.5 for c in _OTHERS)
+    text = ", ".join(f"{c} {_collisions(table[3, c])}" for c in _FOUR)
+    return ok, "paths colliding: " + text
+
+
+def _collision_times(table: dict) -> tuple[bool, str]:
+    times = {c: table[3, c].median_collision_time for c in _OTHERS}
+    ok = all(not math.isnan(t) and 3.0 <= t <= 8.0 for t in times.values())
+    return ok, ", ".join(f"{c} {_fmt_s(t)}" for c, t in times.items()) + " (median first contact)"
+
+
+def paper_claims(result: StudyResult) -> list[Claim]:
+    """The paper's claims about its Figures 2, 3 and 5, each checked on ``result``.
+
+    Parameters
+    ----------
+    result : StudyResult
+
+    Returns
+    -------
+    list of Claim
+        In the order of the module docstring.
+
+    Examples
+    --------
+    >>> from mjls.acc.report import paper_claims
+    >>> from mjls.acc.study import run_study
+    >>> res = run_study(scenarios=[1], controllers=["PGC", "IDM", "RBC", "LBC"], n_paths=10,
+    ...                 horizon=2.0, progress=None)
+    >>> claims = paper_claims(res)
+    >>> len(claims), claims[3].verdict
+    (5, 'not evaluated')
+    >>> claims[1].verdict in ("holds", "does not hold")
+    True
+    """
+    table = _table(result)
+    ran = sorted({r.scenario for r in result.runs})
+    low, every, high = _have(table, [1, 2], _FOUR), _have(table, ran, _FOUR), \
+        _have(table, [3], _FOUR)
+    specs = [
+        ("PGC converges fastest with the best steady-state accuracy (scenarios 1, 2)",
+         "smallest RMS gap error over the steady-state window and no later settling than "
+         "IDM, RBC, LBC", low, lambda: _fastest(table, low)),
+        ("PGC is the smoothest", "smallest RMS jerk of the four, every scenario", every,
+         lambda: _jerk(table, every, "PGC", largest=False)),
+        ("LBC is the jerkiest", "largest RMS jerk of the four, every scenario", every,
+         lambda: _jerk(table, every, "LBC", largest=True)),
+        ("under high misdetection only PGC stays stable (scenario 3)",
+         "no PGC path collides; IDM, RBC, LBC each collide on >= 50 % of the paths", high,
+         lambda: _stable(table)),
+        ("the others collide around 4 and 7 s (scenario 3)",
+         "median first collision of IDM, RBC, LBC within 3-8 s", high,
+         lambda: _collision_times(table)),
+    ]
+    claims = []
+    for claim, criterion, scenarios, check in specs:
+        if not scenarios:
+            claims.append(Claim(claim, criterion, UNKNOWN, "scenario or controllers not run"))
+            continue
+        ok, measured = check()
+        claims.append(Claim(claim, criterion, HOLDS if ok else FAILS, measured))
+    return claims
+
+
+def claims_table(claims: Sequence[Claim]) -> str:
+    """The claims as a Markdown table: claim, criterion, verdict, measured.
+
+    Examples
+    --------
+    >>> from mjls.acc.report import Claim, claims_table
+    >>> print(claims_table([Claim("c", "k", "holds", "1 m")]).splitlines()[2])
+    | c | k | holds | 1 m |
+    """
+    lines = ["| paper's claim | criterion on the metrics | verdict | measured |",
+             "| --- | --- | --- | --- |"]
+    lines += [f"| {c.claim} | {c.criterion} | {c.verdict} | {c.measured} |" for c in claims]
+    return "\n".join(lines)
+
+
+def _unlimited_note(result: StudyResult) -> str:
+    free = sorted({r.controller for r in result.runs if r.limits is None})
+    if not free:
+        return ""
+    peaks = ", ".join(f"{r.controller} {r.metrics.peak_accel:.1f}" for r in result.runs
+                      if r.limits is None and r.scenario == result.config["scenarios"][0])
+    return (f"Not limited: {', '.join(free)}.  These controllers are exactly the linear loops "
+            "the analysis covers (u = K y, or K on the filter's estimate), so no acceleration "
+            "limit is applied; their peak abs(accel) (here, first scenario: "
+            f"{peaks} m/s^2) is what that linear loop commands, mostly in the first samples "
+            "(10 m behind and 4 m/s slower at t = 0) and on noisy samples.  A car could "
+            "not follow such peaks; the limited controllers stay within their range.")
+
+
+def metrics_report(result: StudyResult) -> str:
+    """The text of ``metrics.md``: setup, metrics table, definitions, claims and designs.
+
+    Examples
+    --------
+    >>> from mjls.acc.report import metrics_report
+    >>> from mjls.acc.study import run_study
+    >>> res = run_study(scenarios=[1], controllers=["PGC", "RBC"], n_paths=5, horizon=1.0,
+    ...                 progress=None)
+    >>> text = metrics_report(res)
+    >>> "## The paper's claims" in text, "RMS gap error, 0.5-1 s [m]" in text
+    (True, True)
+    """
+    from .study import SETUPS
+
+    c = result.config
+    window = result.runs[0].metrics.steady_window if result.runs else (math.nan, math.nan)
+    text = [
+        f"# ACC case study: metrics (setup '{c['setup']}')",
+        "",
+        f"Setup '{c['setup']}': {SETUPS[c['setup']].description}.",
+        "",
+        f"{c['n_paths']} paths per scenario and controller, horizon {c['horizon']:g} s, "
+        f"period {c['sample_period']:g} s, measurement model '{c['measurement']}', "
+        f"seed {c['seed']}, engine '{c['engine']}'.",
+        "",
+        "Scenarios: " + "; ".join(f"{n}: {get_scenario(n).title}" for n in c["scenarios"]) + ".",
+        "",
+        result.table(),
+        "",
+        f"Gap error = gap - 5 m (negative: too close).  RMS, mean and std of the gap error: "
+        f"pooled over the paths and the steady-state window {window[0]:g}-{window[1]:g} s "
+        "(the last half of the run).  Settling time: first time after which the Monte Carlo "
+        "mean gap error stays within 0.25 m (5 % of the initial 5 m error) to the end, "
+        "reported only if that holds over at least the last half of the run (n/a: it does "
+        "not).  RMS accel and jerk ((u_k - u_(k-1)) / h) and peak abs(accel): all paths and "
+        "samples.  Collision: gap <= 0 at a sample time; the share of paths, and the median "
+        "over colliding paths of the first contact time.",
+        "",
+        _unlimited_note(result),
+        "",
+        "## The paper's claims",
+        "",
+        claims_table(paper_claims(result)),
+        "",
+        "## Designs",
+        "",
+        *[f"* {key}: {value}" for key, value in result.designs.items()],
+        "",
+    ]
+    return "\n".join(text)
