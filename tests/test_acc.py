@@ -1,7 +1,9 @@
 """The ACC case study: model and sign convention, sampled-data loop, controllers, metrics, CLI."""
 
 import csv
+import dataclasses
 import math
+from pathlib import Path
 
 import control
 import numpy as np
@@ -14,6 +16,7 @@ import mjls
 from mjls.acc import (
     DESIRED_GAP,
     HIGH_MISDETECTION,
+    INITIAL_MODE,
     INITIAL_STATE,
     LOW_MISDETECTION,
     acc_system,
@@ -29,6 +32,7 @@ from mjls.acc import (
     to_physical,
 )
 from mjls.acc.controllers import (
+    ACCEL_LIMITS,
     CONTROLLERS,
     IdealPerceptionLQ,
     IDMController,
@@ -154,7 +158,7 @@ def test_input_moments_match_the_per_mode_formula():
     pi = loop.stationary_distribution()
     R = measurement_covariance(sys, H)
     K = np.stack(K_PGC_REF)
-    KC = K @ sys._C
+    KC = K @ sys.stacked.C
     var_u = sum(KC[i] @ X[i] @ KC[i].T + pi[i] * K[i] @ R[i] @ K[i].T for i in range(2)).item()
     t = np.arange(1201) * H
     mom = sampled_moments(sys, K_PGC_REF, t, INITIAL_STATE, loop.stationary_distribution())
@@ -400,3 +404,222 @@ def test_study_rejects_bad_arguments():
         run_study(n_paths=0, progress=None)
     with pytest.raises(ValueError, match="engine"):
         run_study(engine="euler", progress=None)
+
+
+# -- the command line: every argument checked before any work --------------------------------
+@pytest.mark.parametrize("args, flag, reason", [
+    (["--sample-period", "1e-9"], "--sample-period", "within"),
+    (["--sample-period", "nan"], "--sample-period", "within"),
+    (["--horizon", "-1"], "--horizon", "within"),
+    (["--horizon", "1.01"], "--horizon", "multiple"),
+    (["--paths", "0"], "--paths", "within"),
+    (["--paths", "2.5"], "--paths", "integer"),
+    (["--paths", "200000", "--horizon", "600"], "--paths", "stored samples"),
+    (["--seed", "-1"], "--seed", "within"),
+    (["--jobs", "0"], "--jobs", "within"),
+    (["--setup", "fancy"], "--setup", "invalid choice"),
+    (["--out", ""], "--out", "empty"),
+])
+def test_cli_rejects_bad_arguments_in_one_line(args, flag, reason, capsys, monkeypatch):
+    from mjls.acc import __main__ as cli
+
+    def refuse(**kwargs):  # pragma: no cover - reached only if validation fails
+        raise AssertionError("the study ran despite a bad argument")
+
+    monkeypatch.setattr("mjls.acc.study.run_study", refuse)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(args)
+    assert stop.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"python -m mjls.acc: error: argument {flag}")
+    assert reason in last
+
+
+def test_cli_rejects_unusable_output_folders(tmp_path, capsys, monkeypatch):
+    from mjls.acc import __main__ as cli
+
+    monkeypatch.setattr("mjls.acc.study.run_study", lambda **kw: pytest.fail("ran"))
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = [(str(a_file), "is a file"), (str(a_file / "sub"), "lies under the file")]
+    if Path("/proc").is_dir():           # a read-only mount, also for a privileged user
+        cases.append(("/proc/acc-results", "not writable"))
+    for out, reason in cases:
+        with pytest.raises(SystemExit) as stop:
+            cli.main(["--out", out])
+        assert stop.value.code == 2
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert last.startswith("python -m mjls.acc: error: argument --out") and reason in last
+
+
+@requires("cvxpy")
+def test_cli_runs_the_paper_setup(tmp_path, capsys):
+    from mjls.acc.__main__ import main
+
+    out = tmp_path / "paper"
+    assert main(["--setup", "paper", "--out", str(out), "--paths", "6", "--horizon", "1",
+                 "--jobs", "1"]) == 0
+    with (out / "metrics.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["controller"] for r in rows[:4]] == ["PGC", "IDM", "RBC", "LBC"]
+    assert len(rows) == 12
+    assert not list(out.glob("*_extended.png"))        # nothing beyond the paper's four
+    text = (out / "metrics.md").read_text()
+    assert "setup 'paper'" in text and "measurement model 'sampled'" in text
+    assert "## The paper's claims" in text and "RMS gap error, 0.5-1 s [m]" in text
+    assert "| paper's claim |" in capsys.readouterr().out
+
+
+# -- parallel jobs --------------------------------------------------------------------------------
+@requires("cvxpy")
+def test_parallel_study_is_identical_to_the_serial_one():
+    from mjls.acc.study import run_study
+
+    kwargs = dict(scenarios=[1, 3], controllers=["PGC", "IDM", "LBC", "KF-LQR"], n_paths=12,
+                  horizon=2.0, seed=7, progress=None)
+    serial, parallel = run_study(jobs=1, **kwargs), run_study(jobs=2, **kwargs)
+    assert serial.table() == parallel.table()
+    for a, b in zip(serial.runs, parallel.runs, strict=True):
+        assert (a.scenario, a.controller) == (b.scenario, b.controller)
+        # Bit for bit (NaN where no path collides compares equal here).
+        for f in dataclasses.fields(a.metrics):
+            np.testing.assert_array_equal(getattr(a.metrics, f.name), getattr(b.metrics, f.name))
+        for attr in ("gap_error", "relative_speed", "accel"):
+            for x, y in zip(getattr(a, attr), getattr(b, attr), strict=True):
+                np.testing.assert_array_equal(x, y)
+    other_seed = run_study(jobs=2, **{**kwargs, "seed": 8})
+    assert other_seed.table() != serial.table()
+
+
+# -- the paper's setup: perception-unaware baselines, per-sample noise ---------------------------
+def _paper_setting(number):
+    from mjls.acc.study import SETUPS
+
+    paper = SETUPS["paper"]
+    return Setting.default(get_scenario(number), H, measurement=paper.measurement,
+                           dead_reckoning=paper.dead_reckoning)
+
+
+def test_paper_baselines_act_on_exactly_the_corrupted_measurement():
+    """IDM and RBC of the paper setup, replayed from the simulated measurements with the
+    textbook formulas and gap = 5 - y1 at every sample (no dead reckoning)."""
+    from mjls.acc.controllers import idm_acceleration
+
+    setting = _paper_setting(3)
+    t = np.arange(81) * H
+    d = get_scenario(3).disturbance(t)
+    for name in ("IDM", "RBC"):
+        ctrl = CONTROLLERS[name](setting)
+        sim = mjls.simulate(setting.plant, t, INITIAL_STATE, INITIAL_MODE, n_paths=20, rng=4,
+                            disturbance=d, controller=ctrl, measurement="sampled")
+        y, u, r = np.asarray(sim.outputs), np.asarray(sim.inputs)[:, 0, :], np.asarray(sim.modes)
+        assert (r == 0).any()                            # misdetections happen
+        gap_seen, closing = 5.0 - y[:, 0, :], y[:, 1, :]
+        if name == "IDM":
+            speed = setting.initial_ego_speed + H * np.cumsum(
+                np.concatenate([np.zeros((20, 1)), u[:, :-1]], axis=1), axis=1)
+            expected = np.clip(idm_acceleration(gap_seen, speed, closing, ctrl.params),
+                               *ACCEL_LIMITS)
+        else:
+            rules = ctrl.rules
+            target = np.clip(rules.gap_gain * (gap_seen - 5.0), -rules.max_closing,
+                             rules.max_closing)
+            expected = np.where(closing < target - rules.band, rules.accelerate,
+                                np.where(closing > target + rules.band, rules.brake, 0.0))
+            expected = np.where((gap_seen < rules.emergency_gap) & (closing > 0),
+                                rules.emergency_brake, expected)
+        np.testing.assert_allclose(u, expected, rtol=0, atol=1e-12)
+
+
+def test_robust_baselines_dead_reckon_instead():
+    setting = Setting.default(get_scenario(3), H)
+    ctrl = CONTROLLERS["RBC"](setting)
+    ctrl.reset(1)
+    y_misdetected = np.array([[0.0, 0.0]])             # the distance channel is noise
+    ctrl(0.0, np.array([[-3.0, 0.0]]), np.array([1]))   # detected: gap 8 m
+    # Dead-reckoned, the gap stays 8 m (closing speed 0) and the rule accelerates; read
+    # as the truth, y1 = 0 would mean the set point and the rule would hold the speed.
+    assert ctrl(H, y_misdetected, np.array([0]))[0, 0] == ctrl.rules.accelerate
+    naive = CONTROLLERS["RBC"](_paper_setting(3))
+    naive.reset(1)
+    naive(0.0, np.array([[-3.0, 0.0]]), np.array([1]))
+    assert naive(H, y_misdetected, np.array([0]))[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("measurement, scale", [("sampled", 1.0), ("white", 1 / math.sqrt(H))])
+def test_measurement_error_is_per_sample_gaussian_with_the_stated_variance(measurement, scale):
+    """y_k - C_i x_k = D_i xi_k: standardised errors are N(0, 1), independent across
+    samples ('sampled': D_i xi_k; 'white': D_i xi_k / sqrt(h)), seeded z-tests.  The
+    outputs are what a controller receives (the baselines' replay test above)."""
+    plant = acc_system(HIGH_MISDETECTION)
+    t = np.arange(201) * H
+    sim = mjls.simulate(plant, t, INITIAL_STATE, INITIAL_MODE, n_paths=200, rng=11,
+                        controller=mjls.StaticGain([[0.0, 0.0]], H), measurement=measurement)
+    x, r, y = np.asarray(sim.states), np.asarray(sim.modes), np.asarray(sim.outputs)
+    C, D = plant.stacked.C, plant.stacked.noise
+    for mode in (0, 1):
+        picked = np.moveaxis(y - np.einsum("ij,pjt->pit", C[mode], x), 1, 2)[r == mode]
+        z = picked / (scale * np.diagonal(D[mode]))
+        n = z.shape[0]
+        assert np.all(np.abs(z.mean(axis=0)) * math.sqrt(n) < 4.0)
+        assert np.all(np.abs(z.var(axis=0) - 1.0) < 4.0 * math.sqrt(2.0 / n))
+    # Per sample: no correlation between consecutive errors of a detected path.
+    both = (r[:, 1:] == 1) & (r[:, :-1] == 1)
+    e1 = np.moveaxis(y - x, 1, 2)[..., 1] / (scale * D[1][1, 1])
+    a, b = e1[:, 1:][both], e1[:, :-1][both]
+    assert abs(np.corrcoef(a, b)[0, 1]) * math.sqrt(a.size) < 4.0
+
+
+# -- the claims report -------------------------------------------------------------------------
+def _fake_result(values):
+    """A StudyResult whose metrics are set per (scenario, controller): the claims read them."""
+    from mjls.acc.metrics import ACCMetrics
+    from mjls.acc.study import ControllerRun, StudyResult
+
+    runs = []
+    for (s, c), (rms, settle, jerk, coll, t_coll) in values.items():
+        m = ACCMetrics(rms, 0.0, rms, settle, 1.0, jerk, 3.0, coll, t_coll, 100, (10.0, 20.0))
+        z = np.zeros(3)
+        runs.append(ControllerRun(s, c, z, (z, z), (z, z), (z, z), m))
+    config = dict(setup="paper", scenarios=sorted({s for s, _ in values}), n_paths=100,
+                  horizon=20.0, sample_period=0.05, measurement="sampled", seed=0,
+                  engine="continuous")
+    return StudyResult(runs, {}, {}, config)
+
+
+def test_claims_follow_the_metrics():
+    from mjls.acc.report import metrics_report, paper_claims
+
+    nan = math.nan
+    good = {}
+    for s in (1, 2, 3):
+        good[s, "PGC"] = (0.1, 3.0, 10.0, 0.0, nan)
+        good[s, "IDM"] = (1.0, nan, 20.0, 0.9, 4.0)
+        good[s, "RBC"] = (0.5, 6.0, 30.0, 0.8, 7.0)
+        good[s, "LBC"] = (0.2, 5.0, 90.0, 0.6, 6.5)
+    claims = paper_claims(_fake_result(good))
+    assert [c.verdict for c in claims] == ["holds"] * 5
+    assert "PGC settles 3.00 s" in claims[0].measured
+    bad = dict(good)
+    bad[1, "LBC"] = (0.05, 5.0, 5.0, 0.6, 6.5)            # LBC: more accurate, smoothest
+    bad[3, "PGC"] = (0.1, 3.0, 10.0, 0.01, 2.0)           # one PGC path collides
+    bad[3, "RBC"] = (0.5, 6.0, 30.0, 0.8, 12.0)           # collides late
+    verdicts = [c.verdict for c in paper_claims(_fake_result(bad))]
+    assert verdicts == ["does not hold"] * 5
+    only_low = {k: v for k, v in good.items() if k[0] == 1}
+    verdicts = [c.verdict for c in paper_claims(_fake_result(only_low))]
+    assert verdicts[3:] == ["not evaluated"] * 2 and verdicts[0] == "holds"
+    text = metrics_report(_fake_result(good))
+    assert "RMS gap error, 10-20 s [m]" in text and "within 0.25 m to the end" in text
+    assert "Not limited: IDM, LBC, PGC, RBC" in text     # the fake runs carry no limits
+
+
+def test_pgc_row_says_it_is_not_limited():
+    from mjls.acc.study import run_study
+
+    res = run_study(scenarios=[1], controllers=["PGC", "RBC"], n_paths=4, horizon=1.0,
+                    progress=None)
+    rows = res.table().splitlines()
+    assert "accel limit [m/s^2]" in rows[0]
+    assert "| PGC | none (linear loop, see note) |" in rows[2]
+    assert "| RBC | [-8, 3] |" in rows[3]

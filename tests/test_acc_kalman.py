@@ -1,4 +1,5 @@
-"""Tests of mjls.acc.kalman: the Kalman-filter-based ACC controllers and the MPC's QP."""
+"""Tests of mjls.acc.kalman and mjls.acc.mpc: the Kalman-filter-based ACC controllers, the
+MPC's QP, and the misdetection sweep (mjls.acc.sweep)."""
 
 import copy
 
@@ -8,16 +9,18 @@ from conftest import requires
 
 import mjls
 from mjls.acc import get_scenario
-from mjls.acc.controllers import ACCEL_LIMITS, CONTROLLERS, LQ_WEIGHTS, Setting, lq_design
-from mjls.acc.kalman import (
-    KalmanLQR,
-    KalmanMPC,
-    MPCParameters,
-    filter_model,
+from mjls.acc.controllers import (
+    ACCEL_LIMITS,
+    CONTROLLERS,
+    LQ_WEIGHTS,
+    Setting,
     kf_lqr,
-    misdetection_sweep,
+    lq_design,
 )
+from mjls.acc.kalman import KalmanLQR, filter_model
 from mjls.acc.model import INITIAL_MODE, INITIAL_STATE
+from mjls.acc.mpc import KalmanMPC, MPCParameters
+from mjls.acc.sweep import misdetection_sweep
 
 H = 0.05
 
@@ -192,19 +195,31 @@ def test_kf_lqr_gain_is_the_ideal_perception_lq_gain():
         np.testing.assert_allclose(kf_lqr(setting).gain, K, atol=1e-8)
 
 
-def test_replaying_the_filter_reproduces_the_commands():
-    """The filter is deterministic given (y, mode, u): replayed on the simulated data it gives
-    the estimates the controller acted on (what the sweep uses for the estimation error)."""
+@requires("filterpy")
+def test_kf_lqr_commands_match_an_independent_kalman_filter():
+    """filterpy's KalmanFilter, one per path, on the sampled model (Phi, Gamma, G G^T, C_i,
+    R_i) and the simulated measurements gives the estimates the controller acted on."""
+    from filterpy.kalman import KalmanFilter
+
     setting = Setting.default(get_scenario(3), H)
     ctrl = kf_lqr(setting)
     t = np.arange(41) * H
-    sim = mjls.simulate(setting.plant, t, INITIAL_STATE, INITIAL_MODE, n_paths=8, rng=2,
+    sim = mjls.simulate(setting.plant, t, INITIAL_STATE, INITIAL_MODE, n_paths=4, rng=2,
                         disturbance=get_scenario(3).disturbance(t), controller=ctrl)
-    bank = mjls.BatchKalmanFilter(ctrl.sampled, 8, ctrl.initial_state, ctrl.initial_cov)
-    for k in range(t.size):
-        bank.update(sim.outputs[:, :, k], sim.modes[:, k])
-        np.testing.assert_allclose(bank.x @ ctrl.gain.T, sim.inputs[:, :, k], atol=1e-12)
-        bank.predict(sim.modes[:, k], sim.inputs[:, :, k])
+    s = ctrl.sampled.stacked
+    y, r, u = np.asarray(sim.outputs), np.asarray(sim.modes), np.asarray(sim.inputs)
+    for p in range(4):
+        kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=1)
+        kf.x, kf.P = np.array(INITIAL_STATE, dtype=float), np.array(ctrl.initial_cov, float)
+        kf.F, kf.B = s.A[0], s.B[0]
+        kf.Q = s.process_noise[0] @ s.process_noise[0].T
+        for k in range(t.size):
+            i = r[p, k]
+            # Mode 0: the distance row of C_0 is zero, so updating with both channels is
+            # the update with the speed channel alone (independent noises).
+            kf.update(y[p, :, k], R=s.noise[i] @ s.noise[i].T, H=s.C[i])
+            np.testing.assert_allclose(ctrl.gain @ kf.x, u[p, :, k], rtol=1e-9, atol=1e-9)
+            kf.predict(u=u[p, :, k])
 
 
 @requires("piqp")

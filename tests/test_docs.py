@@ -74,6 +74,7 @@ def test_public_name_has_examples_section(name):
 
 
 ACC_MODULES = ["mjls.acc", "mjls.acc.sampled", "mjls.acc.controllers", "mjls.acc.kalman",
+               "mjls.acc.mpc", "mjls.acc.sweep", "mjls.acc.report", "mjls.acc.setting",
                "mjls.acc.study", "mjls.acc.metrics", "mjls.acc.figures"]
 
 

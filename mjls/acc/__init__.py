@@ -1,7 +1,8 @@
 """The adaptive cruise control (ACC) case study of the source paper, end to end.
 
 ``python -m mjls.acc`` runs it: three scenarios (paper, Section 5), every controller, 500
-Monte Carlo paths each, figures and a metrics table (see :mod:`mjls.acc.study`).
+Monte Carlo paths each, figures, a metrics table and the paper's claims checked on it
+(see :mod:`mjls.acc.study`; ``--setup paper`` for the paper's own comparison).
 
 Modules
 -------
@@ -12,14 +13,26 @@ Modules
 :mod:`mjls.acc.sampled`
     The sampled-data loop of a static-gain controller as an exact discrete-time MJLS,
     and its exact moments.
+:mod:`mjls.acc.setting`
+    What a controller is built for (:class:`~mjls.acc.setting.Setting`) and the
+    model-based designs (PGC, SSC, LQ), shared through a cache.
+:mod:`mjls.acc.baselines`, :mod:`mjls.acc.kalman`, :mod:`mjls.acc.mpc`
+    IDM, a rule-based and a learning-based controller; the mode-aware Kalman filter and
+    state feedback on its estimate; constrained MPC on the estimate.
 :mod:`mjls.acc.controllers`
-    PGC, SSC, IDM, a rule-based and a learning-based controller and the ideal-perception
-    LQ reference, in the Monte Carlo loop's controller interface; the registry
-    :data:`~mjls.acc.controllers.CONTROLLERS`.
+    The factories and the registry :data:`~mjls.acc.controllers.CONTROLLERS` (PGC, SSC,
+    IDM, RBC, LBC, the ideal-perception LQ reference, KF-PGC, KF-LQR, KF-MPC), in the
+    Monte Carlo loop's controller interface.
 :mod:`mjls.acc.metrics`
     Performance, comfort and safety metrics.
-:mod:`mjls.acc.study`, :mod:`mjls.acc.figures`
-    The study and its figures.
+:mod:`mjls.acc.study`, :mod:`mjls.acc.report`, :mod:`mjls.acc.figures`
+    The study (setups ``robust`` and ``paper``, parallel jobs), its report (the paper's
+    claims checked on the metrics) and its figures.
+:mod:`mjls.acc.sweep`
+    PGC against the Kalman-filter controllers over a range of misdetection rates.
+
+Imports go one way: model, sampled -> setting -> baselines, kalman -> mpc -> controllers
+-> study, sweep -> report, figures.
 
 The controllers are imported on first use of :mod:`mjls.acc.controllers` (they need the
 simulation engine); this package itself only loads the model.

@@ -225,14 +225,12 @@ def metrics_report(result: StudyResult) -> str:
     >>> "## The paper's claims" in text, "RMS gap error, 0.5-1 s [m]" in text
     (True, True)
     """
-    from .study import SETUPS
-
     c = result.config
     window = result.runs[0].metrics.steady_window if result.runs else (math.nan, math.nan)
     text = [
         f"# ACC case study: metrics (setup '{c['setup']}')",
         "",
-        f"Setup '{c['setup']}': {SETUPS[c['setup']].description}.",
+        f"Setup '{c['setup']}': {c.get('setup_description', 'as configured')}.",
         "",
         f"{c['n_paths']} paths per scenario and controller, horizon {c['horizon']:g} s, "
         f"period {c['sample_period']:g} s, measurement model '{c['measurement']}', "

@@ -60,8 +60,11 @@ import numpy as np
 from .._validation import check_measurement
 from ..moments import ms_stability
 from ..simulation import Controller, StaticGain, simulate
+from .baselines import IDMParameters, RuleParameters
 from .controllers import CONTROLLERS, plant_for
-from .metrics import ACCMetrics, acc_metrics, markdown_table
+from .figures import plot_mode_paths, plot_scenario
+from .kalman import KalmanController
+from .metrics import ACCMetrics, acc_metrics, markdown_table, write_csv
 from .model import (
     HIGH_MISDETECTION,
     INITIAL_MODE,
@@ -71,6 +74,8 @@ from .model import (
     acc_system,
     get_scenario,
 )
+from .mpc import KalmanMPC
+from .report import metrics_report
 from .sampled import (
     SampledMoments,
     mode_gains,
@@ -78,7 +83,7 @@ from .sampled import (
     sampled_moments,
     sampled_plant,
 )
-from .setting import Setting, time_grid
+from .setting import ACCEL_LIMITS, Setting, time_grid
 
 __all__ = [
     "PAPER_CONTROLLERS",
@@ -422,7 +427,8 @@ def run_study(
     mode_paths = _mode_paths(time, seed)
     designs = _describe_designs(runs, cache)
     designs.update((k, v) for k, v in described.items() if k not in designs)
-    config = dict(setup=chosen_setup.name, scenarios=chosen_scenarios, controllers=chosen,
+    config = dict(setup=chosen_setup.name, setup_description=chosen_setup.description,
+                  scenarios=chosen_scenarios, controllers=chosen,
                   n_paths=n_paths, horizon=float(time[-1]), sample_period=h,
                   measurement=measurement, seed=seed, engine=engine, jobs=jobs)
     elapsed = _time.perf_counter() - start
@@ -474,9 +480,6 @@ def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]) -> list[Co
 
 def _cost(job: _Job) -> float:
     """Relative cost of a job for scheduling: a QP per decision, a filter, or neither."""
-    from .kalman import KalmanController
-    from .mpc import KalmanMPC
-
     weight = (10.0 if isinstance(job.controller, KalmanMPC)
               else 2.0 if isinstance(job.controller, KalmanController) else 1.0)
     return weight * job.n_paths
@@ -517,9 +520,6 @@ def _mode_paths(time: np.ndarray, seed: int) -> dict[str, tuple[np.ndarray, np.n
 
 
 def _describe_designs(runs: list[ControllerRun], cache: dict) -> dict[str, str]:
-    from .baselines import IDMParameters, RuleParameters
-    from .setting import ACCEL_LIMITS
-
     lines: dict[str, str] = {}
     with np.printoptions(precision=4, suppress=True):
         seen = set()
@@ -578,10 +578,6 @@ def write_results(result: StudyResult, out: str | Path) -> list[Path]:
     ...     print(sorted(f.name for f in files), all(f.exists() for f in files))
     ['metrics.csv', 'metrics.md', 'modes.png', 'scenario1.png', 'scenario1_extended.png'] True
     """
-    from .figures import plot_mode_paths, plot_scenario
-    from .metrics import write_csv
-    from .report import metrics_report
-
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     written = [plot_mode_paths(result.mode_paths, folder / "modes.png")]
