@@ -4,7 +4,7 @@ Targets, on a 2-core machine: one piqp ``update`` + ``solve`` of the MPC's QP (h
 32 variables) under :data:`TARGET_SOLVE_US` microseconds, and one scenario of the study
 with ``KF-MPC`` (500 paths, 20 s, a decision every 0.1 s: 100 500 decisions) under
 :data:`TARGET_SCENARIO_S` seconds, so that the three controllers built on the Kalman
-filter keep the full ``python -m mjls.acc`` run within its 60 s.
+filter keep the full ``python -m mjls.acc`` run short (``benchmarks/bench_acc.py``).
 
 Run as a script, ``python benchmarks/bench_mpc.py``, for the solve statistics of the three
 scenarios (solves, share of decisions that need a QP, time per solve and per decision) and
@@ -26,7 +26,8 @@ TARGET_SCENARIO_S = 10.0
 
 def _mpc(screen=True):
     from mjls.acc.controllers import ACCEL_LIMITS, LQ_WEIGHTS
-    from mjls.acc.kalman import KalmanMPC, filter_model
+    from mjls.acc.kalman import filter_model
+    from mjls.acc.mpc import KalmanMPC
 
     return KalmanMPC(filter_model(), LQ_WEIGHTS, 0.05, ACCEL_LIMITS, screen=screen)
 

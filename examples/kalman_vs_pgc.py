@@ -28,9 +28,10 @@ import numpy as np
 
 import mjls
 from mjls.acc.controllers import CONTROLLERS, Setting
-from mjls.acc.kalman import SWEEP_CONTROLLERS, SolveStats, misdetection_sweep
 from mjls.acc.metrics import acc_metrics
 from mjls.acc.model import INITIAL_MODE, INITIAL_STATE, Scenario
+from mjls.acc.mpc import SolveStats
+from mjls.acc.sweep import SWEEP_CONTROLLERS, misdetection_sweep
 
 H = 0.05
 HORIZON = 20.0

@@ -282,7 +282,7 @@ def markdown_table(rows: Iterable[tuple[str, str, ACCMetrics]],
     >>> from mjls.acc.metrics import ACCMetrics, markdown_table
     >>> m = ACCMetrics(0.1, 0.0, 0.1, 2.0, 1.0, 10.0, 4.0, 0.0, math.nan, 10, (10.0, 20.0))
     >>> lines = markdown_table([("1", "PGC", m)], limits={"PGC": None}).splitlines()
-    >>> lines[0].split(" | ")[2]
+    >>> lines[0].split(" | ")[3]
     'RMS gap error, 10-20 s [m]'
     >>> print(lines[2][:56])
     | 1 | PGC | none (linear loop, see note) | 0.100 | +0.000
