@@ -185,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     try:
-        files = write_results(result, folder)
+        files = write_results(result, folder, jobs=args.jobs)
     except OSError as exc:
         parser.exit(1, f"{PROG}: error: argument --out: could not write the results: {exc}\n")
     print("Designs")

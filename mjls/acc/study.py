@@ -548,7 +548,7 @@ def _describe_designs(runs: list[ControllerRun], cache: dict) -> dict[str, str]:
     return lines
 
 
-def write_results(result: StudyResult, out: str | Path) -> list[Path]:
+def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> list[Path]:
     """Write figures (PNG), ``metrics.csv`` and ``metrics.md`` into ``out``.
 
     ``scenario<k>.png`` shows the paper's four controllers (its Figures 2, 3 and 5),
@@ -560,6 +560,8 @@ def write_results(result: StudyResult, out: str | Path) -> list[Path]:
     result : StudyResult
     out : str or Path
         Folder, created if missing.
+    jobs : int
+        Processes that draw the figures (1: here, one after the other).
 
     Returns
     -------
@@ -580,18 +582,25 @@ def write_results(result: StudyResult, out: str | Path) -> list[Path]:
     """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    written = [plot_mode_paths(result.mode_paths, folder / "modes.png")]
+    jobs = _check_count(jobs, "jobs", 1)
+    figures: list[tuple[Callable[..., Path], tuple]] = [
+        (plot_mode_paths, (result.mode_paths, folder / "modes.png"))]
     for number in result.config["scenarios"]:
         runs = [r for r in result.runs if r.scenario == number]
         paper = [r for r in runs if r.controller in PAPER_CONTROLLERS]
         extended = [r for r in runs if r.controller not in PAPER_CONTROLLERS]
+        scenario = get_scenario(number)
         if paper:
-            written.append(plot_scenario(paper, get_scenario(number),
-                                         folder / f"scenario{number}.png"))
+            figures.append((plot_scenario, (paper, scenario, folder / f"scenario{number}.png")))
         if extended:
             pgc = [r for r in runs if r.controller == "PGC"]
-            written.append(plot_scenario(pgc + extended, get_scenario(number),
-                                         folder / f"scenario{number}_extended.png"))
+            figures.append((plot_scenario, (pgc + extended, scenario,
+                                            folder / f"scenario{number}_extended.png")))
+    if jobs == 1:
+        written = [draw(*args) for draw, args in figures]
+    else:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(figures))) as pool:
+            written = [f.result() for f in [pool.submit(draw, *args) for draw, args in figures]]
     written.append(write_csv(folder / "metrics.csv", result.rows()))
     md = folder / "metrics.md"
     md.write_text(metrics_report(result))
