@@ -27,13 +27,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from .baselines import IDMParameters, RuleParameters
 from .metrics import ACCMetrics
 from .model import get_scenario
+from .setting import ACCEL_LIMITS
 
 if TYPE_CHECKING:
-    from .study import StudyResult
+    from .study import ControllerRun, StudyResult
 
-__all__ = ["Claim", "claims_table", "metrics_report", "paper_claims"]
+__all__ = ["Claim", "claims_table", "describe_designs", "metrics_report", "paper_claims"]
 
 _OTHERS = ("IDM", "RBC", "LBC")
 _FOUR = ("PGC", *_OTHERS)
@@ -210,6 +214,57 @@ def _unlimited_note(result: StudyResult) -> str:
             f"{peaks} m/s^2) is what that linear loop commands, mostly in the first samples "
             "(10 m behind and 4 m/s slower at t = 0) and on noisy samples.  A car could "
             "not follow such peaks; the limited controllers stay within their range.")
+
+
+def describe_designs(runs: Sequence[ControllerRun], cache: dict) -> dict[str, str]:
+    """Text lines describing the designs of a study's runs (gains, policy, parameters).
+
+    Parameters
+    ----------
+    runs : sequence of ControllerRun
+    cache : dict
+        The designs' cache of the study (:meth:`~mjls.acc.setting.Setting.memo`).
+
+    Returns
+    -------
+    dict of str to str
+
+    Examples
+    --------
+    >>> from mjls.acc.report import describe_designs
+    >>> from mjls.acc.study import run_study
+    >>> res = run_study(scenarios=[1], controllers=["PGC", "RBC"], n_paths=4, horizon=1.0,
+    ...                 progress=None)
+    >>> lines = describe_designs(res.runs, {})
+    >>> lines["PGC"][:22], sorted(lines)[-1]
+    ('K_0 = [[0.0, -2.5195]]', 'limits')
+    """
+    lines: dict[str, str] = {}
+    with np.printoptions(precision=4, suppress=True):
+        seen = set()
+        for r in runs:
+            if r.gains is not None and r.controller not in seen:
+                seen.add(r.controller)
+                lines[r.controller] = "; ".join(
+                    f"K_{i} = {np.asarray(k).round(4).tolist()}" for i, k in enumerate(r.gains))
+        for r in runs:
+            if r.abscissa is not None:
+                lines[f"{r.controller} sampled loop, scenario {r.scenario}"] = (
+                    f"exact mean-square decay rate {r.abscissa:+.3f} 1/s")
+        for key, value in cache.items():
+            if key[0] == "lbc":
+                lines["LBC"] = f"theta = {np.asarray(value).round(4).tolist()} (u = theta . y)"
+    names = {r.controller for r in runs}
+    if "IDM" in names:
+        p = IDMParameters.adapted()
+        lines["IDM"] = (f"v0 = {p.desired_speed:.2f} m/s, T = {p.time_gap:.4f} s, "
+                        f"s0 = {p.jam_distance} m, a = {p.max_acceleration} m/s^2, "
+                        f"b = {p.comfortable_deceleration} m/s^2, delta = {p.exponent:g}")
+    if "RBC" in names:
+        lines["RBC"] = str(RuleParameters())
+    if names & {"IDM", "RBC", "LBC"}:
+        lines["limits"] = f"IDM, RBC, LBC accelerations limited to {list(ACCEL_LIMITS)} m/s^2"
+    return lines
 
 
 def metrics_report(result: StudyResult) -> str:

@@ -60,7 +60,6 @@ import numpy as np
 from .._validation import check_measurement
 from ..moments import ms_stability
 from ..simulation import Controller, StaticGain, simulate
-from .baselines import IDMParameters, RuleParameters
 from .controllers import CONTROLLERS, plant_for
 from .figures import plot_mode_paths, plot_scenario
 from .kalman import KalmanController
@@ -75,7 +74,7 @@ from .model import (
     get_scenario,
 )
 from .mpc import KalmanMPC
-from .report import metrics_report
+from .report import describe_designs, metrics_report
 from .sampled import (
     SampledMoments,
     mode_gains,
@@ -83,7 +82,7 @@ from .sampled import (
     sampled_moments,
     sampled_plant,
 )
-from .setting import ACCEL_LIMITS, Setting, time_grid
+from .setting import Setting, time_grid
 
 __all__ = [
     "PAPER_CONTROLLERS",
@@ -425,7 +424,7 @@ def run_study(
             work.append(job)
     runs = _execute(work, jobs, say)
     mode_paths = _mode_paths(time, seed)
-    designs = _describe_designs(runs, cache)
+    designs = describe_designs(runs, cache)
     designs.update((k, v) for k, v in described.items() if k not in designs)
     config = dict(setup=chosen_setup.name, setup_description=chosen_setup.description,
                   scenarios=chosen_scenarios, controllers=chosen,
@@ -517,35 +516,6 @@ def _mode_paths(time: np.ndarray, seed: int) -> dict[str, tuple[np.ndarray, np.n
                        rng=np.random.default_rng([seed, 100 + k]))
         out[label] = (np.asarray(sim.time), np.asarray(sim.modes)[0])
     return out
-
-
-def _describe_designs(runs: list[ControllerRun], cache: dict) -> dict[str, str]:
-    lines: dict[str, str] = {}
-    with np.printoptions(precision=4, suppress=True):
-        seen = set()
-        for r in runs:
-            if r.gains is not None and r.controller not in seen:
-                seen.add(r.controller)
-                lines[r.controller] = "; ".join(
-                    f"K_{i} = {np.asarray(k).round(4).tolist()}" for i, k in enumerate(r.gains))
-        for r in runs:
-            if r.abscissa is not None:
-                lines[f"{r.controller} sampled loop, scenario {r.scenario}"] = (
-                    f"exact mean-square decay rate {r.abscissa:+.3f} 1/s")
-        for key, value in cache.items():
-            if key[0] == "lbc":
-                lines["LBC"] = f"theta = {np.asarray(value).round(4).tolist()} (u = theta . y)"
-    names = {r.controller for r in runs}
-    if "IDM" in names:
-        p = IDMParameters.adapted()
-        lines["IDM"] = (f"v0 = {p.desired_speed:.2f} m/s, T = {p.time_gap:.4f} s, "
-                        f"s0 = {p.jam_distance} m, a = {p.max_acceleration} m/s^2, "
-                        f"b = {p.comfortable_deceleration} m/s^2, delta = {p.exponent:g}")
-    if "RBC" in names:
-        lines["RBC"] = str(RuleParameters())
-    if names & {"IDM", "RBC", "LBC"}:
-        lines["limits"] = f"IDM, RBC, LBC accelerations limited to {list(ACCEL_LIMITS)} m/s^2"
-    return lines
 
 
 def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> list[Path]:
