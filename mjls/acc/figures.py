@@ -73,7 +73,8 @@ def plot_mode_paths(mode_paths: dict[str, tuple[np.ndarray, np.ndarray]], path: 
     return Path(path)
 
 
-def plot_scenario(runs: Sequence, scenario: Scenario, path: str | Path) -> Path:
+def plot_scenario(runs: Sequence, scenario: Scenario, path: str | Path, *,
+                  subtitle: str | None = None) -> Path:
     """Plot the bands of every controller in one scenario and save as ``path`` (PNG).
 
     Parameters
@@ -82,6 +83,8 @@ def plot_scenario(runs: Sequence, scenario: Scenario, path: str | Path) -> Path:
         The runs of this scenario.
     scenario : Scenario
     path : str or Path
+    subtitle : str, optional
+        Added to the title (e.g. the setup).
 
     Returns
     -------
@@ -141,8 +144,9 @@ def plot_scenario(runs: Sequence, scenario: Scenario, path: str | Path) -> Path:
         labels.append("exact mean, mean +/- std")
     axes[0].legend(handles, labels, fontsize=8, ncol=3, loc="upper right")
     n = runs[0].metrics.n_paths if runs else 0
+    extra = f"; {subtitle}" if subtitle else ""
     fig.suptitle(f"Scenario {scenario.number}: {scenario.title}\n"
-                 f"Monte Carlo mean +/- std over {n} paths (shaded)", fontsize=10)
+                 f"Monte Carlo mean +/- std over {n} paths (shaded){extra}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     return Path(path)

@@ -463,17 +463,18 @@ def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]) -> list[Co
     # Longest jobs first, so that no core idles at the end while one long job runs.
     order = sorted(range(len(work)), key=lambda k: -_cost(work[k]))
     results: list[ControllerRun | None] = [None] * len(work)
-    with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(work)))
+    try:
         futures = {pool.submit(_run_job, work[k]): k for k in order}
-        try:
-            for future in as_completed(futures):
-                run, seconds = future.result()
-                report(run, seconds)
-                results[futures[future]] = run
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+        for future in as_completed(futures):
+            run, seconds = future.result()
+            report(run, seconds)
+            results[futures[future]] = run
+    except BaseException:
+        # An error or Ctrl-C: drop the queued jobs and return at once.
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     return [r for r in results if r is not None]
 
 
@@ -553,24 +554,28 @@ def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> lis
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     jobs = _check_count(jobs, "jobs", 1)
-    figures: list[tuple[Callable[..., Path], tuple]] = [
-        (plot_mode_paths, (result.mode_paths, folder / "modes.png"))]
+    figures: list[tuple[Callable[..., Path], tuple, dict]] = [
+        (plot_mode_paths, (result.mode_paths, folder / "modes.png"), {})]
     for number in result.config["scenarios"]:
         runs = [r for r in result.runs if r.scenario == number]
         paper = [r for r in runs if r.controller in PAPER_CONTROLLERS]
         extended = [r for r in runs if r.controller not in PAPER_CONTROLLERS]
         scenario = get_scenario(number)
+        setup = f"setup '{result.config.get('setup', 'robust')}'"
         if paper:
-            figures.append((plot_scenario, (paper, scenario, folder / f"scenario{number}.png")))
+            figures.append((plot_scenario, (paper, scenario, folder / f"scenario{number}.png"),
+                            dict(subtitle=setup)))
         if extended:
             pgc = [r for r in runs if r.controller == "PGC"]
             figures.append((plot_scenario, (pgc + extended, scenario,
-                                            folder / f"scenario{number}_extended.png")))
+                                            folder / f"scenario{number}_extended.png"),
+                            dict(subtitle=f"{setup}, extended controllers")))
     if jobs == 1:
-        written = [draw(*args) for draw, args in figures]
+        written = [draw(*args, **kwargs) for draw, args, kwargs in figures]
     else:
         with ProcessPoolExecutor(max_workers=min(jobs, len(figures))) as pool:
-            written = [f.result() for f in [pool.submit(draw, *args) for draw, args in figures]]
+            futures = [pool.submit(draw, *args, **kwargs) for draw, args, kwargs in figures]
+            written = [f.result() for f in futures]
     written.append(write_csv(folder / "metrics.csv", result.rows()))
     md = folder / "metrics.md"
     md.write_text(metrics_report(result))
