@@ -95,10 +95,13 @@ def _fastest(table: dict, scenarios: list[int]) -> tuple[bool, str]:
                 and _settle(pgc) <= _settle(table[s, settle_other])
                 and not math.isinf(_settle(pgc)))
         ok &= good
+        best = _settle(table[s, settle_other])
+        rival = "no other settles" if math.isinf(best) else \
+            f"best other {settle_other} {_fmt_s(best)}"
         parts.append(
-            f"scenario {s}: PGC settles {_fmt_s(_settle(pgc))} (best other {settle_other} "
-            f"{_fmt_s(_settle(table[s, settle_other]))}), RMS {pgc.rms_gap_error:.3f} m "
-            f"(best other {rms_other} {table[s, rms_other].rms_gap_error:.3f} m)")
+            f"scenario {s}: PGC settles {_fmt_s(_settle(pgc))} ({rival}), RMS "
+            f"{pgc.rms_gap_error:.3f} m (best other {rms_other} "
+            f"{table[s, rms_other].rms_gap_error:.3f} m)")
     return ok, "; ".join(parts)
 
 
