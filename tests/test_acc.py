@@ -623,3 +623,36 @@ def test_pgc_row_says_it_is_not_limited():
     assert "accel limit [m/s^2]" in rows[0]
     assert "| PGC | none (linear loop, see note) |" in rows[2]
     assert "| RBC | [-8, 3] |" in rows[3]
+
+
+# -- the package's layers -----------------------------------------------------------------------
+def test_measurement_names_are_the_package_ones():
+    from mjls import _validation
+
+    assert mjls.acc.MEASUREMENTS is _validation.MEASUREMENTS
+
+
+_LAYERS = {  # module -> the modules of mjls.acc it may import (at run time, any level)
+    "model": set(), "sampled": {"model"}, "metrics": {"model"},
+    "setting": {"model"}, "baselines": {"model", "sampled", "setting"},
+    "kalman": {"model"}, "mpc": {"model", "kalman"}, "figures": {"model"},
+    "report": {"model", "metrics", "baselines", "setting"},
+}
+
+
+@pytest.mark.parametrize("module", sorted(_LAYERS))
+def test_imports_go_one_way(module):
+    """No controller module imports the registry or the study: no cycle to break by
+    function-level imports (TYPE_CHECKING imports are for annotations only)."""
+    import ast
+
+    path = Path(mjls.__file__).parent / "acc" / f"{module}.py"
+    tree = ast.parse(path.read_text())
+    typing_only = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            typing_only.update(id(n) for n in ast.walk(node))
+    used = {node.module for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module
+            and id(node) not in typing_only}
+    assert used <= _LAYERS[module], f"mjls.acc.{module} imports {sorted(used - _LAYERS[module])}"
