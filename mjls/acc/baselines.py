@@ -425,6 +425,10 @@ class LinearPolicy(Controller):
     def __call__(self, t: float, y: np.ndarray, mode: np.ndarray) -> np.ndarray:
         return np.clip(y @ self.theta, *self.limits)[:, None]
 
+    def describe(self) -> str:
+        """The policy in one line (used by the study's report)."""
+        return f"theta = {self.theta.round(4).tolist()} (u = theta . y)"
+
 
 def learn_linear_policy(
     sample_period: float,

@@ -219,14 +219,12 @@ def _unlimited_note(result: StudyResult) -> str:
             "not follow such peaks; the limited controllers stay within their range.")
 
 
-def describe_designs(runs: Sequence[ControllerRun], cache: dict) -> dict[str, str]:
+def describe_designs(runs: Sequence[ControllerRun]) -> dict[str, str]:
     """Text lines describing the designs of a study's runs (gains, policy, parameters).
 
     Parameters
     ----------
     runs : sequence of ControllerRun
-    cache : dict
-        The designs' cache of the study (:meth:`~mjls.acc.setting.Setting.memo`).
 
     Returns
     -------
@@ -238,7 +236,7 @@ def describe_designs(runs: Sequence[ControllerRun], cache: dict) -> dict[str, st
     >>> from mjls.acc.study import run_study
     >>> res = run_study(scenarios=[1], controllers=["PGC", "RBC"], n_paths=4, horizon=1.0,
     ...                 progress=None)
-    >>> lines = describe_designs(res.runs, {})
+    >>> lines = describe_designs(res.runs)
     >>> lines["PGC"][:22], sorted(lines)[-1]
     ('K_0 = [[0.0, -2.5195]]', 'limits')
     """
@@ -254,9 +252,6 @@ def describe_designs(runs: Sequence[ControllerRun], cache: dict) -> dict[str, st
             if r.abscissa is not None:
                 lines[f"{r.controller} sampled loop, scenario {r.scenario}"] = (
                     f"exact mean-square decay rate {r.abscissa:+.3f} 1/s")
-        for key, value in cache.items():
-            if key[0] == "lbc":
-                lines["LBC"] = f"theta = {np.asarray(value).round(4).tolist()} (u = theta . y)"
     names = {r.controller for r in runs}
     if "IDM" in names:
         p = IDMParameters.adapted()

@@ -38,10 +38,11 @@ Conventions of the study
 * Common random numbers: within a scenario every controller sees the same mode paths and
   the same noise draws (the same seed), so differences between rows are not sampling
   luck of different paths.
-* Parallel runs: the (scenario, controller) jobs are independent.  With ``jobs > 1`` the
-  controllers are built (and designed) in the calling process, then simulated in a
-  process pool; each job's random numbers depend on the seed and the scenario only, so
-  the results are identical to the serial run's.
+* Parallel runs: the (scenario, controller) jobs are independent.  With ``jobs > 1`` each
+  job builds its controller (each worker process computes the designs it needs once, with
+  the same deterministic solvers) and simulates it in a process pool; each job's random
+  numbers depend on the seed and the scenario only, so the results are identical to the
+  serial run's (tested).
 """
 
 from __future__ import annotations
@@ -62,7 +63,6 @@ from ..moments import ms_stability
 from ..simulation import Controller, StaticGain, simulate
 from .controllers import CONTROLLERS, plant_for
 from .figures import plot_mode_paths, plot_scenario
-from .kalman import KalmanController
 from .metrics import ACCMetrics, acc_metrics, markdown_table, write_csv
 from .model import (
     HIGH_MISDETECTION,
@@ -73,7 +73,6 @@ from .model import (
     acc_system,
     get_scenario,
 )
-from .mpc import KalmanMPC
 from .report import describe_designs, metrics_report
 from .sampled import (
     SampledMoments,
@@ -293,26 +292,45 @@ class _Job:
 
     scenario: int
     controller_name: str
-    controller: Controller
-    plant: Any
-    simulated: Any
+    setting: Setting
     time: np.ndarray
-    disturbance: np.ndarray
     n_paths: int
-    seed: int
-    measurement: str
+    engine: str
 
 
-def _run_job(job: _Job) -> tuple[ControllerRun, float]:
-    """Simulate one job and summarise it; returns the run and the seconds it took."""
+#: Designs computed in a worker process, shared by the jobs it runs (a worker's cache).
+_WORKER_CACHE: dict | None = None
+
+
+def _start_worker() -> None:
+    global _WORKER_CACHE
+    _WORKER_CACHE = {}
+
+
+def _run_job(job: _Job) -> tuple[ControllerRun, float, str | None]:
+    """Build the controller, simulate and summarise one job.
+
+    Returns the run, the seconds it took and the controller's ``describe()`` line (or
+    None).  In a worker process the designs are cached per process.
+    """
     tick = _time.perf_counter()
+    setting = job.setting
+    if _WORKER_CACHE is not None:
+        setting.cache = _WORKER_CACHE
+    controller = CONTROLLERS[job.controller_name](setting)
+    plant = plant_for(controller, setting)
+    simulated = (sampled_plant(plant, setting.sample_period, setting.measurement)
+                 if job.engine == "discrete" else plant)
+    disturbance = setting.scenario.disturbance(job.time)
     sim = simulate(
-        job.simulated, job.time, INITIAL_STATE, INITIAL_MODE, n_paths=job.n_paths,
-        rng=np.random.default_rng([job.seed, job.scenario]), disturbance=job.disturbance,
-        controller=job.controller, measurement=job.measurement,
+        simulated, job.time, INITIAL_STATE, INITIAL_MODE, n_paths=job.n_paths,
+        rng=np.random.default_rng([setting.seed, job.scenario]), disturbance=disturbance,
+        controller=controller, measurement=setting.measurement,
     )
-    run = _summarise(job, sim)
-    return run, _time.perf_counter() - tick
+    run = _summarise(job, sim, controller, plant, disturbance)
+    describe = getattr(controller, "describe", None)
+    text = str(describe()) if callable(describe) else None
+    return run, _time.perf_counter() - tick, text
 
 
 def _resolve(setup: str, controllers: Sequence[str] | None, measurement: str | None
@@ -411,20 +429,14 @@ def run_study(
     h = float(time[1])
     say = progress if progress is not None else (lambda message: None)
     cache: dict = {}
-    work, described = [], {}
+    work = []
     for number in chosen_scenarios:
-        scenario = get_scenario(number)
-        setting = Setting.default(scenario, h, measurement=measurement, seed=seed, cache=cache,
-                                  dead_reckoning=chosen_setup.dead_reckoning)
-        for name in chosen:
-            job = _make_job(number, name, setting, time, n_paths, engine)
-            describe = getattr(job.controller, "describe", None)
-            if callable(describe) and name not in described:
-                described[name] = str(describe())
-            work.append(job)
-    runs = _execute(work, jobs, say)
+        setting = Setting.default(get_scenario(number), h, measurement=measurement, seed=seed,
+                                  cache=cache, dead_reckoning=chosen_setup.dead_reckoning)
+        work += [_Job(number, name, setting, time, n_paths, engine) for name in chosen]
+    runs, described = _execute(work, jobs, say)
     mode_paths = _mode_paths(time, seed)
-    designs = describe_designs(runs, cache)
+    designs = describe_designs(runs)
     designs.update((k, v) for k, v in described.items() if k not in designs)
     config = dict(setup=chosen_setup.name, setup_description=chosen_setup.description,
                   scenarios=chosen_scenarios, controllers=chosen,
@@ -435,70 +447,63 @@ def run_study(
     return StudyResult(runs, mode_paths, designs, config, elapsed)
 
 
-def _make_job(number: int, name: str, setting: Setting, time: np.ndarray, n_paths: int,
-              engine: str) -> _Job:
-    controller = CONTROLLERS[name](setting)
-    plant = plant_for(controller, setting)
-    simulated = (sampled_plant(plant, setting.sample_period, setting.measurement)
-                 if engine == "discrete" else plant)
-    return _Job(number, name, controller, plant, simulated, time,
-                setting.scenario.disturbance(time), n_paths, setting.seed, setting.measurement)
+def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]
+             ) -> tuple[list[ControllerRun], dict[str, str]]:
+    """Run the jobs here (``jobs == 1``) or in a process pool.
 
+    Returns the runs in ``work`` order and controller name -> ``describe()`` line.
+    """
+    described: dict[str, str] = {}
 
-def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]) -> list[ControllerRun]:
-    """Run the jobs here (``jobs == 1``) or in a process pool; results in ``work`` order."""
-    def report(run: ControllerRun, seconds: float) -> None:
+    def report(run: ControllerRun, seconds: float, text: str | None) -> ControllerRun:
         m = run.metrics
         say(f"scenario {run.scenario} {run.controller:>9}: {m.n_paths} paths in "
             f"{seconds:5.2f} s, collision rate {m.collision_rate:.3f}, "
             f"RMS gap error {m.rms_gap_error:.3f} m")
+        if text is not None:
+            described.setdefault(run.controller, text)
+        return run
 
     if jobs == 1 or len(work) == 1:
-        runs = []
-        for job in work:
-            run, seconds = _run_job(job)
-            report(run, seconds)
-            runs.append(run)
-        return runs
+        return [report(*_run_job(job)) for job in work], described
     # Longest jobs first, so that no core idles at the end while one long job runs.
-    order = sorted(range(len(work)), key=lambda k: -_cost(work[k]))
+    order = sorted(range(len(work)), key=lambda k: -_COSTS.get(work[k].controller_name, 1.0))
     results: list[ControllerRun | None] = [None] * len(work)
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(work)))
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(work)), initializer=_start_worker)
     try:
         futures = {pool.submit(_run_job, work[k]): k for k in order}
         for future in as_completed(futures):
-            run, seconds = future.result()
-            report(run, seconds)
-            results[futures[future]] = run
+            results[futures[future]] = report(*future.result())
     except BaseException:
         # An error or Ctrl-C: drop the queued jobs and return at once.
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
-    return [r for r in results if r is not None]
+    # The describe() lines in work order, as in the serial run.
+    ordered = {r.controller: described[r.controller] for r in results
+               if r is not None and r.controller in described}
+    return [r for r in results if r is not None], ordered
 
 
-def _cost(job: _Job) -> float:
-    """Relative cost of a job for scheduling: a QP per decision, a filter, or neither."""
-    weight = (10.0 if isinstance(job.controller, KalmanMPC)
-              else 2.0 if isinstance(job.controller, KalmanController) else 1.0)
-    return weight * job.n_paths
+#: Relative cost of a controller's job, for scheduling only (a QP per decision, a filter).
+_COSTS = {"KF-MPC": 10.0, "KF-PGC": 2.0, "KF-LQR": 2.0}
 
 
-def _summarise(job: _Job, sim: Any) -> ControllerRun:
+def _summarise(job: _Job, sim: Any, controller: Controller, plant: Any,
+               disturbance: np.ndarray) -> ControllerRun:
     t = np.asarray(sim.time)
     x = np.asarray(sim.states)
     u = np.asarray(sim.inputs)
     metrics = acc_metrics(t, x, u)
     e, w, a = -x[:, 0, :], -x[:, 1, :], u[:, 0, :]
     exact = gains = abscissa = None
-    controller, plant = job.controller, job.plant
+    measurement = job.setting.measurement
     if isinstance(controller, StaticGain):
         h = float(t[1] - t[0])
         gains = tuple(np.asarray(k) for k in mode_gains(plant, controller.gains))
-        exact = sampled_moments(plant, gains, t, INITIAL_STATE, INITIAL_MODE, job.disturbance,
-                                measurement=job.measurement)
-        loop = sampled_closed_loop(plant, gains, h, measurement=job.measurement)
+        exact = sampled_moments(plant, gains, t, INITIAL_STATE, INITIAL_MODE, disturbance,
+                                measurement=measurement)
+        loop = sampled_closed_loop(plant, gains, h, measurement=measurement)
         abscissa = ms_stability(loop).abscissa / h
     limits = getattr(controller, "limits", None) or getattr(controller, "accel_limits", None)
     return ControllerRun(
