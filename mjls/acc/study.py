@@ -38,11 +38,11 @@ Conventions of the study
 * Common random numbers: within a scenario every controller sees the same mode paths and
   the same noise draws (the same seed), so differences between rows are not sampling
   luck of different paths.
-* Parallel runs: the (scenario, controller) jobs are independent.  With ``jobs > 1`` each
-  job builds its controller (each worker process computes the designs it needs once, with
-  the same deterministic solvers) and simulates it in a process pool; each job's random
-  numbers depend on the seed and the scenario only, so the results are identical to the
-  serial run's (tested).
+* Parallel runs: the (scenario, controller) jobs are independent.  With ``jobs > 1`` this
+  process builds (and designs) each controller once and hands the job to a process pool,
+  the longest jobs first, so that the workers simulate while the next designs are
+  computed; each job's random numbers depend on the seed and the scenario only, so the
+  results are identical to the serial run's (tested).
 """
 
 from __future__ import annotations
@@ -288,49 +288,40 @@ def _stderr(message: str) -> None:
 
 @dataclass(frozen=True)
 class _Job:
-    """One (scenario, controller) simulation, picklable for a process pool."""
+    """One (scenario, controller) simulation with its built controller, picklable."""
 
     scenario: int
     controller_name: str
-    setting: Setting
+    controller: Controller
+    plant: Any
+    simulated: Any
     time: np.ndarray
+    disturbance: np.ndarray
     n_paths: int
-    engine: str
+    seed: int
+    measurement: str
 
 
-#: Designs computed in a worker process, shared by the jobs it runs (a worker's cache).
-_WORKER_CACHE: dict | None = None
-
-
-def _start_worker() -> None:
-    global _WORKER_CACHE
-    _WORKER_CACHE = {}
-
-
-def _run_job(job: _Job) -> tuple[ControllerRun, float, str | None]:
-    """Build the controller, simulate and summarise one job.
-
-    Returns the run, the seconds it took and the controller's ``describe()`` line (or
-    None).  In a worker process the designs are cached per process.
-    """
-    tick = _time.perf_counter()
-    setting = job.setting
-    if _WORKER_CACHE is not None:
-        setting.cache = _WORKER_CACHE
-    controller = CONTROLLERS[job.controller_name](setting)
+def _make_job(number: int, name: str, setting: Setting, time: np.ndarray, n_paths: int,
+              engine: str) -> _Job:
+    """Build (and design) the controller of one job, here."""
+    controller = CONTROLLERS[name](setting)
     plant = plant_for(controller, setting)
     simulated = (sampled_plant(plant, setting.sample_period, setting.measurement)
-                 if job.engine == "discrete" else plant)
-    disturbance = setting.scenario.disturbance(job.time)
+                 if engine == "discrete" else plant)
+    return _Job(number, name, controller, plant, simulated, time,
+                setting.scenario.disturbance(time), n_paths, setting.seed, setting.measurement)
+
+
+def _run_job(job: _Job) -> tuple[ControllerRun, float]:
+    """Simulate one job and summarise it; returns the run and the seconds it took."""
+    tick = _time.perf_counter()
     sim = simulate(
-        simulated, job.time, INITIAL_STATE, INITIAL_MODE, n_paths=job.n_paths,
-        rng=np.random.default_rng([setting.seed, job.scenario]), disturbance=disturbance,
-        controller=controller, measurement=setting.measurement,
+        job.simulated, job.time, INITIAL_STATE, INITIAL_MODE, n_paths=job.n_paths,
+        rng=np.random.default_rng([job.seed, job.scenario]), disturbance=job.disturbance,
+        controller=job.controller, measurement=job.measurement,
     )
-    run = _summarise(job, sim, controller, plant, disturbance)
-    describe = getattr(controller, "describe", None)
-    text = str(describe()) if callable(describe) else None
-    return run, _time.perf_counter() - tick, text
+    return _summarise(job, sim), _time.perf_counter() - tick
 
 
 def _resolve(setup: str, controllers: Sequence[str] | None, measurement: str | None
@@ -429,12 +420,17 @@ def run_study(
     h = float(time[1])
     say = progress if progress is not None else (lambda message: None)
     cache: dict = {}
-    work = []
+    specs = []
     for number in chosen_scenarios:
         setting = Setting.default(get_scenario(number), h, measurement=measurement, seed=seed,
                                   cache=cache, dead_reckoning=chosen_setup.dead_reckoning)
-        work += [_Job(number, name, setting, time, n_paths, engine) for name in chosen]
-    runs, described = _execute(work, jobs, say)
+        specs += [(number, name, setting) for name in chosen]
+
+    def build(k: int) -> _Job:
+        number, name, setting = specs[k]
+        return _make_job(number, name, setting, time, n_paths, engine)
+
+    runs, described = _execute(build, [name for _, name, _ in specs], jobs, say)
     mode_paths = _mode_paths(time, seed)
     designs = describe_designs(runs)
     designs.update((k, v) for k, v in described.items() if k not in designs)
@@ -447,31 +443,36 @@ def run_study(
     return StudyResult(runs, mode_paths, designs, config, elapsed)
 
 
-def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]
-             ) -> tuple[list[ControllerRun], dict[str, str]]:
-    """Run the jobs here (``jobs == 1``) or in a process pool.
+def _execute(build: Callable[[int], _Job], names: list[str], jobs: int,
+             say: Callable[[str], None]) -> tuple[list[ControllerRun], dict[str, str]]:
+    """Build job ``k`` with ``build(k)`` here and run it here (``jobs == 1``) or in a pool.
 
-    Returns the runs in ``work`` order and controller name -> ``describe()`` line.
+    With a pool, the jobs are built and submitted longest first (the Kalman MPC needs no
+    design), so that the workers simulate while this process designs the next
+    controllers.  Returns the runs in job order and controller name -> ``describe()``.
     """
     described: dict[str, str] = {}
 
-    def report(run: ControllerRun, seconds: float, text: str | None) -> ControllerRun:
+    def note(job: _Job) -> _Job:
+        describe = getattr(job.controller, "describe", None)
+        if callable(describe) and job.controller_name not in described:
+            described[job.controller_name] = str(describe())
+        return job
+
+    def report(run: ControllerRun, seconds: float) -> ControllerRun:
         m = run.metrics
         say(f"scenario {run.scenario} {run.controller:>9}: {m.n_paths} paths in "
             f"{seconds:5.2f} s, collision rate {m.collision_rate:.3f}, "
             f"RMS gap error {m.rms_gap_error:.3f} m")
-        if text is not None:
-            described.setdefault(run.controller, text)
         return run
 
-    if jobs == 1 or len(work) == 1:
-        return [report(*_run_job(job)) for job in work], described
-    # Longest jobs first, so that no core idles at the end while one long job runs.
-    order = sorted(range(len(work)), key=lambda k: -_COSTS.get(work[k].controller_name, 1.0))
-    results: list[ControllerRun | None] = [None] * len(work)
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(work)), initializer=_start_worker)
+    if jobs == 1 or len(names) == 1:
+        return [report(*_run_job(note(build(k)))) for k in range(len(names))], described
+    order = sorted(range(len(names)), key=lambda k: -_COSTS.get(names[k], 1.0))
+    results: list[ControllerRun | None] = [None] * len(names)
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(names)))
     try:
-        futures = {pool.submit(_run_job, work[k]): k for k in order}
+        futures = {pool.submit(_run_job, note(build(k))): k for k in order}
         for future in as_completed(futures):
             results[futures[future]] = report(*future.result())
     except BaseException:
@@ -479,9 +480,7 @@ def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
-    # The describe() lines in work order, as in the serial run.
-    ordered = {r.controller: described[r.controller] for r in results
-               if r is not None and r.controller in described}
+    ordered = {n: described[n] for n in dict.fromkeys(names) if n in described}
     return [r for r in results if r is not None], ordered
 
 
@@ -489,15 +488,15 @@ def _execute(work: list[_Job], jobs: int, say: Callable[[str], None]
 _COSTS = {"KF-MPC": 10.0, "KF-PGC": 2.0, "KF-LQR": 2.0}
 
 
-def _summarise(job: _Job, sim: Any, controller: Controller, plant: Any,
-               disturbance: np.ndarray) -> ControllerRun:
+def _summarise(job: _Job, sim: Any) -> ControllerRun:
     t = np.asarray(sim.time)
     x = np.asarray(sim.states)
     u = np.asarray(sim.inputs)
     metrics = acc_metrics(t, x, u)
     e, w, a = -x[:, 0, :], -x[:, 1, :], u[:, 0, :]
     exact = gains = abscissa = None
-    measurement = job.setting.measurement
+    controller, plant = job.controller, job.plant
+    measurement, disturbance = job.measurement, job.disturbance
     if isinstance(controller, StaticGain):
         h = float(t[1] - t[0])
         gains = tuple(np.asarray(k) for k in mode_gains(plant, controller.gains))
@@ -578,6 +577,8 @@ def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> lis
     if jobs == 1:
         written = [draw(*args, **kwargs) for draw, args, kwargs in figures]
     else:
+        import matplotlib.figure  # noqa: F401  (loaded once here, inherited by the workers)
+
         with ProcessPoolExecutor(max_workers=min(jobs, len(figures))) as pool:
             futures = [pool.submit(draw, *args, **kwargs) for draw, args, kwargs in figures]
             written = [f.result() for f in futures]
