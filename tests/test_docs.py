@@ -76,7 +76,8 @@ def test_public_name_has_examples_section(name):
 
 
 ACC_MODULES = ["mjls.acc", "mjls.acc.sampled", "mjls.acc.controllers", "mjls.acc.kalman",
-               "mjls.acc.study", "mjls.acc.metrics", "mjls.acc.figures"]
+               "mjls.acc.mpc", "mjls.acc.sweep", "mjls.acc.report", "mjls.acc.setting",
+               "mjls.acc.study", "mjls.acc.metrics", "mjls.acc.figures", "mjls.acc.detector_study"]
 
 
 @pytest.mark.parametrize("module", ACC_MODULES)
