@@ -263,30 +263,6 @@ def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
     return x
 
 
-def check_system(value: Any, name: str = "sys", *, time: str | None = None) -> Any:
-    """Return ``value`` if it is a :class:`~mjls.MarkovJumpSystem`, else raise ``ValueError``.
-
-    ``time`` is ``None`` (either domain), ``"continuous"`` (``dt = 0``) or ``"discrete"``
-    (``dt > 0`` or ``True``); ``why`` texts are the caller's business, the domain check is
-    here once.
-    """
-    from .model import MarkovJumpSystem
-
-    if not isinstance(value, MarkovJumpSystem):
-        raise ValueError(f"{name} must be a MarkovJumpSystem, got {type(value).__name__}")
-    if time == "continuous" and not value.isctime():
-        raise ValueError(
-            f"{name} must be a continuous-time system (dt = 0), got dt = {value.dt!r}"
-        )
-    if time == "discrete" and not value.isdtime():
-        raise ValueError(
-            f"{name} must be a discrete-time system (dt > 0), got dt = {value.dt!r}"
-        )
-    if time not in (None, "continuous", "discrete"):
-        raise ValueError(f"time must be None, 'continuous' or 'discrete', got {time!r}")
-    return value
-
-
 #: The two measurement models: ``"white"`` (the SDE: white noise of intensity D D^T, the
 #: default everywhere) and ``"sampled"`` (a sensor that draws N(0, D D^T) per sample).
 MEASUREMENTS = ("white", "sampled")

@@ -76,10 +76,9 @@ from ._validation import (
     check_measurement,
     check_mode,
     check_positive,
-    check_system,
     real_array,
 )
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, check_system
 
 __all__ = [
     "BatchKalmanFilter",

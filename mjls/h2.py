@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 
 from ._lyapunov import certified_stationary
-from ._validation import as_mode_stack, check_system
-from .model import MarkovJumpSystem
+from ._validation import as_mode_stack
+from .model import MarkovJumpSystem, check_system
 from .moments import ms_stability
 
 __all__ = ["h2_norm"]

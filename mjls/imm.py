@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_matrix, as_vector, check_distribution, check_system
-from .model import MarkovJumpSystem
+from ._validation import as_matrix, as_vector, check_distribution
+from .model import MarkovJumpSystem, check_system
 from .simulation import Controller
 
 __all__ = ["IMMFilter", "IMMStateFeedback"]

@@ -504,3 +504,25 @@ def _side_by_side(blocks: list[list[str]], width: int, gap: int = 3) -> list[str
 def _indent(text: str, spaces: int) -> str:
     pad = " " * spaces
     return "\n".join(pad + line for line in text.splitlines())
+
+
+def check_system(value: Any, name: str = "sys", *, time: str | None = None) -> Any:
+    """Return ``value`` if it is a :class:`MarkovJumpSystem`, else raise ``ValueError``.
+
+    ``time`` is ``None`` (either domain), ``"continuous"`` (``dt = 0``) or ``"discrete"``
+    (``dt > 0`` or ``True``); ``why`` texts are the caller's business, the domain check is
+    here once.
+    """
+    if not isinstance(value, MarkovJumpSystem):
+        raise ValueError(f"{name} must be a MarkovJumpSystem, got {type(value).__name__}")
+    if time == "continuous" and not value.isctime():
+        raise ValueError(
+            f"{name} must be a continuous-time system (dt = 0), got dt = {value.dt!r}"
+        )
+    if time == "discrete" and not value.isdtime():
+        raise ValueError(
+            f"{name} must be a discrete-time system (dt > 0), got dt = {value.dt!r}"
+        )
+    if time not in (None, "continuous", "discrete"):
+        raise ValueError(f"time must be None, 'continuous' or 'discrete', got {time!r}")
+    return value

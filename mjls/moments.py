@@ -54,11 +54,10 @@ from ._validation import (
     as_matrix,
     as_vector,
     check_distribution,
-    check_system,
     check_timepts,
     disturbance_function,
 )
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, check_system
 
 __all__ = [
     "MomentResponse",

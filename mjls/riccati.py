@@ -104,15 +104,9 @@ import scipy.sparse.linalg
 
 from ._linalg import readonly, sym
 from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, decide_below, operator_matrix, single_thread
-from ._validation import (
-    as_mode_stack,
-    as_vector,
-    check_distribution,
-    check_positive,
-    check_system,
-)
+from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
 from .exceptions import InfeasibleError
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, check_system
 from .moments import StabilityResult, ms_stability
 
 __all__ = ["LQRResult", "lqr"]

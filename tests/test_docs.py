@@ -223,7 +223,6 @@ def _documented_objects() -> dict[str, object]:
 # Summaries that end mid-phrase today; each is fixed in the module that owns it, and the
 # name is then removed here (the mark is strict: a fixed name left in the list fails).
 _KNOWN_CUT_SUMMARIES = {
-    "mjls.acc.controllers.idm_acceleration",
 }
 
 

@@ -178,7 +178,7 @@ class IDMParameters:
 
 def idm_acceleration(gap: Any, speed: Any, closing_speed: Any, params: IDMParameters
                      ) -> np.ndarray:
-    r"""IDM acceleration (Treiber and Kesting 2013, ch. 11).
+    r"""Acceleration of the intelligent driver model, from Treiber and Kesting (2013), chapter 11.
 
     .. math::
 

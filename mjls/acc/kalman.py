@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _validation
+from .. import model as _model
 from .._validation import as_matrix, check_positive
 from ..estimation import BatchKalmanFilter, discretize
 from ..model import MarkovJumpSystem
@@ -154,7 +154,7 @@ class KalmanController(Controller):
                  measurement: str = "white", initial_state: Any = None,
                  initial_cov: Any = None) -> None:
         super().__init__(sample_period)
-        _validation.check_system(model, "model", time="continuous")
+        _model.check_system(model, "model", time="continuous")
         self.model = model
         self.sampled = discretize(model, self.sample_period, measurement=measurement)
         self.measurement = measurement

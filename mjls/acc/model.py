@@ -49,8 +49,8 @@ from typing import Any
 import numpy as np
 
 from .._validation import MEASUREMENTS as _MEASUREMENTS
-from .._validation import check_measurement, check_positive, check_system, check_timepts
-from ..model import MarkovJumpSystem
+from .._validation import check_measurement, check_positive, check_timepts
+from ..model import MarkovJumpSystem, check_system
 
 __all__ = [
     "DESIRED_GAP",

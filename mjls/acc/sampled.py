@@ -47,11 +47,10 @@ from .._validation import (
     as_vector,
     check_distribution,
     check_measurement,
-    check_system,
     check_timepts,
 )
 from ..estimation import discretize
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from ..moments import moment_response
 
 __all__ = [

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from .._chain import sample_on_grid
 from .._validation import check_measurement
 from ..moments import ms_stability
 from ..simulation import Controller, StaticGain, simulate
@@ -70,7 +71,6 @@ from .model import (
     INITIAL_STATE,
     LOW_MISDETECTION,
     SCENARIOS,
-    acc_system,
     get_scenario,
 )
 from .report import describe_designs, metrics_report
@@ -516,10 +516,8 @@ def _mode_paths(time: np.ndarray, seed: int) -> dict[str, tuple[np.ndarray, np.n
     """One sample path of the mode chain for each generator (paper Figs. 1 and 4)."""
     out = {}
     for k, (label, Q) in enumerate((("low", LOW_MISDETECTION), ("high", HIGH_MISDETECTION))):
-        loop = acc_system(Q).feedback(np.zeros((2, 1, 2)))
-        sim = simulate(loop, time, INITIAL_STATE, INITIAL_MODE, n_paths=1,
-                       rng=np.random.default_rng([seed, 100 + k]))
-        out[label] = (np.asarray(sim.time), np.asarray(sim.modes)[0])
+        rng = np.random.default_rng([seed, 100 + k])
+        out[label] = (time, sample_on_grid(Q, time, INITIAL_MODE, 1, rng)[0])
     return out
 
 

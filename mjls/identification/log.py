@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from .._chain import sample_path
-from .._validation import as_matrix, check_distribution, check_positive, check_system, real_array
-from ..model import MarkovJumpSystem
+from .._validation import as_matrix, check_distribution, check_positive, real_array
+from ..model import MarkovJumpSystem, check_system
 from ..simulation import SimulationResult
 from ._common import SAMPLE_RTOL, html_block
 

@@ -25,8 +25,8 @@ import scipy.linalg
 from .._linalg import sym
 from .._lyapunov import solve_stationary
 from .._sdp import EIG_RTOL, Checks, norm2
-from .._validation import check_generator, check_positive, check_system
-from ..model import MarkovJumpSystem
+from .._validation import check_generator, check_positive
+from ..model import MarkovJumpSystem, check_system
 
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
 #: :math:`P_i \ge I` (any positive value gives the same feasibility verdict).

@@ -14,11 +14,10 @@ from .._validation import (
     check_distribution,
     check_measurement,
     check_positive,
-    check_system,
     check_timepts,
     disturbance_function,
 )
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from .controller import Controller
 from .engine import Plan, run_chunk, side_by_side
 from .flow import Flow
