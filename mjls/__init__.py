@@ -64,7 +64,7 @@ from .plotting import plot_bands, plot_modes
 from .riccati import LQRResult, lqr
 from .simulation import Controller, SimulationResult, StaticGain, simulate
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "BatchKalmanFilter",
