@@ -1,0 +1,724 @@
+r"""H-infinity and H2 norms of a Markov jump linear system, as verified LMI certificates.
+
+The analysed system is a closed loop with mode observed, :math:`i = r(t)` (or
+:math:`r_k`),
+
+.. math::
+
+    \dot x = A_i x + E_i w, \quad z = C_i x + F_i w
+    \qquad\text{or}\qquad
+    x_{k+1} = A_i x_k + E_i w_k, \quad z_k = C_i x_k + F_i w_k ,
+
+started at :math:`x = 0`.  Its H-infinity norm is the worst-case mean-square
+:math:`L_2` gain :math:`\sup_w \|z\|_2 / \|w\|_2` with
+:math:`\|z\|_2^2 = E\int_0^\infty |z|^2 dt` (or :math:`E\sum_k |z_k|^2`), the supremum taken
+over disturbances of finite energy that may depend on the past of the state and of the mode,
+and over the initial mode.
+
+**Bounded real lemma** (continuous time: de Souza and Fragoso 1993; Costa, Fragoso and
+Todorov 2013, ch. 7).  The loop is mean-square stable with gain below :math:`\gamma` iff
+there are :math:`P_i > 0` with
+
+.. math::
+
+    \begin{bmatrix} A_i^T P_i + P_i A_i + \sum_j q_{ij} P_j + C_i^T C_i &
+                    P_i E_i + C_i^T F_i \\
+                    E_i^T P_i + F_i^T C_i & F_i^T F_i - \gamma^2 I \end{bmatrix} < 0 .
+
+Discrete time (Seiler and Sengupta 2003; Costa, Fragoso and Marques 2005, ch. 8), with
+:math:`\mathcal{E}_i(P) = \sum_j p_{ij} P_j`:
+
+.. math::
+
+    \begin{bmatrix} A_i^T \mathcal{E}_i(P) A_i - P_i + C_i^T C_i &
+                    A_i^T \mathcal{E}_i(P) E_i + C_i^T F_i \\
+                    (\cdot)^T & E_i^T \mathcal{E}_i(P) E_i + F_i^T F_i - \gamma^2 I
+    \end{bmatrix} < 0 .
+
+Both are necessary and sufficient, so the smallest :math:`\gamma` is the norm itself.
+
+**How the number is certified** (:func:`hinf_norm`).  The exact mean-square test
+(:func:`mjls.ms_stability`) runs first: an unstable loop has norm ``inf``.  Otherwise
+
+1. an SDP minimises :math:`t = \gamma^2` under the LMI;
+2. *upper value*: at :math:`t_\uparrow = t^*(1 + \eta)` a second SDP maximises the slack
+   :math:`s` of :math:`\text{LMI}_i \le -sI`, :math:`P_i \ge sI`; the returned :math:`P_i`
+   are re-checked in floating point (eigenvalues, relative tolerance
+   :data:`mjls._sdp.EIG_RTOL`), which proves :math:`\|\mathcal G\|_\infty < \gamma_\uparrow
+   = \sqrt{t_\uparrow}` (:math:`\eta` doubles from ``backoff`` until the check passes);
+3. *lower value*, without the LMI: the worst-case disturbance of the game Riccati equation
+   is a feedback :math:`w = L_i x`.  Its gains come from policy iteration on the coupled
+   Riccati equation at :math:`\gamma_\uparrow` (each step one exact coupled Lyapunov solve).
+   The explicit signal :math:`w = L_{r} x + e` with :math:`e` an impulse
+   :math:`e_0 = v` (discrete time) or :math:`e(t) = v\,e^{-a t}` (continuous time), started
+   in the worst mode, is adapted and of finite energy; :math:`\|z\|_2^2` and
+   :math:`\|w\|_2^2` are quadratic forms in :math:`v` given exactly by coupled observability
+   Gramians, and the largest ratio (a generalised eigenvalue) is a lower value
+   :math:`\gamma_\downarrow \le \|\mathcal G\|_\infty`.  By completion of squares the ratio
+   is :math:`\gamma^2 (1 - \|e\|^2/\|w\|^2)`, which tends to the norm as the worst-case loop
+   approaches the stability boundary, so the bracket is tight.
+
+``.norm`` is :math:`\gamma_\uparrow`; ``.verified`` says that the bracket
+:math:`[\gamma_\downarrow, \gamma_\uparrow]` is narrower than ``rtol`` relative.
+
+**H2** (:func:`h2_certificate`).  With the mode chain stationary, :math:`\pi`, and the loop
+driven by white noise through :math:`W_i`, the squared H2 norm is the minimum of
+:math:`\sum_i \operatorname{tr}(C_i X_i C_i^T)` over the Gramian inequalities
+:math:`A_i X_i + X_i A_i^T + \sum_j q_{ji} X_j + \pi_i W_i W_i^T \le 0` (continuous) or
+:math:`\sum_i p_{ij}(A_i X_i A_i^T + \pi_i W_i W_i^T) \le X_j` (discrete): any feasible
+:math:`X` dominates the stationary moments, which attain the bound (Costa, Fragoso and
+Todorov 2013, ch. 5; Costa, Fragoso and Marques 2005, ch. 4).  The certificate shows the LMI
+value next to the exact :func:`mjls.h2_norm`.
+
+cvxpy is imported when one of these functions is called, not by ``import mjls``.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.linalg
+
+from ._linalg import readonly, sym
+from ._sdp import (
+    Checks,
+    definite_slack,
+    norm2,
+    require_cvxpy,
+    require_optimal,
+    resolve_solver,
+    solve,
+)
+from ._validation import as_mode_stack, check_positive, check_system
+from .exceptions import InfeasibleError
+from .h2 import h2_norm
+from .model import MarkovJumpSystem
+from .moments import ms_stability
+
+__all__ = [
+    "H2Certificate",
+    "HinfCertificate",
+    "WorstCaseDisturbance",
+    "h2_certificate",
+    "hinf_norm",
+]
+
+#: Default ``rtol`` of :func:`hinf_norm`: the bracket is verified when
+#: ``(upper - lower) <= rtol * upper``.
+HINF_RTOL = 1e-3
+
+#: Default ``backoff`` of :func:`hinf_norm`: first relative step of :math:`t = \gamma^2`
+#: above the solver's optimum at which strict feasibility is checked.
+HINF_BACKOFF = 1e-8
+
+#: Default ``rtol`` of :func:`h2_certificate`: the LMI value must match the exact H2 norm.
+H2_RTOL = 1e-6
+
+#: Largest relative violation of the (non-strict) Gramian inequality accepted from a solver.
+GRAMIAN_RTOL = 1e-7
+
+_INPUTS = ("input", "disturbance", "process_noise")
+
+#: Decay rates a (relative to the size of A) of the continuous-time excitation e = v e^{-at}.
+_DECAYS = np.logspace(-3, 2, 11)
+
+
+# -- arguments ----------------------------------------------------------------------------
+def _input_stack(sys: MarkovJumpSystem, value: Any, default: str) -> np.ndarray:
+    """The (N, n, l) disturbance input matrices: a name of a stack of ``sys`` or matrices."""
+    name = default if value is None else value
+    if isinstance(name, str):
+        if name not in _INPUTS:
+            raise ValueError(f"input must be one of {_INPUTS}, matrices, or None, got {name!r}")
+        stack = {"input": sys.stacked.B, "disturbance": sys.stacked.disturbance,
+                 "process_noise": sys.stacked.process_noise}[name]
+    else:
+        stack = as_mode_stack(value, "input", sys.nmodes, (sys.nstates, None))
+    if stack.shape[2] == 0:
+        raise ValueError(f"input must have at least one column; {name!r} of this system has none"
+                         if isinstance(name, str) else "input must have at least one column")
+    return np.asarray(stack, dtype=float)
+
+
+def _output_stack(sys: MarkovJumpSystem, value: Any) -> np.ndarray:
+    if value is None:
+        stack = sys.stacked.C
+    elif isinstance(value, str):
+        if value != "state":
+            raise ValueError(f"output must be 'state', matrices, or None, got {value!r}")
+        stack = np.repeat(np.eye(sys.nstates)[None], sys.nmodes, axis=0)
+    else:
+        stack = as_mode_stack(value, "output", sys.nmodes, (None, sys.nstates))
+    if stack.shape[1] == 0:
+        raise ValueError("output must have at least one row")
+    return np.asarray(stack, dtype=float)
+
+
+def _feedthrough(value: Any, N: int, r: int, l: int) -> np.ndarray:
+    if value is None:
+        return np.zeros((N, r, l))
+    return np.asarray(as_mode_stack(value, "feedthrough", N, (r, l)), dtype=float)
+
+
+# -- exact quadratic forms: coupled observability Gramians -------------------------------------
+def _adjoint_operator(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
+    """Matrix of Z -> (A_i^T Z_i + Z_i A_i + sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i."""
+    N, n = A.shape[0], A.shape[1]
+    eye = np.eye(n)
+    M = np.zeros((N * n * n, N * n * n))
+    for i in range(N):
+        rows = slice(i * n * n, (i + 1) * n * n)
+        for j in range(N):
+            cols = slice(j * n * n, (j + 1) * n * n)
+            if discrete:
+                M[rows, cols] = Q[i, j] * np.kron(A[i].T, A[i].T)
+            elif i == j:
+                M[rows, cols] = (np.kron(A[i].T, eye) + np.kron(eye, A[i].T)
+                                 + Q[i, i] * np.eye(n * n))
+            else:
+                M[rows, cols] = Q[i, j] * np.eye(n * n)
+    return M
+
+
+def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
+              check: bool = True) -> list | None:
+    """Coupled observability Gramians for each weight stack R; None if not MS stable."""
+    N, n = A.shape[0], A.shape[1]
+    M = _adjoint_operator(A, Q, discrete)
+    if check:
+        eig = np.linalg.eigvals(M)
+        if (np.max(np.abs(eig)) >= 1) if discrete else (np.max(eig.real) >= 0):
+            return None
+    lhs = np.eye(M.shape[0]) - M if discrete else -M
+    rhs = np.stack([R.reshape(-1) for R in weights], axis=1)
+    Z = np.linalg.solve(lhs, rhs)
+    return [sym(Z[:, k].reshape(N, n, n)) for k in range(len(weights))]
+
+
+def _expect(Q: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,jab->iab", Q, Z)
+
+
+def _worst_feedback(A, E, C, F, Q, g, discrete, L, maxiter=30):
+    """Policy iteration for the maximising disturbance w = L_i x of the game at gamma^2 = g.
+
+    Starts from gains ``L`` whose loop is mean-square stable and returns the last gains
+    whose loop A_i + E_i L_i is still mean-square stable.
+    """
+    l = E.shape[2]
+    best, previous = L, None
+    Ft, Et = np.swapaxes(F, 1, 2), np.swapaxes(E, 1, 2)
+    for _ in range(maxiter):
+        Ccl = C + F @ L
+        R = np.swapaxes(Ccl, 1, 2) @ Ccl - g * np.swapaxes(L, 1, 2) @ L
+        Z = _gramians(A + E @ L, Q, [R], discrete)
+        if Z is None:
+            break
+        Z, best = Z[0], L
+        if previous is not None and np.max(np.abs(Z - previous)) <= 1e-12 * max(
+                1.0, np.max(np.abs(Z))):
+            break
+        previous = Z
+        if discrete:
+            EZ = _expect(Q, Z)
+            H, G = g * np.eye(l) - Ft @ F - Et @ EZ @ E, Et @ EZ @ A + Ft @ C
+        else:
+            H, G = g * np.eye(l) - Ft @ F, Et @ Z + Ft @ C
+        try:
+            L = np.linalg.solve(H, G)
+        except np.linalg.LinAlgError:
+            break
+    return best
+
+
+class WorstCaseDisturbance(NamedTuple):
+    r"""An explicit disturbance whose mean-square gain is a lower value of the H-infinity norm.
+
+    The signal is :math:`w = L_{r} x + e` with :math:`x(0) = 0`, :math:`r(0)` = ``mode``,
+    and :math:`e` an impulse :math:`e_0 = v` at step 0 (discrete time) or
+    :math:`e(t) = v\,e^{-a t}` (continuous time, :math:`a` = ``decay``).
+
+    Attributes
+    ----------
+    mode : int
+        Initial mode.
+    vector : ndarray
+        :math:`v`, unit norm, shape (l,).
+    feedback : ndarray
+        :math:`L_i`, shape (N, l, n).
+    decay : float or None
+        :math:`a` (continuous time); None in discrete time.
+    gain : float
+        Its exact mean-square gain :math:`\|z\|_2/\|w\|_2` (the lower value).
+
+    Examples
+    --------
+    >>> import mjls
+    >>> cl = mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]])
+    >>> d = mjls.hinf_norm(cl).direction
+    >>> d.mode, round(d.gain, 3)
+    (0, 1.0)
+    """
+
+    mode: int
+    vector: np.ndarray
+    feedback: np.ndarray
+    decay: float | None
+    gain: float
+
+
+def _excitation_forms(A, E, C, F, Q, L, discrete):
+    """Quadratic forms (N_z, N_w, decay) of the energies of z and w in the excitation v."""
+    N, n, l = E.shape
+    Acl, Ccl = A + E @ L, C + F @ L
+    Lt, Et = np.swapaxes(L, 1, 2), np.swapaxes(E, 1, 2)
+    if discrete:
+        Zz, Zw = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, Lt @ L], True, check=False)
+        return [(np.swapaxes(F, 1, 2) @ F + Et @ _expect(Q, Zz) @ E,
+                 np.eye(l) + Et @ _expect(Q, Zw) @ E, None)]
+    forms = []
+    scale = max(norm2(M) for M in A) + np.max(np.abs(np.diag(Q))) + 1e-12
+    Cz = np.concatenate([Ccl, F], axis=2)
+    Cw = np.concatenate([L, np.repeat(np.eye(l)[None], N, axis=0)], axis=2)
+    for a in _DECAYS * scale:
+        Aa = np.zeros((N, n + l, n + l))
+        Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n:, n:] = Acl, E, -a * np.eye(l)
+        Zz, Zw = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
+                           False, check=False)
+        forms.append((Zz[:, n:, n:], Zw[:, n:, n:], float(a)))
+    return forms
+
+
+def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
+    """The best exact gain over policy-iteration gains at each level of gamma^2."""
+    N, n, l = E.shape
+    L = np.zeros((N, l, n))
+    best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
+    for g in levels:
+        L = _worst_feedback(A, E, C, F, Q, g, discrete, L)
+        for Nz, Nw, a in _excitation_forms(A, E, C, F, Q, L, discrete):
+            for i in range(N):
+                w, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
+                if w[-1] > best.gain ** 2:
+                    v = V[:, -1] / np.linalg.norm(V[:, -1])
+                    best = WorstCaseDisturbance(i, readonly(v), readonly(L), a,
+                                                float(math.sqrt(max(w[-1], 0.0))))
+    return best
+
+
+# -- the bounded real lemma ---------------------------------------------------------------------
+def _brl_blocks(P, t, A, E, C, F, Q, discrete, bmat):
+    """The LMI matrices of the bounded real lemma, numpy (bmat=np.block) or cvxpy."""
+    N = len(A)
+    out = []
+    for i in range(N):
+        EP = sum(Q[i, j] * P[j] for j in range(N) if Q[i, j] != 0)
+        l = E[i].shape[1]
+        if discrete:
+            EP = EP if not isinstance(EP, int) else np.zeros_like(A[i])
+            top = A[i].T @ EP @ A[i] - P[i] + C[i].T @ C[i]
+            off = A[i].T @ EP @ E[i] + C[i].T @ F[i]
+            bottom = E[i].T @ EP @ E[i] + F[i].T @ F[i] - t * np.eye(l)
+        else:
+            top = A[i].T @ P[i] + P[i] @ A[i] + EP + C[i].T @ C[i]
+            off = P[i] @ E[i] + C[i].T @ F[i]
+            bottom = F[i].T @ F[i] - t * np.eye(l)
+        out.append(bmat([[top, off], [off.T, bottom]]))
+    return out
+
+
+def _check_brl(P, t, data, discrete) -> Checks:
+    checks = Checks()
+    for i, Pi in enumerate(P):
+        slack, tol = definite_slack(Pi, negative=False)
+        checks.require(f"P[{i}] > 0", slack, tol)
+    for i, M in enumerate(_brl_blocks(P, t, *data, discrete, np.block)):
+        slack, tol = definite_slack(M, negative=True)
+        checks.require(f"bounded real LMI of mode {i} < 0", slack, tol)
+    return checks
+
+
+@dataclass(frozen=True, repr=False)
+class HinfCertificate:
+    r"""A verified H-infinity norm of a Markov jump linear system (bounded real lemma).
+
+    Attributes
+    ----------
+    norm : float
+        :math:`\gamma_\uparrow`, the certified upper value (``inf`` when the loop is not
+        mean-square stable); ``float(cert)`` gives it.
+    bracket : tuple of float
+        ``(lower, upper)``: the exact gain of :attr:`direction` and :attr:`norm`.
+    P : list of ndarray or None
+        :math:`P_i`, strictly feasible for the LMI at :math:`\gamma_\uparrow` (None when
+        unstable).
+    direction : WorstCaseDisturbance or None
+        The disturbance that attains the lower value.
+    optimum : float
+        :math:`\sqrt{t^*}`, the solver's optimum (not itself certified).
+    backoff : float
+        :math:`\eta` with :math:`\gamma_\uparrow^2 = t^*(1+\eta)`.
+    rtol : float
+        Tolerance on the bracket.
+    verified : bool
+        ``upper - lower <= rtol * upper`` (always True for an unstable loop, whose norm is
+        ``inf`` by the exact test).
+    abscissa : float
+        Exact mean-square abscissa of the loop.
+    dt : float
+        The loop's time base (0: continuous time).
+    status, solver : str
+        Solver status and name (``''`` when no solve was needed).
+    solve_time : float
+        Seconds spent in the SDP solves.
+
+    Examples
+    --------
+    >>> import mjls
+    >>> cl = mjls.MarkovJumpSystem(-2.0, 1.0, 1.0, [[0.0]])
+    >>> cert = mjls.hinf_norm(cl)
+    >>> round(float(cert), 6), cert.verified
+    (0.5, True)
+    """
+
+    norm: float
+    bracket: tuple
+    P: list | None
+    direction: WorstCaseDisturbance | None
+    optimum: float
+    backoff: float
+    rtol: float
+    verified: bool
+    abscissa: float
+    dt: float
+    status: str
+    solver: str
+    solve_time: float
+
+    def __float__(self) -> float:
+        return float(self.norm)
+
+    def _title(self) -> str:
+        ok = "verified" if self.verified else "NOT verified (bracket wider than rtol)"
+        return (f"HinfCertificate: H-infinity norm {self.norm:.6g}, {ok}"
+                + (f", solver {self.solver} status {self.status}, {self.solve_time:.3g} s"
+                   if self.solver else ""))
+
+    def _rows(self) -> list[tuple[str, str]]:
+        lo, hi = self.bracket
+        gap = (hi - lo) / hi if np.isfinite(hi) and hi > 0 else 0.0
+        rows = [("bracket (lower, upper)", f"({lo:.6g}, {hi:.6g}), relative width {gap:.2g}"),
+                ("exact MS abscissa", f"{self.abscissa:.4g}")]
+        if self.direction is not None:
+            rows.append(("worst-case direction",
+                         f"mode {self.direction.mode}, v = {np.round(self.direction.vector, 4)}"))
+        return rows
+
+    def __repr__(self) -> str:
+        return "\n".join([self._title()] + [f"  {k}: {v}" for k, v in self._rows()])
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
+                       for k, v in self._rows())
+        return f"<div><p><b>{html.escape(self._title())}</b></p><table>{rows}</table></div>"
+
+
+def hinf_norm(
+    cl: MarkovJumpSystem,
+    input: Any = None,
+    output: Any = None,
+    *,
+    feedthrough: Any = None,
+    solver: str | None = None,
+    rtol: float = HINF_RTOL,
+    backoff: float = HINF_BACKOFF,
+    solver_options: dict | None = None,
+) -> HinfCertificate:
+    r"""H-infinity norm of a closed loop: its worst-case mean-square L2 gain, mode observed.
+
+    Computes the norm by the bounded real lemma for Markov jump linear systems
+    (continuous time: de Souza and Fragoso 1993; discrete time: Seiler and Sengupta 2003,
+    Costa, Fragoso and Marques 2005) and certifies it from both sides (module docstring):
+    an upper value at which the LMI is strictly feasible in floating point, and a lower
+    value from an explicit disturbance whose gain is evaluated exactly without the LMI.
+
+    Parameters
+    ----------
+    cl : MarkovJumpSystem
+        The loop (its control input is not used unless ``input='input'``).  Continuous or
+        discrete time by ``cl.dt``.
+    input : {None, 'input', 'disturbance', 'process_noise'} or array_like, optional
+        Where the disturbance :math:`w` enters: the name of one of the loop's stacks, or
+        matrices :math:`E_i` (n, l), one for all modes or a sequence of N.  Default
+        ``'input'``: the loop's inputs :math:`B_i`, which for a loop made by
+        :meth:`MarkovJumpSystem.feedback` are its disturbance inputs.
+    output : {None, 'state'} or array_like, optional
+        Performance output :math:`C_i` (r, n); default the loop's outputs; ``'state'``:
+        the identity.
+    feedthrough : array_like, optional
+        :math:`F_i` (r, l) from :math:`w` to :math:`z` (default zero).
+    solver : str, optional
+        An installed cvxpy SDP solver (default ``'CLARABEL'``).
+    rtol : float
+        Relative width of the bracket below which the result is ``verified`` (default
+        ``HINF_RTOL`` = 1e-3).
+    backoff : float
+        First relative step :math:`\eta` above the optimum :math:`t^*` (default
+        ``HINF_BACKOFF`` = 1e-8); doubled until the floating-point check passes.
+    solver_options : dict, optional
+        Keyword arguments for ``cvxpy.Problem.solve``.
+
+    Returns
+    -------
+    HinfCertificate
+
+    Raises
+    ------
+    mjls.InfeasibleError
+        If the solver fails or no strictly feasible point is found up to a backoff of 1e-2.
+    ValueError
+        On bad arguments.
+    ImportError
+        If cvxpy is not installed.
+
+    Examples
+    --------
+    One mode: the norm of :math:`1/(s+1)` from :math:`w` to :math:`x` is 1.
+
+    >>> import mjls
+    >>> cert = mjls.hinf_norm(mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]]))
+    >>> print(f"{cert.norm:.6f}, bracket width {cert.bracket[1] - cert.bracket[0]:.1e}")
+    1.000000, bracket width 0.0e+00
+    """
+    cl = check_system(cl, "cl")
+    rtol = check_positive(rtol, "rtol")
+    backoff = check_positive(backoff, "backoff")
+    E = _input_stack(cl, input, "input")
+    C = _output_stack(cl, output)
+    F = _feedthrough(feedthrough, cl.nmodes, C.shape[1], E.shape[2])
+    A, Q, discrete = np.asarray(cl.stacked.A, dtype=float), cl.generator, cl.isdtime()
+    dt = float(cl.dt)
+    verdict = ms_stability(cl)
+    if not verdict.stable:
+        return HinfCertificate(math.inf, (math.inf, math.inf), None, None, math.inf, 0.0,
+                               rtol, True, verdict.abscissa, dt, "", "", 0.0)
+    cp = require_cvxpy("hinf_norm")
+    solver = resolve_solver(cp, solver)
+    N, n = cl.nmodes, cl.nstates
+    data = (A, E, C, F, Q)
+    what = "H-infinity norm (bounded real lemma)"
+    P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
+    t = cp.Variable(name="gamma_squared")
+    cons = [Pi >> 0 for Pi in P] + [M << 0 for M in _brl_blocks(P, t, *data, discrete, cp.bmat)]
+    status, elapsed = solve(cp.Problem(cp.Minimize(t), cons), solver, solver_options, what, cp)
+    require_optimal(status, what, solver)
+    t_opt = max(float(t.value), float(max(norm2(Fi) for Fi in F)) ** 2)
+    # Strict feasibility at t_up: maximise the common slack of every inequality.
+    t_up = cp.Parameter(nonneg=True, name="t_up")
+    s = cp.Variable(name="slack")
+    cons = ([Pi >> s * np.eye(n) for Pi in P] + [s <= 1]
+            + [M << -s * np.eye(M.shape[0])
+               for M in _brl_blocks(P, t_up, *data, discrete, cp.bmat)])
+    centre = cp.Problem(cp.Maximize(s), cons)
+    eta = backoff
+    while eta <= 1e-2:
+        t_up.value = t_opt * (1 + eta) + (eta if t_opt == 0 else 0.0)
+        try:
+            status, more = solve(centre, solver, solver_options, what, cp)
+            elapsed += more
+        except InfeasibleError:
+            status = "solver_error"
+        # The candidate is proven by the eigenvalue check below, not by the status: a
+        # thin feasible set near t* often ends in "optimal_inaccurate" with a valid point.
+        if status in ("optimal", "optimal_inaccurate") and s.value is not None \
+                and s.value > 0:
+            Pv = sym(np.stack([Pi.value for Pi in P]))
+            if not _check_brl(Pv, t_up.value, data, discrete).failures:
+                break
+        eta *= 2
+    else:
+        raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of 1e-2",
+                              status=status)
+    upper = math.sqrt(float(t_up.value))
+    levels = (float(t_up.value), t_opt * (1 + 1e-10), t_opt)
+    direction = _lower_value(A, E, C, F, Q, levels, discrete)
+    lower = min(direction.gain, upper)
+    return HinfCertificate(
+        norm=upper, bracket=(lower, upper), P=[readonly(Pi) for Pi in Pv],
+        direction=direction, optimum=math.sqrt(t_opt), backoff=eta, rtol=rtol,
+        verified=bool(upper - lower <= rtol * upper), abscissa=verdict.abscissa, dt=dt,
+        status=status, solver=solver, solve_time=elapsed)
+
+
+# -- H2 by Gramian LMIs ---------------------------------------------------------------------
+def _gramian_blocks(X, A, W, Q, pi, discrete):
+    """Left sides of the Gramian inequalities (<= 0), numpy or cvxpy."""
+    N = len(A)
+    out = []
+    for j in range(N):
+        if discrete:
+            out.append(sum(Q[i, j] * (A[i] @ X[i] @ A[i].T + pi[i] * W[i] @ W[i].T)
+                           for i in range(N) if Q[i, j] != 0) - X[j])
+        else:
+            out.append(A[j] @ X[j] + X[j] @ A[j].T
+                       + sum(Q[i, j] * X[i] for i in range(N) if Q[i, j] != 0)
+                       + pi[j] * W[j] @ W[j].T)
+    return out
+
+
+@dataclass(frozen=True, repr=False)
+class H2Certificate:
+    r"""The H2 norm of a Markov jump linear system from Gramian LMIs, beside the exact value.
+
+    Attributes
+    ----------
+    norm : float
+        :math:`\sqrt{\sum_i \operatorname{tr}(C_i X_i C_i^T)}` at the LMI optimum;
+        ``float(cert)`` gives it.
+    exact : float
+        :func:`mjls.h2_norm` of the same loop (stationary moments, no solver).
+    relative_gap : float
+        ``|norm - exact| / exact``.
+    X : list of ndarray or None
+        The Gramians :math:`X_i` (None when unstable).
+    residual : float
+        Largest eigenvalue of the Gramian inequalities relative to their size (<= 0 up to
+        ``GRAMIAN_RTOL``).
+    rtol : float
+        Tolerance on ``relative_gap``.
+    verified : bool
+        The inequalities hold to ``GRAMIAN_RTOL`` and ``relative_gap <= rtol``.
+    status, solver : str
+        Solver facts (``''`` when no solve was needed).
+    solve_time : float
+        Seconds in the solve.
+
+    Examples
+    --------
+    >>> import mjls
+    >>> cl = mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]], process_noise=1.0)
+    >>> cert = mjls.h2_certificate(cl)
+    >>> print(f"{cert.norm:.6f} {cert.exact:.6f}", cert.verified)
+    0.707107 0.707107 True
+    """
+
+    norm: float
+    exact: float
+    relative_gap: float
+    X: list | None
+    residual: float
+    rtol: float
+    verified: bool
+    status: str
+    solver: str
+    solve_time: float
+
+    def __float__(self) -> float:
+        return float(self.norm)
+
+    def _rows(self) -> list[tuple[str, str]]:
+        return [("H2 norm, Gramian LMI", f"{self.norm:.8g}"),
+                ("H2 norm, exact (stationary moments)", f"{self.exact:.8g}"),
+                ("relative gap", f"{self.relative_gap:.2g} (rtol {self.rtol:g})"),
+                ("Gramian inequality residual", f"{self.residual:.2g}")]
+
+    def _title(self) -> str:
+        return (f"H2Certificate: {'verified' if self.verified else 'NOT verified'}"
+                + (f", solver {self.solver} status {self.status}, {self.solve_time:.3g} s"
+                   if self.solver else ""))
+
+    def __repr__(self) -> str:
+        return "\n".join([self._title()] + [f"  {k}: {v}" for k, v in self._rows()])
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
+                       for k, v in self._rows())
+        return f"<div><p><b>{html.escape(self._title())}</b></p><table>{rows}</table></div>"
+
+
+def h2_certificate(
+    cl: MarkovJumpSystem,
+    input: Any = None,
+    output: Any = None,
+    *,
+    solver: str | None = None,
+    rtol: float = H2_RTOL,
+    solver_options: dict | None = None,
+) -> H2Certificate:
+    r"""H2 norm of a closed loop from the Gramian LMIs, checked against the exact value.
+
+    Minimises :math:`\sum_i \operatorname{tr}(C_i X_i C_i^T)` over the coupled Gramian
+    inequalities of the module docstring (continuous or discrete time by ``cl.dt``) and
+    returns that value next to :func:`mjls.h2_norm`, which needs no solver.
+
+    Parameters
+    ----------
+    cl : MarkovJumpSystem
+        The loop.
+    input : {None, 'process_noise', 'disturbance', 'input'} or array_like, optional
+        The white-noise input matrices :math:`W_i`; default ``'process_noise'`` (as
+        :func:`mjls.h2_norm`).
+    output : {None, 'state'} or array_like, optional
+        Performance output :math:`C_i`; default the loop's outputs.
+    solver : str, optional
+        An installed cvxpy SDP solver (default ``'CLARABEL'``).
+    rtol : float
+        Largest accepted relative gap between the LMI value and the exact one (default
+        ``H2_RTOL`` = 1e-6).
+    solver_options : dict, optional
+        Keyword arguments for ``cvxpy.Problem.solve``.
+
+    Returns
+    -------
+    H2Certificate
+
+    Raises
+    ------
+    mjls.InfeasibleError
+        If the solver does not return an optimal solution.
+    ValueError
+        On bad arguments.
+    ImportError
+        If cvxpy is not installed.
+
+    Examples
+    --------
+    >>> import numpy as np, mjls
+    >>> cl = mjls.MarkovJumpSystem([[-1.0]], [[0.0]], [[1.0]], [[-1, 1], [2, -2]],
+    ...                            process_noise=[[[1.0]], [[0.5]]])
+    >>> cert = mjls.h2_certificate(cl)
+    >>> cert.verified, abs(cert.norm - mjls.h2_norm(cl)) < 1e-6
+    (True, True)
+    """
+    cl = check_system(cl, "cl")
+    rtol = check_positive(rtol, "rtol")
+    W = _input_stack(cl, input, "process_noise")
+    C = _output_stack(cl, output)
+    A, Q, discrete = np.asarray(cl.stacked.A, dtype=float), cl.generator, cl.isdtime()
+    probe = MarkovJumpSystem(A, np.zeros((cl.nstates, 0)), C, Q, process_noise=W, dt=cl.dt)
+    exact = h2_norm(probe)
+    if not math.isfinite(exact):
+        return H2Certificate(math.inf, math.inf, 0.0, None, 0.0, rtol, True, "", "", 0.0)
+    cp = require_cvxpy("h2_certificate")
+    solver = resolve_solver(cp, solver)
+    N, n = cl.nmodes, cl.nstates
+    pi = cl.stationary_distribution()
+    X = [cp.Variable((n, n), symmetric=True, name=f"X{i}") for i in range(N)]
+    cons = [Xi >> 0 for Xi in X] + [M << 0 for M in _gramian_blocks(X, A, W, Q, pi, discrete)]
+    objective = cp.Minimize(sum(cp.trace(C[i] @ X[i] @ C[i].T) for i in range(N)))
+    what = "H2 norm (Gramian LMI)"
+    status, elapsed = solve(cp.Problem(objective, cons), solver, solver_options, what, cp)
+    require_optimal(status, what, solver)
+    Xv = sym(np.stack([Xi.value for Xi in X]))
+    residual = max(np.linalg.eigvalsh(M)[-1] / max(norm2(M), norm2(Xv[j]), 1e-300)
+                   for j, M in enumerate(_gramian_blocks(Xv, A, W, Q, pi, discrete)))
+    value = math.sqrt(max(float(np.einsum("iab,ibc,iac->", C, Xv, C)), 0.0))
+    gap = abs(value - exact) / exact if exact > 0 else abs(value)
+    ok = residual <= GRAMIAN_RTOL and gap <= rtol
+    return H2Certificate(value, exact, gap, [readonly(M) for M in Xv], float(residual), rtol,
+                         bool(ok), status, solver, elapsed)
+
