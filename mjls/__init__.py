@@ -14,6 +14,7 @@ from __future__ import annotations
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
+from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
     GeneratorBox,
     GeneratorFit,
@@ -50,6 +51,7 @@ from .moments import (
     ms_stability,
     steady_state_moment,
 )
+from .norm_synthesis import NormSynthesis, h2_synthesis, hinf_synthesis
 from .plotting import plot_bands, plot_modes
 from .riccati import LQRResult, lqr
 from .simulation import Controller, SimulationResult, StaticGain, simulate
@@ -63,6 +65,8 @@ __all__ = [
     "CriticalProbability",
     "GeneratorBox",
     "GeneratorFit",
+    "H2Certificate",
+    "HinfCertificate",
     "InfeasibleError",
     "LQRResult",
     "MarkovJumpSystem",
@@ -70,6 +74,7 @@ __all__ = [
     "ModeKalmanFilter",
     "MomentResponse",
     "NoiseFit",
+    "NormSynthesis",
     "PGCSweep",
     "PerceptionLog",
     "RiccatiMonteCarlo",
@@ -78,6 +83,7 @@ __all__ = [
     "StaticGain",
     "SynthesisResult",
     "UBSCertificate",
+    "WorstCaseDisturbance",
     "critical_arrival_probability",
     "discretize",
     "expected_covariance_bounds",
@@ -85,7 +91,11 @@ __all__ = [
     "fit_noise",
     "generator_box",
     "gilbert_elliott_covariance",
+    "h2_certificate",
     "h2_norm",
+    "h2_synthesis",
+    "hinf_norm",
+    "hinf_synthesis",
     "informative_channels",
     "load_log",
     "lqr",

@@ -36,6 +36,10 @@ Discrete time (Seiler and Sengupta 2003; Costa, Fragoso and Marques 2005, ch. 8)
     \end{bmatrix} < 0 .
 
 Both are necessary and sufficient, so the smallest :math:`\gamma` is the norm itself.
+The SDPs are solved in state coordinates :math:`\tilde x = T^{-1} x` that balance the
+mode-summed Gramians (the norm does not depend on them; a stiff loop with high gains is
+much better conditioned so); the floating-point checks are made there, and ``.P`` is
+transformed back, :math:`P_i = T^{-T} \tilde P_i T^{-1}`.
 
 **How the number is certified** (:func:`hinf_norm`).  The exact mean-square test
 (:func:`mjls.ms_stability`) runs first: an unstable loop has norm ``inf``.  Otherwise
@@ -310,6 +314,27 @@ def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
     return best
 
 
+def _balancing(A, E, C, Q, discrete) -> np.ndarray:
+    """A state transformation T that balances mode-summed Gramians (identity if singular).
+
+    The norm does not depend on the state coordinates; an SDP on a stiff loop (high gains)
+    is far better conditioned in balanced ones.
+    """
+    n = A.shape[1]
+    reg = 1e-9 * np.eye(n)
+    try:
+        Xc = sum(_gramians(np.swapaxes(A, 1, 2), Q.T,
+                           [E @ np.swapaxes(E, 1, 2) + reg], discrete, check=False)[0])
+        Yo = sum(_gramians(A, Q, [np.swapaxes(C, 1, 2) @ C + reg], discrete, check=False)[0])
+        R = np.linalg.cholesky(sym(Xc))
+        w, U = np.linalg.eigh(sym(R.T @ Yo @ R))
+        if w[0] <= 0 or not np.all(np.isfinite(w)):
+            return np.eye(n)
+        return R @ U * w ** -0.25
+    except np.linalg.LinAlgError:
+        return np.eye(n)
+
+
 # -- the bounded real lemma ---------------------------------------------------------------------
 def _brl_blocks(P, t, A, E, C, F, Q, discrete, bmat):
     """The LMI matrices of the bounded real lemma, numpy (bmat=np.block) or cvxpy."""
@@ -509,7 +534,9 @@ def hinf_norm(
     cp = require_cvxpy("hinf_norm")
     solver = resolve_solver(cp, solver)
     N, n = cl.nmodes, cl.nstates
-    data = (A, E, C, F, Q)
+    T = _balancing(A, E, C, Q, discrete)
+    Ti = np.linalg.inv(T)
+    data = (Ti @ A @ T, Ti @ E, C @ T, F, Q)
     what = "H-infinity norm (bounded real lemma)"
     P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
     t = cp.Variable(name="gamma_squared")
@@ -528,13 +555,13 @@ def hinf_norm(
     while eta <= 1e-2:
         t_up.value = t_opt * (1 + eta) + (eta if t_opt == 0 else 0.0)
         try:
-            status, more = solve(centre, solver, solver_options, what, cp)
+            centre_status, more = solve(centre, solver, solver_options, what, cp)
             elapsed += more
         except InfeasibleError:
-            status = "solver_error"
+            centre_status = "solver_error"
         # The candidate is proven by the eigenvalue check below, not by the status: a
         # thin feasible set near t* often ends in "optimal_inaccurate" with a valid point.
-        if status in ("optimal", "optimal_inaccurate") and s.value is not None \
+        if centre_status in ("optimal", "optimal_inaccurate") and s.value is not None \
                 and s.value > 0:
             Pv = sym(np.stack([Pi.value for Pi in P]))
             if not _check_brl(Pv, t_up.value, data, discrete).failures:
@@ -542,13 +569,15 @@ def hinf_norm(
         eta *= 2
     else:
         raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of 1e-2",
-                              status=status)
+                              status=centre_status)
     upper = math.sqrt(float(t_up.value))
     levels = (float(t_up.value), t_opt * (1 + 1e-10), t_opt)
-    direction = _lower_value(A, E, C, F, Q, levels, discrete)
+    direction = _lower_value(*data, levels, discrete)
+    # back to the original coordinates: w = L~ x~ = L~ T^-1 x, P = T^-T P~ T^-1
+    direction = direction._replace(feedback=readonly(direction.feedback @ Ti))
     lower = min(direction.gain, upper)
     return HinfCertificate(
-        norm=upper, bracket=(lower, upper), P=[readonly(Pi) for Pi in Pv],
+        norm=upper, bracket=(lower, upper), P=[readonly(sym(Ti.T @ Pi @ Ti)) for Pi in Pv],
         direction=direction, optimum=math.sqrt(t_opt), backoff=eta, rtol=rtol,
         verified=bool(upper - lower <= rtol * upper), abscissa=verdict.abscissa, dt=dt,
         status=status, solver=solver, solve_time=elapsed)
