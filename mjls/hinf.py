@@ -37,9 +37,13 @@ Discrete time (Seiler and Sengupta 2003; Costa, Fragoso and Marques 2005, ch. 8)
 
 Both are necessary and sufficient, so the smallest :math:`\gamma` is the norm itself.
 The SDPs are solved in state coordinates :math:`\tilde x = T^{-1} x` that balance the
-mode-summed Gramians (the norm does not depend on them; a stiff loop with high gains is
-much better conditioned so); the floating-point checks are made there, and ``.P`` is
-transformed back, :math:`P_i = T^{-T} \tilde P_i T^{-1}`.
+mode-summed Gramians, with :math:`z` scaled by :math:`1/\gamma_0`, :math:`\gamma_0` the
+exact gain of a disturbance without feedback (a lower value), so that the scaled norm is at
+least 1.  The norm depends on neither, and a stiff loop with high gains is much better
+conditioned so; the floating-point checks are made there, and ``.P`` is transformed back,
+:math:`P_i = T^{-T} \tilde P_i T^{-1} / \text{scale}^2`.  A disturbance that reaches no
+output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
+\|E_i\|` and a bracket that is not verified.
 
 **How the number is certified** (:func:`hinf_norm`).  The exact mean-square test
 (:func:`mjls.ms_stability`) runs first: an unstable loop has norm ``inf``.  Otherwise
@@ -326,7 +330,11 @@ def _balancing(A, E, C, Q, discrete) -> np.ndarray:
         Xc = sum(_gramians(np.swapaxes(A, 1, 2), Q.T,
                            [E @ np.swapaxes(E, 1, 2) + reg], discrete, check=False)[0])
         Yo = sum(_gramians(A, Q, [np.swapaxes(C, 1, 2) @ C + reg], discrete, check=False)[0])
-        R = np.linalg.cholesky(sym(Xc))
+        Xc, Yo = sym(Xc), sym(Yo)
+        # relative regularisation: unreachable or unobservable directions stay bounded
+        Xc += 1e-8 * np.trace(Xc) * np.eye(n)
+        Yo += 1e-8 * np.trace(Yo) * np.eye(n)
+        R = np.linalg.cholesky(Xc)
         w, U = np.linalg.eigh(sym(R.T @ Yo @ R))
         if w[0] <= 0 or not np.all(np.isfinite(w)):
             return np.eye(n)
@@ -533,18 +541,55 @@ def hinf_norm(
                                rtol, True, verdict.abscissa, dt, "", "", 0.0)
     cp = require_cvxpy("hinf_norm")
     solver = resolve_solver(cp, solver)
-    N, n = cl.nmodes, cl.nstates
+    # Conditioning (the norm depends on neither): balanced state coordinates, and z scaled by
+    # 1/gamma0 with gamma0 the exact gain of a disturbance without feedback (a lower value),
+    # so that the scaled norm is at least 1 and the solver's absolute tolerance is relative.
     T = _balancing(A, E, C, Q, discrete)
     Ti = np.linalg.inv(T)
     data = (Ti @ A @ T, Ti @ E, C @ T, F, Q)
+    gamma0 = _lower_value(*data, (), discrete).gain
+    size = max(norm2(Ci) * norm2(Ei) + norm2(Fi) for Ci, Ei, Fi in zip(C, E, F, strict=True))
+    # 1/gamma0 first; the unscaled problem if the solver fails there; a w that reaches no z
+    # (gamma0 = 0) leaves the floor of _upper_value, 1e-4 * max ||C_i|| ||E_i||, as the value.
+    scales = [1.0 / gamma0, 1.0] if gamma0 > 1e-12 * size else [1.0 / max(size, 1e-300)]
+    for k, scale in enumerate(scales):
+        try:
+            scaled = (data[0], data[1], scale * data[2], scale * F, Q)
+            t_opt, t_up, Pv, eta, status, elapsed = _upper_value(
+                cp, scaled, discrete, solver, backoff, solver_options)
+            break
+        except InfeasibleError:
+            if k == len(scales) - 1:
+                raise
+    data = scaled
+    levels = (t_up, t_opt * (1 + 1e-10), t_opt)
+    direction = _lower_value(*data, levels, discrete)
+    # back to the original coordinates: w = L~ x~ = L~ T^-1 x, P = T^-T P~ T^-1 / scale^2
+    direction = direction._replace(feedback=readonly(direction.feedback @ Ti),
+                                   gain=direction.gain / scale)
+    upper = math.sqrt(t_up) / scale
+    lower = min(direction.gain, upper)
+    return HinfCertificate(
+        norm=upper, bracket=(lower, upper),
+        P=[readonly(sym(Ti.T @ Pi @ Ti) / scale**2) for Pi in Pv],
+        direction=direction, optimum=math.sqrt(t_opt) / scale, backoff=eta, rtol=rtol,
+        verified=bool(upper - lower <= rtol * upper), abscissa=verdict.abscissa, dt=float(dt),
+        status=status, solver=solver, solve_time=elapsed)
+
+
+def _upper_value(cp, data, discrete, solver, backoff, solver_options):
+    """Minimise t = gamma^2, then find a strictly feasible point at t_up = t*(1 + eta)."""
+    A, N = data[0], len(data[0])
+    n = A.shape[1]
     what = "H-infinity norm (bounded real lemma)"
     P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
     t = cp.Variable(name="gamma_squared")
     cons = [Pi >> 0 for Pi in P] + [M << 0 for M in _brl_blocks(P, t, *data, discrete, cp.bmat)]
     status, elapsed = solve(cp.Problem(cp.Minimize(t), cons), solver, solver_options, what, cp)
     require_optimal(status, what, solver)
-    t_opt = max(float(t.value), float(max(norm2(Fi) for Fi in F)) ** 2)
-    # Strict feasibility at t_up: maximise the common slack of every inequality.
+    F = data[3]
+    # the floor keeps the upper value strictly feasible when the norm is (nearly) zero
+    t_opt = max(float(t.value), float(max(norm2(Fi) for Fi in F)) ** 2, 1e-8)
     t_up = cp.Parameter(nonneg=True, name="t_up")
     s = cp.Variable(name="slack")
     cons = ([Pi >> s * np.eye(n) for Pi in P] + [s <= 1]
@@ -553,7 +598,7 @@ def hinf_norm(
     centre = cp.Problem(cp.Maximize(s), cons)
     eta = backoff
     while eta <= 1e-2:
-        t_up.value = t_opt * (1 + eta) + (eta if t_opt == 0 else 0.0)
+        t_up.value = t_opt * (1 + eta)
         try:
             centre_status, more = solve(centre, solver, solver_options, what, cp)
             elapsed += more
@@ -565,22 +610,10 @@ def hinf_norm(
                 and s.value > 0:
             Pv = sym(np.stack([Pi.value for Pi in P]))
             if not _check_brl(Pv, t_up.value, data, discrete).failures:
-                break
+                return t_opt, float(t_up.value), Pv, eta, status, elapsed
         eta *= 2
-    else:
-        raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of 1e-2",
-                              status=centre_status)
-    upper = math.sqrt(float(t_up.value))
-    levels = (float(t_up.value), t_opt * (1 + 1e-10), t_opt)
-    direction = _lower_value(*data, levels, discrete)
-    # back to the original coordinates: w = L~ x~ = L~ T^-1 x, P = T^-T P~ T^-1
-    direction = direction._replace(feedback=readonly(direction.feedback @ Ti))
-    lower = min(direction.gain, upper)
-    return HinfCertificate(
-        norm=upper, bracket=(lower, upper), P=[readonly(sym(Ti.T @ Pi @ Ti)) for Pi in Pv],
-        direction=direction, optimum=math.sqrt(t_opt), backoff=eta, rtol=rtol,
-        verified=bool(upper - lower <= rtol * upper), abscissa=verdict.abscissa, dt=dt,
-        status=status, solver=solver, solve_time=elapsed)
+    raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of 1e-2",
+                          status=centre_status)
 
 
 # -- H2 by Gramian LMIs ---------------------------------------------------------------------
