@@ -59,6 +59,10 @@ For state feedback the H2 optimum is the coupled Riccati solution, so
 (``input``); the measurement noise that reaches the state through :math:`B_i K_i D_i`
 depends on the gain and is not part of it.
 
+**Solver.**  With Clarabel and no ``solver_options`` the first SDP is solved with
+tolerances ``TIGHT_CLARABEL`` (1e-10) and, if that does not end "optimal", again with
+Clarabel's defaults.
+
 **Verification.**  Every strict inequality is imposed with ``margin``.  After the solve
 the gains are recovered, the loop is closed and analysed *independently of the solver's
 numbers*: the exact mean-square test (:func:`mjls.ms_stability`), then
@@ -87,8 +91,13 @@ from .moments import ms_stability
 
 __all__ = ["NormSynthesis", "h2_synthesis", "hinf_synthesis"]
 
-#: Default ``margin``: every strict LMI is imposed as ``<= -margin * I``.
-NORM_MARGIN = 1e-8
+#: Default ``margin`` of :func:`h2_synthesis`: every strict LMI is imposed as
+#: ``<= -margin * I`` (small: it biases the H2 optimum).
+NORM_MARGIN = 1e-10
+
+#: Default ``margin`` of :func:`hinf_synthesis` (the gains come from the most strictly
+#: feasible point above the optimum, so this only keeps the first solve well posed).
+HINF_SYNTH_MARGIN = 1e-8
 
 #: Default ``rtol``: the achieved norm (by analysis) may exceed the promised level by
 #: this fraction (solver tolerance and the analysis' own backoff).
@@ -321,6 +330,25 @@ def _h2_objective(cp, d: _Data, Y):
     return cp.sum(cp.hstack(terms)) if terms else cp.Constant(0.0), cons
 
 
+#: Clarabel tolerances tried first when no ``solver_options`` are given: the H2 optimum is
+#: flat in the gains, so gains accurate to about 1e-5 need an objective accurate to ~1e-10.
+TIGHT_CLARABEL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def _solve_tight(problem, solver, solver_options, what, cp):
+    """Solve with tight Clarabel tolerances; if that is not 'optimal', with the defaults."""
+    elapsed = 0.0
+    if solver == "CLARABEL" and solver_options is None:
+        try:
+            status, elapsed = solve(problem, solver, TIGHT_CLARABEL, what, cp)
+        except InfeasibleError:
+            status = "solver_error"
+        if status == "optimal":
+            return status, elapsed
+    status, more = solve(problem, solver, solver_options, what, cp)
+    return status, elapsed + more
+
+
 def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_options,
                 caller):
     cp = require_cvxpy(caller)
@@ -337,7 +365,7 @@ def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_opti
     what = f"{'H-infinity' if hinf else 'H2'} {d.feedback}-feedback synthesis"
     problem = cp.Problem(cp.Minimize(objective),
                          cons + [M << -margin * np.eye(M.shape[0]) for M in lmis])
-    status, elapsed = solve(problem, solver, solver_options, what, cp)
+    status, elapsed = _solve_tight(problem, solver, solver_options, what, cp)
     require_optimal(status, what, solver)
     optimum = math.sqrt(max(float(objective.value), 0.0))
     level = optimum
@@ -349,9 +377,12 @@ def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_opti
         centre = cp.Problem(cp.Maximize(s), cons + [s <= 1] + [Yi >> s * np.eye(d.n) for Yi in Y]
                             + [M << -s * np.eye(M.shape[0])
                                for M in lmis] + [t == level ** 2])
-        centre_status, more = solve(centre, solver, solver_options, what, cp)
+        centre_status, more = _solve_tight(centre, solver, solver_options, what, cp)
         elapsed += more
-        require_optimal(centre_status, what, solver)
+        # The centre point is only a candidate: the analysis below is its proof, so an
+        # inaccurate end on this thin feasible set is accepted if the values exist.
+        if centre_status not in ("optimal", "optimal_inaccurate") or s.value is None:
+            require_optimal(centre_status, what, solver)
     try:
         K = gains()
     except (np.linalg.LinAlgError, TypeError):
@@ -396,7 +427,7 @@ _COMMON_PARAMETERS = """
     solver : str, optional
         An installed cvxpy SDP solver (default ``'CLARABEL'``).
     margin : float
-        Strictness margin of the LMIs (default ``NORM_MARGIN`` = 1e-8).
+        Strictness margin of the LMIs (H2 default ``NORM_MARGIN`` = 1e-10).
     rtol : float
         Accepted relative excess of the achieved norm over the promised level (default
         ``NORM_RTOL`` = 1e-5).
@@ -422,7 +453,7 @@ def hinf_synthesis(
     output: Any = None,
     control_weight: Any = None,
     solver: str | None = None,
-    margin: float = NORM_MARGIN,
+    margin: float = HINF_SYNTH_MARGIN,
     rtol: float = NORM_RTOL,
     backoff: float = HINF_SYNTH_BACKOFF,
     solver_options: dict | None = None,
@@ -441,6 +472,8 @@ def hinf_synthesis(
     Parameters
     ----------%s
 
+    margin : float
+        Here the default is ``HINF_SYNTH_MARGIN`` = 1e-8.
     backoff : float
         Relative step of the level above the optimum (default ``HINF_SYNTH_BACKOFF`` =
         1e-3); ``.optimum`` holds :math:`\gamma^*`.

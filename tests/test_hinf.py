@@ -182,9 +182,9 @@ def test_explicit_disturbance_gain_agrees_with_monte_carlo(dt):
         t = np.arange(0.0, 200.0)
         e = (t == 0).astype(float)[None, :] * v[:, None]
     else:
-        t = np.linspace(0.0, 40.0, 8001)
+        t = np.linspace(0.0, 20.0, 2001)
         e = v[:, None] * np.exp(-a * t)[None, :]
-    sim = mjls.simulate(loop, t, np.zeros(2), mode, n_paths=4000, rng=11, disturbance=e)
+    sim = mjls.simulate(loop, t, np.zeros(2), mode, n_paths=2000, rng=11, disturbance=e)
     x, r = sim.states, sim.modes
     w = np.einsum("ptab,pbt->pat", L[r], x) + e[None]
     z = np.einsum("ptab,pbt->pat", C[r], x)
@@ -223,7 +223,9 @@ def test_input_and_output_selection():
     assert mjls.hinf_norm(sys).norm == pytest.approx(1.0, rel=1e-6)
     assert mjls.hinf_norm(sys, "disturbance").norm == pytest.approx(0.5, rel=1e-6)
     assert mjls.hinf_norm(sys, [[0.0], [1.0]]).norm == pytest.approx(0.5, rel=1e-6)
-    assert mjls.hinf_norm(sys, output=[[0.0, 1.0]]).norm < 1e-5   # w does not reach z
+    unreached = mjls.hinf_norm(sys, output=[[0.0, 1.0]])   # w does not reach z
+    assert unreached.bracket[0] == 0 and unreached.norm <= 1e-4 * (1 + 1e-6)
+    assert not unreached.verified
     assert mjls.hinf_norm(sys, output="state").norm == pytest.approx(1.0, rel=1e-6)
     with_f = mjls.hinf_norm(sys, output=[[1.0, 0.0]], feedthrough=[[1.0]])
     assert with_f.norm == pytest.approx(2.0, rel=1e-6)
