@@ -132,7 +132,7 @@ GRAMIAN_RTOL = 1e-7
 _INPUTS = ("input", "disturbance", "process_noise")
 
 #: Decay rates a (relative to the size of A) of the continuous-time excitation e = v e^{-at}.
-_DECAYS = np.logspace(-3, 2, 11)
+_DECAYS = np.logspace(-2, 1, 7)
 
 
 # -- arguments ----------------------------------------------------------------------------
@@ -194,17 +194,25 @@ def _adjoint_operator(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarra
 
 def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
               check: bool = True) -> list | None:
-    """Coupled observability Gramians for each weight stack R; None if not MS stable."""
+    """Coupled observability Gramians for each weight stack R; None if not MS stable.
+
+    The check needs no eigenvalues: the operator (a resolvent-positive one) is stable iff
+    its Gramian for the weight I is positive definite, so that weight rides along.
+    """
     N, n = A.shape[0], A.shape[1]
     M = _adjoint_operator(A, Q, discrete)
-    if check:
-        eig = np.linalg.eigvals(M)
-        if (np.max(np.abs(eig)) >= 1) if discrete else (np.max(eig.real) >= 0):
-            return None
     lhs = np.eye(M.shape[0]) - M if discrete else -M
-    rhs = np.stack([R.reshape(-1) for R in weights], axis=1)
-    Z = np.linalg.solve(lhs, rhs)
-    return [sym(Z[:, k].reshape(N, n, n)) for k in range(len(weights))]
+    probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
+    rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
+    try:
+        Z = np.linalg.solve(lhs, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
+    if check and not (np.all(np.isfinite(out[-1]))
+                      and np.linalg.eigvalsh(out[-1])[:, 0].min() > 0):
+        return None
+    return out[:len(weights)]
 
 
 def _expect(Q: np.ndarray, Z: np.ndarray) -> np.ndarray:
