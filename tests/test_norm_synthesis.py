@@ -182,3 +182,22 @@ def test_display():
     res = mjls.hinf_synthesis(mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]], disturbance=1.0))
     assert "u = K_i x" in repr(res) and "promised level" in repr(res)
     assert "<table>" in res._repr_html_()
+
+
+# -- the ACC design -------------------------------------------------------------------------
+def test_acc_hinf_design_beats_pgc_on_the_worst_case_gap_gain():
+    from mjls.acc import acc_system
+    from mjls.acc.hinf import hinf_design
+
+    plant = acc_system()
+    design = hinf_design(plant)
+    assert design.gains[0][0, 0] == 0.0                       # C_0 blinds the distance
+    cl = plant.feedback(design.gains)
+    assert mjls.ms_stability(cl).stable
+    assert design.gap_norm.norm == pytest.approx(
+        mjls.hinf_norm(cl, output=[[1.0, 0.0]]).norm, rel=1e-6)
+    pgc = plant.feedback(mjls.pgc_synthesis(plant, 0.8, 0.1, 1.0).gains)
+    pgc_gap = mjls.hinf_norm(pgc, output=[[1.0, 0.0]])
+    assert design.gap_norm.bracket[1] < pgc_gap.bracket[0]
+    # ... and PGC keeps the smaller stationary noise response
+    assert np.trace(mjls.steady_state_moment(pgc)) < design.stationary_mean_square

@@ -74,6 +74,7 @@ from .baselines import (
     idm_equilibrium_gap,
     learn_linear_policy,
 )
+from .hinf import hinf_controller
 from .kalman import KalmanLQR, KalmanStateFeedback, filter_model
 from .model import ideal_perception_system
 from .mpc import KalmanMPC
@@ -231,6 +232,7 @@ CONTROLLERS: dict[str, Callable[[Setting], Controller]] = {
     "KF-PGC": kf_pgc,
     "KF-LQR": kf_lqr,
     "KF-MPC": kf_mpc,
+    "Hinf": hinf_controller,
 }
 
 
