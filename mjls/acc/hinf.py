@@ -16,10 +16,12 @@ the paper's Proposition 2: a sufficient condition).
 
 The disturbance is matched (:math:`E = -B`): with unbounded gains the controller could
 cancel it, so the infimum of the criterion is :math:`\rho` and is not attained.  The
-design therefore asks for the level :math:`(1 + \text{backoff})\,\rho`; the default
-``HINF_BACKOFF`` = 0.5 gives gains of the size of the paper's PGC gains.  Measurement noise
-is not in the criterion; its effect is reported next to it (the exact stationary
-:math:`E|x|^2` of the loop).
+design therefore asks for the level :math:`(1 + \text{backoff})\,\rho`; with the defaults
+(:math:`\rho = 1`, ``HINF_BACKOFF`` = 0.5) the detected-mode gain is close to the paper's PGC
+gain and the misdetected-mode speed gain about five times larger.  Measurement noise is not
+in the criterion; its effect is reported next to it (the exact stationary :math:`E|x|^2` of
+the loop), and in the Monte Carlo study (``python -m mjls.acc``, row ``Hinf``) that noise
+makes its accelerations much larger than PGC's.
 """
 
 from __future__ import annotations
