@@ -78,7 +78,10 @@ driven by white noise through :math:`W_i`, the squared H2 norm is the minimum of
 Todorov 2013, ch. 5; Costa, Fragoso and Marques 2005, ch. 4).  The certificate shows the LMI
 value next to the exact :func:`mjls.h2_norm`.
 
-cvxpy is imported when one of these functions is called, not by ``import mjls``.
+cvxpy is imported when one of these functions is called, not by ``import mjls``.  The
+module is longer than most (about 800 lines) because the two-sided certificate needs its own
+exact Gramian, policy-iteration and excitation machinery, which the H2 certificate and
+:mod:`mjls.norm_synthesis` reuse; split, the pieces would only import each other.
 """
 
 from __future__ import annotations

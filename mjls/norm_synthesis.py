@@ -156,7 +156,7 @@ class NormSynthesis:
     Examples
     --------
     >>> import mjls
-    >>> sys = mjls.MarkovJumpSystem(1.0, 1.0, 1.0, [[-1, 1], [1, -1]], disturbance=1.0)
+    >>> sys = mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[-1, 1], [1, -1]], disturbance=1.0)
     >>> res = mjls.hinf_synthesis(sys)
     >>> res.abscissa < 0, res.norm <= res.level * (1 + res.rtol)
     (True, True)
