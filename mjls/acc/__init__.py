@@ -19,6 +19,9 @@ Modules
 :mod:`mjls.acc.baselines`, :mod:`mjls.acc.kalman`, :mod:`mjls.acc.mpc`
     IDM, a rule-based and a learning-based controller; the mode-aware Kalman filter and
     state feedback on its estimate; constrained MPC on the estimate.
+:mod:`mjls.acc.hinf`
+    The H-infinity static output-feedback design from the leader's acceleration to the
+    gap error (row ``Hinf`` of the study).
 :mod:`mjls.acc.controllers`
     The factories and the registry :data:`~mjls.acc.controllers.CONTROLLERS` (PGC, SSC,
     IDM, RBC, LBC, the ideal-perception LQ reference, KF-PGC, KF-LQR, KF-MPC), in the
