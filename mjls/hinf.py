@@ -52,7 +52,7 @@ output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
 2. *upper value*: at :math:`t_\uparrow = t^*(1 + \eta)` a second SDP maximises the slack
    :math:`s` of :math:`\text{LMI}_i \le -sI`, :math:`P_i \ge sI`; the returned :math:`P_i`
    are re-checked in floating point (eigenvalues, relative tolerance
-   :data:`mjls._sdp.EIG_RTOL`), which proves :math:`\|\mathcal G\|_\infty < \gamma_\uparrow
+   ``mjls._sdp.EIG_RTOL``), which proves :math:`\|\mathcal G\|_\infty < \gamma_\uparrow
    = \sqrt{t_\uparrow}` (:math:`\eta` doubles from ``backoff`` until the check passes);
 3. *lower value*, without the LMI: the worst-case disturbance of the game Riccati equation
    is a feedback :math:`w = L_i x`.  Its gains come from policy iteration on the coupled
@@ -81,7 +81,7 @@ value next to the exact :func:`mjls.h2_norm`.
 cvxpy is imported when one of these functions is called, not by ``import mjls``.  The
 module is longer than most (about 800 lines) because the two-sided certificate needs its own
 exact Gramian, policy-iteration and excitation machinery, which the H2 certificate and
-:mod:`mjls.norm_synthesis` reuse; split, the pieces would only import each other.
+``mjls.norm_synthesis`` reuse; split, the pieces would only import each other.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ and judged on the performance output :math:`z = [C_{z,i} x;\ D_{u,i} u]` (``outp
 C^\text{fb}_i]`.
 
 **Change of variables.**  With :math:`Y_i = P_i^{-1}` the bounded real lemma and the H2
-Gramian inequality of :mod:`mjls.hinf` become LMIs in :math:`Y_i` and
+Gramian inequality of ``mjls.hinf`` become LMIs in :math:`Y_i` and
 :math:`U_i = K_i C^\text{fb}_i Y_i`:
 
 * state feedback: :math:`U_i = W_i` is free, :math:`K_i = W_i Y_i^{-1}`; the change of
