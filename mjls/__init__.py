@@ -23,6 +23,7 @@ from .detector import (
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
+from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
     GeneratorBox,
     GeneratorFit,
@@ -60,6 +61,7 @@ from .moments import (
     ms_stability,
     steady_state_moment,
 )
+from .norm_synthesis import NormSynthesis, h2_synthesis, hinf_synthesis
 from .plotting import plot_bands, plot_modes
 from .riccati import LQRResult, lqr
 from .simulation import Controller, SimulationResult, StaticGain, simulate
@@ -76,6 +78,8 @@ __all__ = [
     "DetectorSynthesisResult",
     "GeneratorBox",
     "GeneratorFit",
+    "H2Certificate",
+    "HinfCertificate",
     "IMMFilter",
     "IMMStateFeedback",
     "InfeasibleError",
@@ -86,6 +90,7 @@ __all__ = [
     "ModeKalmanFilter",
     "MomentResponse",
     "NoiseFit",
+    "NormSynthesis",
     "PGCSweep",
     "PerceptionLog",
     "RiccatiMonteCarlo",
@@ -94,6 +99,7 @@ __all__ = [
     "StaticGain",
     "SynthesisResult",
     "UBSCertificate",
+    "WorstCaseDisturbance",
     "critical_arrival_probability",
     "detector_feedback",
     "detector_pgc_synthesis",
@@ -104,7 +110,11 @@ __all__ = [
     "fit_noise",
     "generator_box",
     "gilbert_elliott_covariance",
+    "h2_certificate",
     "h2_norm",
+    "h2_synthesis",
+    "hinf_norm",
+    "hinf_synthesis",
     "informative_channels",
     "load_log",
     "lqr",
