@@ -104,10 +104,10 @@ from ._sdp import (
     resolve_solver,
     solve,
 )
-from ._validation import as_mode_stack, check_positive, check_system
+from ._validation import as_mode_stack, check_positive
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, check_system
 from .moments import ms_stability
 
 __all__ = [

@@ -82,11 +82,11 @@ import numpy as np
 
 from ._linalg import readonly, sym
 from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve
-from ._validation import as_mode_stack, check_positive, check_system
+from ._validation import as_mode_stack, check_positive
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
 from .hinf import HinfCertificate, _input_stack, _output_stack, hinf_norm
-from .model import MarkovJumpSystem
+from .model import MarkovJumpSystem, check_system
 from .moments import ms_stability
 
 __all__ = ["NormSynthesis", "h2_synthesis", "hinf_synthesis"]

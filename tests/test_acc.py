@@ -634,7 +634,7 @@ def test_measurement_names_are_the_package_ones():
 
 _LAYERS = {  # module -> the modules of mjls.acc it may import (at run time, any level)
     "model": set(), "sampled": {"model"}, "metrics": {"model"},
-    "setting": {"model"}, "baselines": {"model", "sampled", "setting"},
+    "setting": {"model", "sampled"}, "baselines": {"model", "sampled", "setting"},
     "kalman": {"model"}, "mpc": {"model", "kalman"}, "figures": {"model"},
     "report": {"model", "metrics", "baselines", "setting"},
 }

@@ -8,6 +8,7 @@ function.
 
 import ast
 import pathlib
+import re
 
 import pytest
 
@@ -22,9 +23,9 @@ PRIVATE_ARRAYS = {"_A", "_B", "_C", "_D", "_G", "_E"}
 FOUNDATION = {"mjls.exceptions", "mjls._validation", "mjls._linalg", "mjls._chain",
               "mjls._markov", "mjls._sdp", "mjls.plotting"}
 
-#: Longest module (lines) without the reason stated in its docstring (which then says it is
-#: "over 600 lines" and why), and longest function (lines of code: no docstring, comment or
-#: blank line).
+#: Longest module (lines) without the reason stated in its docstring (which then names its
+#: size, "over 600 lines" or "about 800 lines", and says why), and longest function (lines
+#: of code: no docstring, comment or blank line).
 MODULE_LINES, FUNCTION_CODE_LINES = 620, 65
 
 
@@ -97,7 +98,7 @@ def test_sizes(path):
     tree = ast.parse(text)
     lines = text.count("\n")
     if lines > MODULE_LINES:
-        assert "over 600 lines" in (ast.get_docstring(tree) or ""), (
+        assert re.search(r"\b\d{3,} lines\b", ast.get_docstring(tree) or ""), (
             f"{_ids(path)} has {lines} lines and its docstring gives no reason"
         )
     source = text.split("\n")

@@ -86,6 +86,7 @@ from .setting import (
     Setting,
     lq_design,
     pgc_design,
+    pgc_sampled_design,
     ssc_design,
 )
 
@@ -196,6 +197,10 @@ def _pgc(setting: Setting) -> Controller:
     return StaticGain(pgc_design(setting).gains, setting.sample_period)
 
 
+def _pgc_sampled(setting: Setting) -> Controller:
+    return StaticGain(pgc_sampled_design(setting).gains, setting.sample_period)
+
+
 def _ssc(setting: Setting) -> Controller:
     return StaticGain(ssc_design(setting).gains, setting.sample_period)
 
@@ -233,6 +238,7 @@ CONTROLLERS: dict[str, Callable[[Setting], Controller]] = {
     "KF-LQR": kf_lqr,
     "KF-MPC": kf_mpc,
     "Hinf": hinf_controller,
+    "PGC-d": _pgc_sampled,
 }
 
 

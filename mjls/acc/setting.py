@@ -5,12 +5,12 @@ A controller factory ``f(setting) -> Controller`` (the registry
 :class:`Setting`: the scenario, the true plant, the model the designs use, the sample
 period, the measurement model, the seed, the initial condition and whether the baselines
 dead-reckon through a misdetection.  The model-based designs (:func:`pgc_design`,
-:func:`ssc_design`, :func:`lq_design`) are computed once per design model and shared
-through :meth:`Setting.memo`.
+:func:`pgc_sampled_design`, :func:`ssc_design`, :func:`lq_design`) are computed once per
+design model and shared through :meth:`Setting.memo`.
 
-This module depends on the model only, so any controller module may import it; the
-registry in :mod:`mjls.acc.controllers` imports the controller modules, never the other
-way round.
+This module depends on the model and the sampled plant only, so any controller module may
+import it; the registry in :mod:`mjls.acc.controllers` imports the controller modules,
+never the other way round.
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ __all__ = [
     "Setting",
     "lq_design",
     "pgc_design",
+    "pgc_sampled_design",
     "ssc_design",
     "time_grid",
 ]
@@ -189,6 +190,35 @@ def pgc_design(setting: Setting) -> SynthesisResult:
 
     return setting.memo(("pgc", _generator_key(setting.design_plant)),
                         lambda: pgc_synthesis(setting.design_plant, *PGC_GAMMAS))
+
+
+def pgc_sampled_design(setting: Setting) -> SynthesisResult:
+    """PGC designed directly on the sampled plant at the study's sample period.
+
+    The discrete-time Proposition 3 (:func:`mjls.pgc_synthesis` on
+    :func:`~mjls.acc.sampled.sampled_plant`) with the continuous design numbers of
+    :data:`PGC_GAMMAS` carried over: the decay rate ``gamma1`` per second becomes the decay
+    ``1 - exp(-gamma1 h)`` of E[V] per sample, the bounds ``gamma2, gamma3`` on P stay.
+    Cached like :func:`pgc_design`.
+
+    Examples
+    --------
+    The misdetected mode still ignores the blind distance channel:
+
+    >>> from mjls.acc import get_scenario
+    >>> from mjls.acc.setting import Setting, pgc_sampled_design
+    >>> result = pgc_sampled_design(Setting.default(get_scenario(1)))
+    >>> float(result.gains[0][0, 0]), result.gains[1].shape
+    (0.0, (1, 2))
+    """
+    from ..lmi import pgc_synthesis
+    from .sampled import sampled_plant
+
+    gamma1, gamma2, gamma3 = PGC_GAMMAS
+    h = setting.sample_period
+    key = ("pgc-sampled", h, _generator_key(setting.design_plant))
+    return setting.memo(key, lambda: pgc_synthesis(
+        sampled_plant(setting.design_plant, h), -np.expm1(-gamma1 * h), gamma2, gamma3))
 
 
 def ssc_design(setting: Setting) -> SynthesisResult:
