@@ -17,6 +17,8 @@ from .detector import (
     DetectorSynthesisResult,
     JointChain,
     detector_feedback,
+    detector_h2_synthesis,
+    detector_hinf_synthesis,
     detector_pgc_synthesis,
     detector_ssc_synthesis,
 )
@@ -102,6 +104,8 @@ __all__ = [
     "WorstCaseDisturbance",
     "critical_arrival_probability",
     "detector_feedback",
+    "detector_h2_synthesis",
+    "detector_hinf_synthesis",
     "detector_pgc_synthesis",
     "detector_ssc_synthesis",
     "discretize",

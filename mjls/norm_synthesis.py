@@ -253,31 +253,34 @@ def _variables(cp, d: _Data):
             return np.stack([np.linalg.solve(sym(Y[i].value).T, W[i].value.T).T
                              for i in range(N)])
         return Y, W, cons, gains
-    # C_i Y_i = Yhat_i C_i for some Yhat_i  <=>  Y_i maps null(C_i) into itself, i.e.
-    # V_r^T Y_i V_0 = 0 with C_i = U_r S V_r^T (SVD, rank r) and V_0 a basis of null(C_i).
-    # Then K_i C_i Y_i = G_i V_r^T with G_i = K_i U_r S (V_r^T Y_i V_r), a free variable.
-    bases, G = [], []
-    for i in range(N):
-        Uc, sv, Vt = np.linalg.svd(d.Cfb[i])
-        r = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))
-        Vr, V0 = Vt[:r].T, Vt[r:].T
-        if r and V0.shape[1]:
-            cons.append(Vr.T @ Y[i] @ V0 == 0)
-        bases.append((Uc[:, :r], sv[:r], Vr))
-        G.append(cp.Variable((m, r), name=f"G{i}") if r else None)
+    parts = [_output_structure(cp, d.Cfb[i], Y[i], m, f"G{i}") for i in range(N)]
+    cons += [c for part in parts for c in part[0]]
 
     def gains():
-        # the minimum-norm K_i: no gain on output directions that C_i does not reach
-        out = []
-        for i, (Ur, sv, Vr) in enumerate(bases):
-            if G[i] is None:
-                out.append(np.zeros((m, d.Cfb.shape[1])))
-                continue
-            core = Vr.T @ sym(Y[i].value) @ Vr
-            out.append(np.linalg.solve(core.T, G[i].value.T).T / sv @ Ur.T)
-        return np.stack(out)
-    U = [G[i] @ bases[i][2].T if G[i] is not None else np.zeros((m, n)) for i in range(N)]
-    return Y, U, cons, gains
+        return np.stack([part[2]() for part in parts])
+    return Y, [part[1] for part in parts], cons, gains
+
+
+def _output_structure(cp, C: np.ndarray, Y, m: int, name: str):
+    """Constraints, U = K C Y and the gain recovery of ``u = K y`` for one Lyapunov variable.
+
+    C Y = Yhat C for some Yhat  <=>  Y maps null(C) into itself, i.e. V_r^T Y V_0 = 0 with
+    C = U_r S V_r^T (SVD, rank r) and V_0 a basis of null(C).  Then K C Y = G V_r^T with
+    G = K U_r S (V_r^T Y V_r), a free variable; the recovered K is the minimum-norm one
+    (no gain on output directions that C does not reach).
+    """
+    Uc, sv, Vt = np.linalg.svd(C)
+    r = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))
+    Ur, sv, Vr, V0 = Uc[:, :r], sv[:r], Vt[:r].T, Vt[r:].T
+    cons = [Vr.T @ Y @ V0 == 0] if r and V0.shape[1] else []
+    G = cp.Variable((m, r), name=name) if r else None
+
+    def gain():
+        if G is None:
+            return np.zeros((m, C.shape[0]))
+        core = Vr.T @ sym(Y.value) @ Vr
+        return np.linalg.solve(core.T, G.value.T).T / sv @ Ur.T
+    return cons, (G @ Vr.T if G is not None else np.zeros((m, C.shape[1]))), gain
 
 
 def _blocks(cp, d: _Data, Y, U, i: int, t, hinf: bool):
@@ -349,20 +352,21 @@ def _solve_tight(problem, solver, solver_options, what, cp):
     return status, elapsed + more
 
 
-def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_options,
-                caller):
-    cp = require_cvxpy(caller)
-    solver = resolve_solver(cp, solver)
-    Y, U, cons, gains = _variables(cp, d)
+def _solve_lmis(cp, d: _Data, Y, U, cons, hinf: bool, solver, margin, backoff,
+                solver_options, what):
+    """Solve the H2 / H-infinity LMIs in Y_i, U_i; return status, time, optimum, level.
+
+    For H-infinity the variables are left at the most strictly feasible point at the
+    level ``(1 + backoff)`` times the optimum.
+    """
     if hinf:
         t = cp.Variable(name="gamma_squared")
         objective = t
     else:
         t = None
         objective, more = _h2_objective(cp, d, Y)
-        cons += more
+        cons = cons + more
     lmis = [_blocks(cp, d, Y, U, i, t, hinf) for i in range(d.N)]
-    what = f"{'H-infinity' if hinf else 'H2'} {d.feedback}-feedback synthesis"
     problem = cp.Problem(cp.Minimize(objective),
                          cons + [M << -margin * np.eye(M.shape[0]) for M in lmis])
     status, elapsed = _solve_tight(problem, solver, solver_options, what, cp)
@@ -383,11 +387,12 @@ def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_opti
         # inaccurate end on this thin feasible set is accepted if the values exist.
         if centre_status not in ("optimal", "optimal_inaccurate") or s.value is None:
             require_optimal(centre_status, what, solver)
-    try:
-        K = gains()
-    except (np.linalg.LinAlgError, TypeError):
-        raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
-    cl = d.loop(K, hinf)
+    return status, elapsed, optimum, level
+
+
+def _verify(cl: MarkovJumpSystem, hinf: bool, level: float, rtol: float, solver,
+            solver_options, what: str, status: str):
+    """Exact MS test and the achieved norm by analysis; raise unless it is <= level."""
     verdict = ms_stability(cl)
     if not verdict.stable:
         raise InfeasibleError(f"{what}: the recovered gains do not stabilise the loop in mean "
@@ -398,10 +403,28 @@ def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_opti
         raise InfeasibleError(f"{what}: achieved norm {achieved:.6g} (by analysis) exceeds the "
                               f"promised level {level:.6g}", status=status,
                               margin=level * (1 + rtol) - achieved)
+    return verdict, analysis, float(achieved)
+
+
+def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_options,
+                caller):
+    cp = require_cvxpy(caller)
+    solver = resolve_solver(cp, solver)
+    Y, U, cons, gains = _variables(cp, d)
+    what = f"{'H-infinity' if hinf else 'H2'} {d.feedback}-feedback synthesis"
+    status, elapsed, optimum, level = _solve_lmis(cp, d, Y, U, cons, hinf, solver, margin,
+                                                  backoff, solver_options, what)
+    try:
+        K = gains()
+    except (np.linalg.LinAlgError, TypeError):
+        raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
+    cl = d.loop(K, hinf)
+    verdict, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
+                                          status)
     Yv = sym(np.stack([Yi.value for Yi in Y]))
     return NormSynthesis(
         criterion="Hinf" if hinf else "H2", feedback=d.feedback,
-        gains=[readonly(Ki) for Ki in K], level=level, optimum=optimum, norm=float(achieved),
+        gains=[readonly(Ki) for Ki in K], level=level, optimum=optimum, norm=achieved,
         analysis=analysis,
         P=[readonly(np.linalg.inv(Yi)) for Yi in Yv], abscissa=verdict.abscissa,
         closed_loop=cl, exact=d.feedback == "state", margin=margin, rtol=rtol,

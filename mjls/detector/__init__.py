@@ -60,8 +60,9 @@ dependent one of :func:`mjls.ssc_synthesis` / :func:`mjls.pgc_synthesis`; with o
 returned design is verified afterwards in floating point (the LMI blocks, the coupled
 Lyapunov inequalities of the recovered gains on the joint chain) and by the exact mean-
 square test of the joint loop; failures raise :class:`mjls.InfeasibleError`.  Only
-continuous time is covered, as in the paper.  H2 and H-infinity detector designs are not
-provided here.
+continuous time is covered, as in the paper.  H2 and H-infinity detector designs,
+continuous and discrete time, are :func:`detector_h2_synthesis` and
+:func:`detector_hinf_synthesis` (:mod:`mjls.detector.norms`).
 
 **When the sharing binds.**  The structural constraint acts on every mode of an output's
 cluster at once.  In the ACC model :math:`C_1 = I` forces :math:`S_{(1,\ell)} = Y_\ell` and
@@ -96,6 +97,7 @@ from __future__ import annotations
 from .detectors import PROBABILITY_ATOL as PROBABILITY_ATOL
 from .detectors import Detector, JointChain
 from .loop import DetectorGain, detector_feedback
+from .norms import detector_h2_synthesis, detector_hinf_synthesis
 from .synthesis import FEAS_RTOL as FEAS_RTOL
 from .synthesis import PGC_MARGIN as PGC_MARGIN
 from .synthesis import SSC_MARGIN as SSC_MARGIN
@@ -112,6 +114,8 @@ __all__ = [
     "DetectorSynthesisResult",
     "JointChain",
     "detector_feedback",
+    "detector_h2_synthesis",
+    "detector_hinf_synthesis",
     "detector_pgc_synthesis",
     "detector_ssc_synthesis",
 ]

@@ -1,0 +1,161 @@
+"""H2 and H-infinity gains indexed by the detector output, verified on the joint chain.
+
+Cross-checks: a perfect detector gives the mode-dependent output-feedback design of
+:mod:`mjls.norm_synthesis`; the achieved norm is recomputed here on a loop built from
+:func:`mjls.detector_feedback`; a forced failure of the verification raises.
+"""
+
+import numpy as np
+import pytest
+from conftest import requires
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mjls
+from mjls import norm_synthesis
+from mjls.detector import norms
+
+pytestmark = requires("cvxpy")
+
+SEEDS = st.integers(0, 2**32 - 1)
+DESIGNS = [(mjls.detector_hinf_synthesis, mjls.hinf_synthesis, True),
+           (mjls.detector_h2_synthesis, mjls.h2_synthesis, False)]
+
+
+def plant(dt=0.0):
+    """Two modes, one unstable, the second measuring one state only; or a discrete one."""
+    if dt:
+        rng = np.random.default_rng(4)
+        A = np.eye(3) + dt * 0.6 * rng.normal(size=(2, 3, 3))
+        return mjls.MarkovJumpSystem(A, rng.normal(size=(2, 3, 1)), rng.normal(size=(2, 2, 3)),
+                                     rng.dirichlet([2.0, 2.0], size=2), dt=dt,
+                                     process_noise=np.eye(3),
+                                     disturbance=rng.normal(size=(2, 3, 1)))
+    A = np.array([[[1.0, 0.5], [0.0, -1.0]], [[-1.0, 1.0], [0.3, 0.2]]])
+    return mjls.MarkovJumpSystem(A, [[0], [1]], [np.eye(2), np.diag([1.0, 0.0])],
+                                 [[-1.0, 1.0], [2.0, -2.0]], disturbance=np.eye(2),
+                                 process_noise=np.eye(2))
+
+
+def random_plant(seed, n=2, spread=0.6):
+    """Random modes with the same sensors in every mode (mode-dependent sensors make the
+    shared structural constraint bind: Y_a = C_i^-1 Yhat_l C_i for every mode i)."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(2, n, n)) * spread - 0.3 * np.eye(n)
+    Q = rng.uniform(0.3, 2.0, (2, 2))
+    np.fill_diagonal(Q, 0.0)
+    np.fill_diagonal(Q, -Q.sum(axis=1))
+    return mjls.MarkovJumpSystem(A, rng.normal(size=(2, n, 1)), rng.normal(size=(n, n)),
+                                 Q, process_noise=np.eye(n),
+                                 disturbance=rng.normal(size=(2, n, 1)))
+
+
+def achieved(sys, detector, gains, hinf):
+    """The norm of the loop closed here, with z = [C_i x; K_l y] on the joint chain."""
+    cl = mjls.detector_feedback(sys, detector, gains)
+    chain = detector.joint(sys.generator)
+    C = sys.stacked.C[chain.modes]
+    z = [np.vstack([Ca, K @ Ca]) for Ca, K in zip(C, cl.gains, strict=True)]
+    assert mjls.ms_stability(cl).stable
+    if hinf:
+        return mjls.hinf_norm(cl, input="disturbance", output=z).norm
+    return mjls.h2_norm(cl, output=z)
+
+
+@pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
+@pytest.mark.parametrize("dt", [0.0, 0.2])
+def test_perfect_detector_is_the_mode_dependent_design(design, reference, hinf, dt):
+    sys = plant(dt)
+    res = design(sys, mjls.Detector.perfect(2, dt=dt), output="state")
+    ref = reference(sys, feedback="output", output="state")
+    assert res.norm == pytest.approx(ref.norm, rel=1e-4)
+    assert res.level == pytest.approx(ref.level, rel=1e-4)
+    assert res.norm <= res.level * (1 + res.rtol)
+    assert not res.exact and res.feedback == "output" and len(res.gains) == 2
+
+
+@pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
+def test_mode_independent_gives_one_gain_for_every_mode(design, reference, hinf):
+    sys = mjls.MarkovJumpSystem([[[1.0]], [[-1.0]]], 1.0, 1.0, [[-1, 1], [1, -1]],
+                                disturbance=1.0, process_noise=1.0)
+    det = mjls.Detector.mode_independent(2)
+    res = design(sys, det)
+    assert len(res.gains) == 1
+    cl = mjls.detector_feedback(sys, det, res.gains)
+    assert len(cl.gains) == 2 and np.array_equal(cl.gains[0], cl.gains[1])
+    A = res.closed_loop.stacked.A
+    K = res.gains[0][0, 0]
+    np.testing.assert_allclose(A[:, 0, 0], [1.0 + K, -1.0 + K], rtol=1e-12)
+    assert K < -1.0  # mode 0 is unstable without feedback
+    # the default output is the system's C: here z = [x; u]
+    assert achieved(sys, det, res.gains, hinf) == pytest.approx(res.norm, rel=1e-4)
+    # one shared gain cannot beat the optimum over mode-dependent gains (C = 1: exact)
+    assert res.norm >= reference(sys, feedback="state").optimum * (1 - 1e-4)
+
+
+@pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
+@settings(max_examples=6)
+@given(seed=SEEDS, error=st.sampled_from([0.0, 0.1, 0.3, 0.5]))
+def test_random_problems_verified_or_infeasible(design, reference, hinf, seed, error):
+    sys = random_plant(seed)
+    det = mjls.Detector.symmetric(2, error, refresh_rate=1.0)
+    try:
+        res = design(sys, det)
+    except mjls.InfeasibleError:
+        return
+    assert len(res.gains) == 2 and res.abscissa < 0
+    assert res.norm <= res.level * (1 + res.rtol)
+    assert achieved(sys, det, res.gains, hinf) <= res.level * (1 + res.rtol) + 1e-8
+
+
+@pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_a_flag_never_does_worse_than_none(design, reference, hinf, seed):
+    # Y_(i,l) = Y_i and K_l = K of the mode-independent design is feasible for the
+    # detector's LMIs (the detector does not change how the mode moves), so the optimum
+    # with a flag is at most the one without
+    sys = random_plant(seed)
+    blind = design(sys, mjls.Detector.mode_independent(2))
+    det = mjls.Detector.symmetric(2, 0.1, refresh_rate=1.0)
+    flagged = design(sys, det)
+    assert flagged.optimum <= blind.optimum * (1 + 1e-4)
+    assert len(flagged.gains) == 2 and len(flagged.P) == 4
+    assert achieved(sys, det, flagged.gains, hinf) == pytest.approx(flagged.norm, rel=1e-4)
+
+
+def test_failed_stability_check_raises(monkeypatch):
+    sys = plant()
+    real = norms.detector_feedback
+
+    def zero_gains(sys, detector, gains):
+        return real(sys, detector, np.zeros_like(np.asarray(gains)))
+    monkeypatch.setattr(norms, "detector_feedback", zero_gains)
+    with pytest.raises(mjls.InfeasibleError, match="do not stabilise"):
+        mjls.detector_h2_synthesis(sys, mjls.Detector.perfect(2))
+
+
+def test_failed_norm_check_raises(monkeypatch):
+    real = norm_synthesis.h2_norm
+    monkeypatch.setattr(norm_synthesis, "h2_norm", lambda cl: 2 * real(cl) + 1)
+    with pytest.raises(mjls.InfeasibleError, match="exceeds the promised level"):
+        mjls.detector_h2_synthesis(plant(), mjls.Detector.perfect(2))
+
+
+def test_bad_arguments():
+    sys = plant()
+    with pytest.raises(ValueError, match="detector must have 2 modes"):
+        mjls.detector_hinf_synthesis(sys, mjls.Detector.perfect(3))
+    with pytest.raises(ValueError, match="detector must be a Detector"):
+        mjls.detector_h2_synthesis(sys, np.eye(2))
+    with pytest.raises(ValueError, match="both be continuous-time"):
+        mjls.detector_h2_synthesis(sys, mjls.Detector.perfect(2, dt=0.2))
+    with pytest.raises(ValueError, match="margin"):
+        mjls.detector_hinf_synthesis(sys, mjls.Detector.perfect(2), margin=-1.0)
+    with pytest.raises(ValueError, match="input"):
+        mjls.detector_hinf_synthesis(sys, mjls.Detector.perfect(2), input="nonsense")
+
+
+def test_repr():
+    res = mjls.detector_h2_synthesis(plant(), mjls.Detector.perfect(2))
+    assert "H2 static output-feedback synthesis: verified" in repr(res)
+    assert "<table>" in res._repr_html_()
