@@ -30,7 +30,11 @@ def off_diagonal(matrix: np.ndarray) -> np.ndarray:
 
 def communicating_classes(matrix: np.ndarray) -> list[np.ndarray]:
     """Communicating classes of the chain, each a sorted index array, in order of first mode."""
-    graph = scipy.sparse.csr_matrix(off_diagonal(matrix) > 0)
+    positive = off_diagonal(matrix) > 0
+    if positive.sum() == positive.size - positive.shape[0]:
+        # every mode reaches every other in one jump: one class (the common case, no graph)
+        return [np.arange(positive.shape[0])]
+    graph = scipy.sparse.csr_matrix(positive)
     count, labels = scipy.sparse.csgraph.connected_components(
         graph, directed=True, connection="strong")
     classes = [np.flatnonzero(labels == c) for c in range(count)]
