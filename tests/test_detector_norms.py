@@ -50,12 +50,13 @@ def random_plant(seed, n=2, spread=0.6):
                                  disturbance=rng.normal(size=(2, n, 1)))
 
 
-def achieved(sys, detector, gains, hinf):
-    """The norm of the loop closed here, with z = [C_i x; K_l y] on the joint chain."""
+def achieved(sys, detector, gains, hinf, state=False):
+    """The norm of the loop closed here, z = [C_i x; K_l y] (or [x; K_l y]), joint chain."""
     cl = mjls.detector_feedback(sys, detector, gains)
     chain = detector.joint(sys.generator)
     C = sys.stacked.C[chain.modes]
-    z = [np.vstack([Ca, K @ Ca]) for Ca, K in zip(C, cl.gains, strict=True)]
+    z = [np.vstack([np.eye(sys.nstates) if state else Ca, K @ Ca])
+         for Ca, K in zip(C, cl.gains, strict=True)]
     assert mjls.ms_stability(cl).stable
     if hinf:
         return mjls.hinf_norm(cl, input="disturbance", output=z).norm
@@ -121,6 +122,21 @@ def test_a_flag_never_does_worse_than_none(design, reference, hinf, seed):
     assert flagged.optimum <= blind.optimum * (1 + 1e-4)
     assert len(flagged.gains) == 2 and len(flagged.P) == 4
     assert achieved(sys, det, flagged.gains, hinf) == pytest.approx(flagged.norm, rel=1e-4)
+
+
+@pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
+def test_unseen_output_and_blind_output_get_no_gain(design, reference, hinf):
+    sys = mjls.MarkovJumpSystem([[[-0.5]], [[-2.0]], [[-1.0]]], 1.0,
+                                [[[0.0]], [[0.0]], [[1.0]]],
+                                [[-2, 1, 1], [1, -2, 1], [1, 1, -2]], disturbance=1.0,
+                                process_noise=1.0)
+    # output 0 is shown in the two modes that measure nothing, output 2 never
+    det = mjls.Detector.confusion([[1, 0, 0], [1, 0, 0], [0, 1, 0]])
+    res = design(sys, det, output="state")
+    assert res.gains[0][0, 0] == 0.0 and res.gains[2][0, 0] == 0.0
+    assert res.gains[1][0, 0] < 0
+    assert achieved(sys, det, res.gains, hinf, state=True) == pytest.approx(res.norm,
+                                                                           rel=1e-4)
 
 
 def test_failed_stability_check_raises(monkeypatch):

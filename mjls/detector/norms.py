@@ -87,6 +87,9 @@ def _shared_variables(cp, d: _Data, chain: JointChain, M: int):
     recover = []
     for k in range(M):
         members = np.flatnonzero(chain.outputs == k)
+        if len(members) == 0:  # an output that never occurs: its gain is never applied
+            recover.append(lambda: np.zeros((m, p)))
+            continue
         if len(members) == 1:
             more, U[members[0]], gain = _output_structure(cp, d.Cfb[members[0]],
                                                           Y[members[0]], m, f"G{k}")
@@ -96,8 +99,9 @@ def _shared_variables(cp, d: _Data, chain: JointChain, M: int):
         ranges = np.concatenate([d.Cfb[a] for a in members], axis=1)
         Uc, sv, _ = np.linalg.svd(ranges)
         r = int(np.sum(sv > RANK_RTOL * max(sv.max(initial=0.0), 1e-300)))
-        if r == 0:
-            U[members[0]:members[-1] + 1] = [np.zeros((m, n))] * len(members)
+        if r == 0:  # every C_i of the output is zero: no measurement, no gain
+            for a in members:
+                U[a] = np.zeros((m, n))
             recover.append(lambda: np.zeros((m, p)))
             continue
         V = Uc[:, :r]
