@@ -386,8 +386,20 @@ def _check_brl(P, t, data, discrete) -> Checks:
     return checks
 
 
+class _RowDisplay:
+    """Short text and HTML views built from a title and (name, value) rows."""
+
+    def __repr__(self) -> str:
+        return "\n".join([self._title()] + [f"  {k}: {v}" for k, v in self._rows()])
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
+                       for k, v in self._rows())
+        return f"<div><p><b>{html.escape(self._title())}</b></p><table>{rows}</table></div>"
+
+
 @dataclass(frozen=True, repr=False)
-class HinfCertificate:
+class HinfCertificate(_RowDisplay):
     r"""A verified H-infinity norm of a Markov jump linear system (bounded real lemma).
 
     Attributes
@@ -461,14 +473,6 @@ class HinfCertificate:
             rows.append(("worst-case direction",
                          f"mode {self.direction.mode}, v = {np.round(self.direction.vector, 4)}"))
         return rows
-
-    def __repr__(self) -> str:
-        return "\n".join([self._title()] + [f"  {k}: {v}" for k, v in self._rows()])
-
-    def _repr_html_(self) -> str:
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
-                       for k, v in self._rows())
-        return f"<div><p><b>{html.escape(self._title())}</b></p><table>{rows}</table></div>"
 
 
 def hinf_norm(
@@ -644,7 +648,7 @@ def _gramian_blocks(X, A, W, Q, pi, discrete):
 
 
 @dataclass(frozen=True, repr=False)
-class H2Certificate:
+class H2Certificate(_RowDisplay):
     r"""The H2 norm of a Markov jump linear system from Gramian LMIs, beside the exact value.
 
     Attributes
@@ -703,14 +707,6 @@ class H2Certificate:
         return (f"H2Certificate: {'verified' if self.verified else 'NOT verified'}"
                 + (f", solver {self.solver} status {self.status}, {self.solve_time:.3g} s"
                    if self.solver else ""))
-
-    def __repr__(self) -> str:
-        return "\n".join([self._title()] + [f"  {k}: {v}" for k, v in self._rows()])
-
-    def _repr_html_(self) -> str:
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
-                       for k, v in self._rows())
-        return f"<div><p><b>{html.escape(self._title())}</b></p><table>{rows}</table></div>"
 
 
 def h2_certificate(
