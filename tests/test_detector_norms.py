@@ -37,17 +37,21 @@ def plant(dt=0.0):
                                  process_noise=np.eye(2))
 
 
-def random_plant(seed, n=2, spread=0.6):
+def random_plant(seed, n=2, spread=0.6, dt=0.0):
     """Random modes with the same sensors in every mode (mode-dependent sensors make the
-    shared structural constraint bind: Y_a = C_i^-1 Yhat_l C_i for every mode i)."""
+    shared structural constraint bind: Y_a = C_i^-1 Yhat_l C_i for every mode i); with
+    ``dt`` its Euler discretisation."""
     rng = np.random.default_rng(seed)
     A = rng.normal(size=(2, n, n)) * spread - 0.3 * np.eye(n)
     Q = rng.uniform(0.3, 2.0, (2, 2))
     np.fill_diagonal(Q, 0.0)
     np.fill_diagonal(Q, -Q.sum(axis=1))
-    return mjls.MarkovJumpSystem(A, rng.normal(size=(2, n, 1)), rng.normal(size=(n, n)),
-                                 Q, process_noise=np.eye(n),
-                                 disturbance=rng.normal(size=(2, n, 1)))
+    B, C, E = rng.normal(size=(2, n, 1)), rng.normal(size=(n, n)), rng.normal(size=(2, n, 1))
+    if dt:
+        return mjls.MarkovJumpSystem(np.eye(n) + dt * A, dt * B, C, np.eye(2) + dt * Q,
+                                     process_noise=np.sqrt(dt) * np.eye(n),
+                                     disturbance=np.sqrt(dt) * E, dt=dt)
+    return mjls.MarkovJumpSystem(A, B, C, Q, process_noise=np.eye(n), disturbance=E)
 
 
 def achieved(sys, detector, gains, hinf, state=False):
@@ -111,13 +115,15 @@ def test_random_problems_verified_or_infeasible(design, reference, hinf, seed, e
 
 @pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
 @pytest.mark.parametrize("seed", [0, 4])
-def test_a_flag_never_does_worse_than_none(design, reference, hinf, seed):
+@pytest.mark.parametrize("dt", [0.0, 0.2])
+def test_a_flag_never_does_worse_than_none(design, reference, hinf, seed, dt):
     # Y_(i,l) = Y_i and K_l = K of the mode-independent design is feasible for the
     # detector's LMIs (the detector does not change how the mode moves), so the optimum
     # with a flag is at most the one without
-    sys = random_plant(seed)
-    blind = design(sys, mjls.Detector.mode_independent(2))
-    det = mjls.Detector.symmetric(2, 0.1, refresh_rate=1.0)
+    sys = random_plant(seed, dt=dt)
+    blind = design(sys, mjls.Detector.mode_independent(2, dt=dt))
+    det = (mjls.Detector.symmetric(2, 0.1, dt=dt) if dt
+           else mjls.Detector.symmetric(2, 0.1, refresh_rate=1.0))
     flagged = design(sys, det)
     assert flagged.optimum <= blind.optimum * (1 + 1e-4)
     assert len(flagged.gains) == 2 and len(flagged.P) == 4
