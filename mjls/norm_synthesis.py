@@ -152,6 +152,10 @@ class NormSynthesis:
         Seconds in ``problem.solve``.
     verified : bool
         Always True: unverified gains are never returned.
+    outputs : tuple of str or None
+        Detector-based designs (:func:`mjls.detector_hinf_synthesis`,
+        :func:`mjls.detector_h2_synthesis`): the names of the detector outputs that index
+        the gains; None for mode-dependent gains.
 
     Examples
     --------
@@ -179,11 +183,22 @@ class NormSynthesis:
     solver: str
     solve_time: float
     verified: bool = True
+    outputs: tuple | None = None
 
     def _title(self) -> str:
         kind = "state" if self.feedback == "state" else "static output"
+        if self.outputs is not None:
+            kind = "detector-based static output"
         return (f"{self.criterion} {kind}-feedback synthesis: verified, solver {self.solver} "
                 f"status {self.status}, {self.solve_time:.3g} s")
+
+    def _label(self, i: int, html_form: bool = False) -> str:
+        """``K[i]`` (or ``K<sub>i</sub>``), with the detector output's name if any."""
+        name = f"K<sub>{i}</sub>" if html_form else f"K[{i}]"
+        if self.outputs is None:
+            return name
+        label = f"{self.outputs[i]!r}"
+        return f"{name} ({html.escape(label) if html_form else label})"
 
     def _rows(self) -> list[tuple[str, str]]:
         return [("promised level", f"{self.level:.6g}"),
@@ -194,14 +209,17 @@ class NormSynthesis:
 
     def __repr__(self) -> str:
         sign = "u = K_i x" if self.feedback == "state" else "u = K_i y"
+        if self.outputs is not None:
+            sign = "u = K_l y, l the detector output"
         lines = [self._title(), f"  gains ({sign}):"]
         with np.printoptions(precision=4, suppress=True):
             for i, K in enumerate(self.gains):
-                lines.append(f"    K[{i}] = " + str(K).replace("\n", "\n           "))
+                lines.append(f"    {self._label(i)} = "
+                             + str(K).replace("\n", "\n           "))
         return "\n".join(lines + [f"  {k}: {v}" for k, v in self._rows()])
 
     def _repr_html_(self) -> str:
-        gains = "".join(f"<tr><td>K<sub>{i}</sub></td>"
+        gains = "".join(f"<tr><td>{self._label(i, html_form=True)}</td>"
                         f"<td>{html.escape(np.array2string(K, precision=4))}</td></tr>"
                         for i, K in enumerate(self.gains))
         rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"

@@ -179,5 +179,8 @@ def test_bad_arguments():
 
 def test_repr():
     res = mjls.detector_h2_synthesis(plant(), mjls.Detector.perfect(2))
-    assert "H2 static output-feedback synthesis: verified" in repr(res)
+    assert "H2 detector-based static output-feedback synthesis: verified" in repr(res)
+    assert "K[1] ('flag=1') =" in repr(res) and res.outputs == ("flag=0", "flag=1")
+    assert "static output-feedback synthesis" in repr(mjls.h2_synthesis(plant(),
+                                                                    feedback="output"))
     assert "<table>" in res._repr_html_()

@@ -156,7 +156,8 @@ def _design(sys: Any, detector: Any, hinf: bool, input: Any, output: Any,
         gains=[readonly(Kl) for Kl in K], level=level, optimum=optimum, norm=achieved,
         analysis=analysis, P=[readonly(np.linalg.inv(Ya)) for Ya in Yv],
         abscissa=verdict.abscissa, closed_loop=cl, exact=False, margin=margin, rtol=rtol,
-        status=status, solver=solver, solve_time=elapsed)
+        status=status, solver=solver, solve_time=elapsed,
+        outputs=tuple(detector.output_names))
 
 
 _PARAMETERS = """
@@ -190,7 +191,8 @@ _RETURNS = """
         ``.gains`` one (m, p) gain per detector output (``u = K_l y``); ``.level`` the
         promised norm, ``.norm`` the achieved one by analysis of ``.closed_loop``, the
         performance loop on the joint chain (mode names ``"<mode>|<output>"``);
-        ``.P`` one matrix per joint state; ``.exact`` False (sufficient condition)."""
+        ``.P`` one matrix per joint state; ``.exact`` False (sufficient condition);
+        ``.outputs`` the detector's output names."""
 
 _RAISES = """
     mjls.InfeasibleError
