@@ -20,8 +20,8 @@ bounded real lemma or the H2 Gramian LMI of every joint state, written in
 :math:`(Y_a, U_a)` on the joint generator (continuous time) or transition matrix (discrete
 time), is then linear.  An output met by a single joint state (a perfect detector) takes
 the equivalent elimination of :mod:`mjls.norm_synthesis` instead of :math:`Z_\ell`.
-The sharing makes the condition **sufficient, not necessary**.  With a perfect detector it is exactly the
-problem of :func:`mjls.hinf_synthesis` / :func:`mjls.h2_synthesis` with
+The sharing makes the condition **sufficient, not necessary**.  With a perfect detector
+it is exactly the problem of :func:`mjls.hinf_synthesis` / :func:`mjls.h2_synthesis` with
 ``feedback="output"``; with one output (:meth:`Detector.mode_independent`) it designs one
 gain for every mode.
 
