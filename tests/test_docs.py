@@ -9,6 +9,7 @@ notebooks must all be reachable from a toctree, so that the build executes them.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 import os
@@ -198,6 +199,7 @@ def test_cut_summary_finds_summaries_that_end_mid_phrase(docstring, cut):
     assert _cut_summary(docstring) == cut
 
 
+@functools.cache
 def _documented_objects() -> dict[str, object]:
     """Each public function and class of mjls and mjls.acc, with its methods and properties."""
     found: dict[int, tuple[str, object]] = {}
@@ -221,20 +223,7 @@ def _documented_objects() -> dict[str, object]:
     return dict(found.values())
 
 
-# Summaries that end mid-phrase today; each is fixed in the module that owns it, and the
-# name is then removed here (the mark is strict: a fixed name left in the list fails).
-_KNOWN_CUT_SUMMARIES = {
-}
-
-
-def _summary_cases() -> list:
-    cut = pytest.mark.xfail(strict=True, reason="summary ends mid-phrase")
-    return [pytest.param(qualified, marks=[cut] if qualified in _KNOWN_CUT_SUMMARIES else [],
-                         id=qualified)
-            for qualified in sorted(_documented_objects())]
-
-
-@pytest.mark.parametrize("qualified", _summary_cases())
+@pytest.mark.parametrize("qualified", sorted(_documented_objects()))
 def test_autosummary_line_is_a_full_sentence(qualified):
     doc = _documented_objects()[qualified].__doc__
     cut = _cut_summary(doc) if doc else None
