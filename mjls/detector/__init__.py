@@ -94,14 +94,15 @@ read best together.
 
 from __future__ import annotations
 
+# the margins and verification tolerances are those of mjls.lmi
+from ..lmi import FEAS_RTOL as FEAS_RTOL
+from ..lmi import PGC_MARGIN as PGC_MARGIN
+from ..lmi import SSC_MARGIN as SSC_MARGIN
+from ..lmi import STRUCT_RTOL as STRUCT_RTOL
 from .detectors import PROBABILITY_ATOL as PROBABILITY_ATOL
 from .detectors import Detector, JointChain
 from .loop import DetectorGain, detector_feedback
 from .norms import detector_h2_synthesis, detector_hinf_synthesis
-from .synthesis import FEAS_RTOL as FEAS_RTOL
-from .synthesis import PGC_MARGIN as PGC_MARGIN
-from .synthesis import SSC_MARGIN as SSC_MARGIN
-from .synthesis import STRUCT_RTOL as STRUCT_RTOL
 from .synthesis import (
     DetectorSynthesisResult,
     detector_pgc_synthesis,

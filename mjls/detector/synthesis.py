@@ -12,36 +12,29 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from .._linalg import readonly, sym
 from .._sdp import (
     EIG_RTOL,
+    FEAS_RTOL,
     Checks,
     definite_slack,
     require_cvxpy,
     require_optimal,
     resolve_solver,
     solve,
+    values,
 )
-from .._validation import (
-    check_positive,
-)
+from .._validation import check_positive
 from ..exceptions import InfeasibleError
+from ..lmi._common import PGC_MARGIN, SSC_MARGIN, coupled_lyapunov, decay_rate, noise_term
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability, steady_state_moment
 from .detectors import Detector, JointChain
 from .loop import _check_pair, detector_feedback
 
-#: Default strictness margins, as in :mod:`mjls.lmi` (SSC relative to S >= I, PGC
-#: relative to 1/gamma3_bar).
-SSC_MARGIN = 1e-3
-PGC_MARGIN = 1e-6
-
-#: Relative tolerances of the verification: non-strict design constraints and the
-#: structural constraint C_i S = Y C_i.
-FEAS_RTOL = 1e-6
-STRUCT_RTOL = 1e-6
+# The strictness margins (SSC relative to S >= I, PGC relative to 1/gamma3_bar) and the
+# verification tolerances are those of mjls.lmi.
 
 
 # -- synthesis on the joint chain -----------------------------------------------------------
@@ -235,12 +228,13 @@ def _synthesise(sys: Any, detector: Any, design: tuple[float, float, float] | No
     lmi = _JointLMI(cp, sys, chain, detector.noutputs, design, margin, dilation)
     status, elapsed = solve(lmi.problem, solver, solver_options, what, cp)
     require_optimal(status, what, solver)
-    if any(v.value is None for v in (*lmi.S, *lmi.Y, *lmi.F, *(lmi.V or ()))):
+    S, Y, F = values(lmi.S), values(lmi.Y), values(lmi.F)
+    V = None if dilation is None else values(lmi.V)
+    if S is None or Y is None or F is None or (dilation is not None and V is None):
         raise InfeasibleError(f"{what}: the solver returned no values", status=status)
-    S = np.stack([sym(v.value) for v in lmi.S])
-    Y = np.stack([v.value if dilation else sym(v.value) for v in lmi.Y])
-    F = np.stack([v.value for v in lmi.F])
-    V = None if dilation is None else np.stack([v.value for v in lmi.V])
+    S = sym(S)
+    if dilation is None:
+        Y = sym(Y)
     checks = Checks()
     _check_variables(checks, sys, chain, S, Y, F, V, design, dilation)
     checks.raise_if_failed(what, status)
@@ -254,8 +248,7 @@ def _synthesise(sys: Any, detector: Any, design: tuple[float, float, float] | No
     checks.require("exact mean-square test on the joint chain (abscissa < 0)",
                    -verdict.abscissa)
     checks.raise_if_failed(what, status)
-    W = cl.stacked.process_noise
-    c1 = max(float(np.trace(W[a].T @ P[a] @ W[a])) for a in range(len(P)))
+    c1 = noise_term(cl.stacked.process_noise, P, cl.generator, discrete=False)
     gamma2 = min(float(np.linalg.eigvalsh(Pa)[0]) for Pa in P)
     if design is not None:
         rho = min(rho, design[0])
@@ -282,23 +275,22 @@ def _check_variables(checks: Checks, sys: MarkovJumpSystem, chain: JointChain,
     C = sys.stacked.C
     for k, Yk in enumerate(Y):
         if V is None:
-            checks.require(f"Y[{k}] > 0", *definite_slack(Yk, negative=False))
+            checks.definite(f"Y[{k}] > 0", Yk)
         else:
             sv = np.linalg.svd(Yk, compute_uv=False)
             checks.require(f"Y[{k}] invertible", sv[-1] - EIG_RTOL * sv[0])
     rate = 0.0 if design is None else design[0]
     for a, (i, k) in enumerate(zip(chain.modes, chain.outputs, strict=True)):
-        checks.require(f"S[{a}] > 0", *definite_slack(S[a], negative=False))
+        checks.definite(f"S[{a}] > 0", S[a])
         shaped = S[a] if V is None else V[k]
-        residual = np.linalg.norm(C[i] @ shaped - Y[k] @ C[i])
-        size = np.linalg.norm(C[i]) * (np.linalg.norm(shaped) + np.linalg.norm(Y[k]))
-        checks.require(f"C[{i}] S[{a}] = Y[{k}] C[{i}]",
-                       STRUCT_RTOL - (residual / size if size > 0 else 0.0))
-        slack, tol = definite_slack(_block(np.block, S, F, V, sys, chain, a, rate, dilation),
-                                    negative=True)
+        checks.equality(f"C[{i}] S[{a}] = Y[{k}] C[{i}]",
+                        np.linalg.norm(C[i] @ shaped - Y[k] @ C[i]),
+                        np.linalg.norm(C[i]) * (np.linalg.norm(shaped) + np.linalg.norm(Y[k])))
+        block = _block(np.block, S, F, V, sys, chain, a, rate, dilation)
         if design is None:
-            checks.require(f"LMI block of joint state {a} < 0", slack, tol)
+            checks.definite(f"LMI block of joint state {a} < 0", block, negative=True)
         else:
+            slack, tol = definite_slack(block, negative=True)
             eig = np.linalg.eigvalsh(S[a])
             checks.require(f"lambda_min(S[{a}]) >= 1/gamma3_bar",
                            eig[0] - (1 - FEAS_RTOL) / design[2])
@@ -310,14 +302,11 @@ def _check_variables(checks: Checks, sys: MarkovJumpSystem, chain: JointChain,
 
 def _check_lyapunov(checks: Checks, cl: MarkovJumpSystem, P: np.ndarray) -> float:
     """Check Q_a = Acl^T P_a + P_a Acl + sum_b g_ab P_b < 0; return the rate rho."""
-    A, G = cl.stacked.A, cl.generator
-    rho = np.inf
-    for a in range(len(P)):
-        Qa = A[a].T @ P[a] + P[a] @ A[a] + np.tensordot(G[a], P, axes=1)
-        checks.require(f"coupled Lyapunov inequality of joint state {a} < 0",
-                       *definite_slack(Qa, negative=True))
-        rho = min(rho, float(scipy.linalg.eigh(-sym(Qa), P[a], eigvals_only=True)[0]))
-    return rho
+    Qcal, _ = coupled_lyapunov(cl.stacked.A, P, cl.generator, discrete=False)
+    for a, Qa in enumerate(Qcal):
+        checks.definite(f"coupled Lyapunov inequality of joint state {a} < 0", Qa,
+                        negative=True)
+    return decay_rate(Qcal, P)
 
 
 def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
