@@ -182,6 +182,27 @@ def _stationary(sys: MarkovJumpSystem, det: Detector, gains: np.ndarray) -> floa
     return float(np.trace(steady_state_moment(cl)))
 
 
+def _exact(plant: MarkovJumpSystem, leader_plant: MarkovJumpSystem, det: Detector,
+           gains: np.ndarray) -> dict:
+    """Decay rate and stationary E|x|^2 (noise alone, with the leader) of the joint loop.
+
+    The two plants differ in their process noise only, so one stability test serves both.
+    """
+    verdict = ms_stability(detector_feedback(plant, det, gains))
+    if not verdict.stable:
+        return dict(decay_rate=-verdict.abscissa, stationary=np.inf, stationary_leader=np.inf)
+    return dict(decay_rate=-verdict.abscissa,
+                stationary=float(np.trace(steady_state_moment(
+                    detector_feedback(plant, det, gains)))),
+                stationary_leader=float(np.trace(steady_state_moment(
+                    detector_feedback(leader_plant, det, gains)))))
+
+
+def _row(name: str, how: str, gains: np.ndarray, exact: dict, mc: tuple) -> dict:
+    return dict(controller=name, design=how, gains=[np.round(k, 3).tolist() for k in gains],
+                **exact, collision_rate=mc[0], rms_gap_error=mc[1], min_gap=mc[2])
+
+
 def _lmi_verdict(sys: MarkovJumpSystem, det: Detector) -> str:
     try:
         detector_pgc_synthesis(sys, det, *DESIGN)
@@ -264,40 +285,31 @@ def detector_sweep(
     t = h * np.arange(round(horizon / h) + 1)
     d = setting.disturbance(t)
     nominal = np.stack(pgc_synthesis(design_plant, *DESIGN).gains)
+    leader_plant = _with_leader_noise(plant)
+    # the mode-independent and IMM loops do not depend on epsilon: evaluated once
     mi_det = Detector.mode_independent(2)
     mi_gains, mi_how = _design(design_plant, mi_det, nominal[1:2])
-    mi_mc = _monte_carlo(plant, DetectorGain(mi_det, mi_gains, h), t, d, n_paths, seed)
-    imm_mc = None
+    mi_row = _row("mode-independent", mi_how, mi_gains,
+                  _exact(plant, leader_plant, mi_det, mi_gains),
+                  _monte_carlo(plant, DetectorGain(mi_det, mi_gains, h), t, d, n_paths, seed))
+    imm_row = None
     if imm:
         ctrl = IMMStateFeedback(_with_leader_noise(design_plant), nominal[1], h,
                                 initial_state=INITIAL_STATE)
-        imm_mc = _monte_carlo(plant, ctrl, t, d, n_paths, seed)
+        imm_row = _row("IMM", "IMM estimate, detected-mode PGC gain, flag unused",
+                       nominal[1:2], dict(decay_rate=np.nan, stationary=np.nan,
+                                          stationary_leader=np.nan),
+                       _monte_carlo(plant, ctrl, t, d, n_paths, seed))
     rows = []
     for eps in epsilons:
         det = Detector.symmetric(2, float(eps), refresh_rate)
         det_gains, det_how = _design(design_plant, det, nominal)
-        for name, gains, how, mc, det_used in (
-                ("nominal PGC", nominal, "mode-dependent PGC", None, det),
-                ("detector-based", det_gains, det_how, None, det),
-                ("mode-independent", mi_gains, mi_how, mi_mc, mi_det)):
-            verdict = ms_stability(detector_feedback(plant, det_used, gains))
-            stationary = _stationary(plant, det_used, gains)
-            leader = _stationary(_with_leader_noise(plant), det_used, gains)
-            if mc is None:
-                mc = _monte_carlo(plant, DetectorGain(det_used, gains, h), t, d, n_paths,
-                                  seed)
-            rows.append(dict(epsilon=float(eps), controller=name, design=how,
-                             gains=[np.round(k, 3).tolist() for k in gains],
-                             decay_rate=-verdict.abscissa, stationary=stationary,
-                             stationary_leader=leader,
-                             collision_rate=mc[0], rms_gap_error=mc[1], min_gap=mc[2]))
-        if imm_mc is not None:
-            rows.append(dict(epsilon=float(eps), controller="IMM",
-                             design="IMM estimate, detected-mode PGC gain, flag unused",
-                             gains=[np.round(nominal[1], 3).tolist()], decay_rate=np.nan,
-                             stationary=np.nan, stationary_leader=np.nan,
-                             collision_rate=imm_mc[0], rms_gap_error=imm_mc[1],
-                             min_gap=imm_mc[2]))
+        for name, gains, how in (("nominal PGC", nominal, "mode-dependent PGC"),
+                                 ("detector-based", det_gains, det_how)):
+            mc = _monte_carlo(plant, DetectorGain(det, gains, h), t, d, n_paths, seed)
+            rows.append(dict(epsilon=float(eps), **_row(
+                name, how, gains, _exact(plant, leader_plant, det, gains), mc)))
+        rows += [dict(epsilon=float(eps), **row) for row in (mi_row, imm_row) if row]
     return DetectorSweep(rows=rows, n_paths=int(n_paths), scenario=int(scenario),
                          refresh_rate=float(refresh_rate),
                          elapsed=time.perf_counter() - start)
