@@ -62,6 +62,7 @@ from ..model import MarkovJumpSystem
 from ..moments import ms_stability, steady_state_moment
 from ..simulation import simulate
 from .model import INITIAL_MODE, INITIAL_STATE, acc_system, collided, gap, get_scenario
+from .setting import PGC_GAMMAS
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -73,9 +74,6 @@ EPSILONS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 #: Rate (1/s) at which the detector redraws its flag between mode jumps.
 REFRESH_RATE = 2.0
-
-#: The paper's PGC design values (gamma1_bar, gamma2_bar, gamma3_bar).
-DESIGN = (0.8, 0.1, 1.0)
 
 #: Intensity of the white noise the IMM takes the leader's acceleration for (m^2/s^3).
 LEADER_ACCEL_INTENSITY = 1.0
@@ -205,7 +203,7 @@ def _row(name: str, how: str, gains: np.ndarray, exact: dict, mc: tuple) -> dict
 
 def _lmi_verdict(sys: MarkovJumpSystem, det: Detector) -> str:
     try:
-        detector_pgc_synthesis(sys, det, *DESIGN)
+        detector_pgc_synthesis(sys, det, *PGC_GAMMAS)
     except InfeasibleError:
         return "infeasible"
     return "feasible"
@@ -284,7 +282,7 @@ def detector_sweep(
     h = sample_period
     t = h * np.arange(round(horizon / h) + 1)
     d = setting.disturbance(t)
-    nominal = np.stack(pgc_synthesis(design_plant, *DESIGN).gains)
+    nominal = np.stack(pgc_synthesis(design_plant, *PGC_GAMMAS).gains)
     leader_plant = _with_leader_noise(plant)
     # the mode-independent and IMM loops do not depend on epsilon: evaluated once
     mi_det = Detector.mode_independent(2)
