@@ -109,6 +109,20 @@ class PerceivedGap:
         return self.gap, closing
 
 
+class _GapController(Controller):
+    """A baseline acting on the :class:`PerceivedGap` estimates, limited to ``limits``."""
+
+    def __init__(self, sample_period: float, *, initial_gap: float,
+                 limits: tuple[float, float], dead_reckoning: bool) -> None:
+        super().__init__(sample_period)
+        self.limits = limits
+        self._estimator = PerceivedGap(sample_period, initial_gap,
+                                       dead_reckoning=dead_reckoning)
+
+    def reset(self, n_paths: int, rng: np.random.Generator | None = None) -> None:
+        self._estimator.reset(n_paths)
+
+
 # -- IDM -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class IDMParameters:
@@ -233,7 +247,7 @@ def idm_equilibrium_gap(speed: Any, params: IDMParameters) -> np.ndarray:
     return (p.jam_distance + v * p.time_gap) / np.sqrt(1.0 - (v / p.desired_speed) ** p.exponent)
 
 
-class IDMController(Controller):
+class IDMController(_GapController):
     """The IDM on the perceived gap and closing speed, with the ego speed integrated.
 
     Parameters
@@ -269,15 +283,13 @@ class IDMController(Controller):
                  initial_speed: float, initial_gap: float,
                  limits: tuple[float, float] = ACCEL_LIMITS,
                  dead_reckoning: bool = True) -> None:
-        super().__init__(sample_period)
+        super().__init__(sample_period, initial_gap=initial_gap, limits=limits,
+                         dead_reckoning=dead_reckoning)
         self.params = IDMParameters.adapted() if params is None else params
         self.initial_speed = float(initial_speed)
-        self.limits = limits
-        self._estimator = PerceivedGap(sample_period, initial_gap,
-                                       dead_reckoning=dead_reckoning)
 
     def reset(self, n_paths: int, rng: np.random.Generator | None = None) -> None:
-        self._estimator.reset(n_paths)
+        super().reset(n_paths, rng)
         self._speed = np.full(n_paths, self.initial_speed)
         self._last: np.ndarray | None = None
 
@@ -342,7 +354,7 @@ class RuleParameters:
     emergency_gap: float = 2.0
 
 
-class RuleBasedController(Controller):
+class RuleBasedController(_GapController):
     """Rule-based cruise control on the perceived gap (:class:`RuleParameters`).
 
     Parameters
@@ -375,14 +387,9 @@ class RuleBasedController(Controller):
     def __init__(self, sample_period: float, rules: RuleParameters | None = None, *,
                  initial_gap: float, limits: tuple[float, float] = ACCEL_LIMITS,
                  dead_reckoning: bool = True) -> None:
-        super().__init__(sample_period)
+        super().__init__(sample_period, initial_gap=initial_gap, limits=limits,
+                         dead_reckoning=dead_reckoning)
         self.rules = RuleParameters() if rules is None else rules
-        self.limits = limits
-        self._estimator = PerceivedGap(sample_period, initial_gap,
-                                       dead_reckoning=dead_reckoning)
-
-    def reset(self, n_paths: int, rng: np.random.Generator | None = None) -> None:
-        self._estimator.reset(n_paths)
 
     def __call__(self, t: float, y: np.ndarray, mode: np.ndarray) -> np.ndarray:
         r = self.rules
