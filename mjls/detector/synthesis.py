@@ -28,7 +28,7 @@ from .._sdp import (
 from .._validation import check_positive
 from ..exceptions import InfeasibleError
 from ..lmi._common import PGC_MARGIN, SSC_MARGIN, coupled_lyapunov, decay_rate, noise_term
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from ..moments import ms_stability, steady_state_moment
 from .detectors import Detector, JointChain
 from .loop import _check_pair, detector_feedback
@@ -215,9 +215,7 @@ def _synthesise(sys: Any, detector: Any, design: tuple[float, float, float] | No
                 margin: float, dilation: float | None, solver: str | None,
                 solver_options: dict | None, caller: str) -> DetectorSynthesisResult:
     cp = require_cvxpy(caller)
-    sys, detector = _check_pair(sys, detector)
-    if not sys.isctime():
-        raise ValueError(f"sys must be a continuous-time system (dt = 0), got dt = {sys.dt!r}")
+    sys, detector = _check_pair(check_system(sys, "sys", time="continuous"), detector)
     margin = check_positive(margin, "margin")
     if dilation is not None:
         dilation = check_positive(dilation, "dilation")
