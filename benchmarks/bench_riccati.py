@@ -15,10 +15,8 @@ Or with pytest-benchmark: ``pytest benchmarks/bench_riccati.py --benchmark-only
 
 ``python benchmarks/bench_riccati.py --compare`` measures the choices made in
 ``mjls.riccati`` within one run, alternating the variants (min and median of
-``--repeat`` runs, default 5): the start-up stability test (the cheap certified test
-against the former accurate cost solve, ``STARTUP_TEST``), on the stability tests of the
-sweeps alone and on the whole continuous-time solve; and in discrete time value iteration
-against Newton-Kleinman (``DISCRETE_METHOD``) at n = 10-30, N = 2-4.
+``--repeat`` runs, default 5): in discrete time value iteration against Newton-Kleinman
+(``DISCRETE_METHOD``) at n = 10-30, N = 2-4.
 """
 
 from __future__ import annotations
@@ -101,28 +99,6 @@ def compare(repeat: int) -> None:
                 setattr(ric, name, saved)
         return run
 
-    sys = instance()
-    prob = ric._Problem(sys, *ric._check_weights(sys, np.eye(30), np.eye(3), None), 1.0)
-    gains = []
-    original = ric._stabilises
-    ric._stabilises = lambda p, K: gains.append(K) or original(p, K)
-    try:
-        ric._startup(prob, 100)
-    finally:
-        ric._stabilises = original
-
-    def tests():
-        return [ric._stabilises(prob, K) for K in gains]
-
-    t = _alternate([("solve", with_setting("STARTUP_TEST", "solve", tests)),
-                    ("certificate", with_setting("STARTUP_TEST", "certificate", tests))],
-                   repeat)
-    print(_ratio_line(f"start-up stability tests ({len(gains)} sweeps)", t["solve"],
-                      t["certificate"]))
-    t = _alternate([("solve", with_setting("STARTUP_TEST", "solve", lambda: solve(sys))),
-                    ("certificate", with_setting("STARTUP_TEST", "certificate",
-                                                 lambda: solve(sys)))], repeat)
-    print(_ratio_line("lqr continuous n=30 N=4", t["solve"], t["certificate"]))
     for n, N in ((10, 2), (10, 4), (30, 2), (30, 4)):
         dsys = instance(n, N, 3, discrete=True)
         t = _alternate([("newton", with_setting("DISCRETE_METHOD", "newton",

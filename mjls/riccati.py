@@ -123,16 +123,8 @@ LYAPUNOV_RTOL = 1e-12
 #: Relative residual of the coupled Lyapunov equation accepted when GMRES stops early.
 LYAPUNOV_ACCEPT = 1e-9
 
-#: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve,
-#: and in the start-up's stability test of the gains of a sweep.
+#: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve.
 NEWTON_RESTARTS = 200
-TRIAL_RESTARTS = 5
-
-#: Stability test of the start-up sweeps' gains: ``"certificate"``, one shifted solve
-#: decided by its residual (``mjls._lyapunov``, GMRES to a loose tolerance suffices), or
-#: ``"solve"``, an accurate cost solve checked as a Lyapunov certificate (the former
-#: default, kept for ``benchmarks/bench_riccati.py --compare``).
-STARTUP_TEST = "certificate"
 
 #: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
 #: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
@@ -541,37 +533,17 @@ def _T(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
-def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
-    """True if Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
-
-    That is a Lyapunov certificate of mean-square stability of u = K x (Costa, Fragoso and
-    Todorov 2013, ch. 3; Costa, Fragoso and Marques 2005, ch. 3), checked in floating
-    point on the given Y with the relative margin ``WEIGHT_RTOL``.
-    """
-    if not np.all(np.isfinite(Y)):
-        return False
-    eig_y = np.linalg.eigvalsh(sym(Y))
-    eig_m = np.linalg.eigvalsh(sym(prob.lyapunov(Y, K)))
-    return bool(eig_y.min() > WEIGHT_RTOL * np.abs(eig_y).max()
-                and eig_m.max() < -WEIGHT_RTOL * np.abs(eig_m).max())
-
-
 def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     """Exact mean-square stability test of u = K x through one coupled Lyapunov solve.
 
     The loop is stable if and only if the shifted equation of its moment operator with
     right-hand side -I has a positive definite solution; ``mjls._lyapunov`` decides that
     from the residual of the computed solution, so a loose solve suffices and an
-    inconclusive one counts as "no" (the sweeps go on).  With ``STARTUP_TEST = "solve"``
-    the cost equation with unit stage weight is solved accurately instead and its solution
-    checked to be a Lyapunov certificate.
+    inconclusive one counts as "no" (the sweeps go on).
     """
-    if STARTUP_TEST == "certificate":
-        dense = prob.N * prob.n**2 <= DENSE_LIMIT
-        return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
-                            1.0 if prob.discrete else 0.0) > 0
-    eye = np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n))
-    return _certifies(prob, _cost_solve(prob, K, eye, TRIAL_RESTARTS), K)
+    dense = prob.N * prob.n**2 <= DENSE_LIMIT
+    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
+                        1.0 if prob.discrete else 0.0) > 0
 
 
 # -- phase 1: decoupled Riccati sweeps ---------------------------------------------------------

@@ -186,6 +186,22 @@ def test_one_blas_thread_gives_the_same_moments(monkeypatch):
         verdict.abscissa, rel=1e-12)
 
 
+def _stabilises_by_cost_solve(prob, K):
+    """The former start-up test: an accurate cost solve checked as a Lyapunov certificate.
+
+    Y solves the cost equation with unit stage weight; u = K x is mean-square stable if
+    Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
+    """
+    ric = mjls.riccati
+    Y = ric._cost_solve(prob, K, np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n)), 5)
+    if not np.all(np.isfinite(Y)):
+        return False
+    eig_y = np.linalg.eigvalsh(Y)
+    eig_m = np.linalg.eigvalsh(mjls._linalg.sym(prob.lyapunov(Y, K)))
+    return bool(eig_y.min() > ric.WEIGHT_RTOL * np.abs(eig_y).max()
+                and eig_m.max() < -ric.WEIGHT_RTOL * np.abs(eig_m).max())
+
+
 @pytest.mark.parametrize("dt", [0, True])
 def test_lqr_startup_tests_agree(monkeypatch, dt):
     rng = np.random.default_rng(3)
@@ -202,7 +218,7 @@ def test_lqr_startup_tests_agree(monkeypatch, dt):
     sys = mjls.MarkovJumpSystem(list(A), list(rng.standard_normal((N, n, 2))), np.eye(n),
                                 chain, dt=dt)
     new = lqr(sys, np.eye(n), np.eye(2))
-    monkeypatch.setattr(mjls.riccati, "STARTUP_TEST", "solve")
+    monkeypatch.setattr(mjls.riccati, "_stabilises", _stabilises_by_cost_solve)
     old = lqr(sys, np.eye(n), np.eye(2))
     for Kn, Ko in zip(new.gains, old.gains, strict=True):
         np.testing.assert_allclose(Kn, Ko, rtol=1e-9, atol=1e-12)
