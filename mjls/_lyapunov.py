@@ -54,6 +54,7 @@ import threadpoolctl
 
 from . import _markov
 from ._linalg import sym
+from ._validation import check_option
 
 #: Number of second-moment unknowns N n^2 up to which dense Kronecker matrices are used.
 #: Chosen by ``benchmarks/bench_moments.py --switch`` (min of 5 runs, 2 shared cores, one
@@ -625,8 +626,7 @@ def stationary_residual(cl: Any, X: np.ndarray, rhs: np.ndarray) -> float:
 
 
 def _resolve(method: str, dim: int) -> str:
-    if method not in ("auto", "dense", "iterative"):
-        raise ValueError(f"method must be 'auto', 'dense' or 'iterative', got {method!r}")
+    check_option(method, "method", ("auto", "dense", "iterative"))
     if method == "auto":
         return "dense" if dim <= DENSE_LIMIT else "iterative"
     return method

@@ -263,6 +263,21 @@ def check_positive(value: Any, name: str, allow_zero: bool = False) -> float:
     return x
 
 
+def check_option(value: Any, name: str, options: tuple[str, ...]) -> str:
+    """Return ``value`` if it is one of the strings ``options``."""
+    if not isinstance(value, str) or value not in options:
+        listed = ", ".join(repr(o) for o in options)
+        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
+    return value
+
+
+def check_flag(value: Any, name: str) -> bool:
+    """Return ``value`` as a bool if it is one (``"no"`` and 0/1 are not flags)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 #: The two measurement models: ``"white"`` (the SDE: white noise of intensity D D^T, the
 #: default everywhere) and ``"sampled"`` (a sensor that draws N(0, D D^T) per sample).
 MEASUREMENTS = ("white", "sampled")

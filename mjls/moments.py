@@ -54,6 +54,8 @@ from ._validation import (
     as_matrix,
     as_vector,
     check_distribution,
+    check_flag,
+    check_option,
     check_timepts,
     disturbance_function,
 )
@@ -66,18 +68,6 @@ __all__ = [
     "ms_stability",
     "steady_state_moment",
 ]
-
-def _check_option(value: Any, name: str, options: tuple[str, ...]) -> str:
-    if not isinstance(value, str) or value not in options:
-        listed = ", ".join(repr(o) for o in options)
-        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
-    return value
-
-
-def _check_flag(value: Any, name: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
 
 
 # -- stability -------------------------------------------------------------------------------
@@ -183,7 +173,7 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
     (True, -1.69, True)
     """
     cl = check_system(cl, "cl")
-    _check_option(method, "method", ("auto", "dense", "arnoldi"))
+    check_option(method, "method", ("auto", "dense", "arnoldi"))
     dim = cl.nmodes * cl.nstates**2
     if method == "auto":
         method = "dense" if dim <= DENSE_LIMIT else "arnoldi"
@@ -259,8 +249,8 @@ def steady_state_moment(
     True
     """
     cl = check_system(cl, "cl")
-    per_mode = _check_flag(per_mode, "per_mode")
-    _check_option(method, "method", ("auto", "dense", "iterative"))
+    per_mode = check_flag(per_mode, "per_mode")
+    check_option(method, "method", ("auto", "dense", "iterative"))
     pi = cl.stationary_distribution()
     try:
         X, sign = certified_stationary(cl, pi, method)
