@@ -48,7 +48,6 @@ from ._lyapunov import (
     noise_cov,
     operator_matrix,
     operator_sparse,
-    solve_stationary,
 )
 from ._validation import (
     as_matrix,
@@ -252,10 +251,11 @@ def steady_state_moment(
     per_mode = check_flag(per_mode, "per_mode")
     check_option(method, "method", ("auto", "dense", "iterative"))
     pi = cl.stationary_distribution()
+    failure = None
     try:
         X, sign = certified_stationary(cl, pi, method)
-    except RuntimeError:
-        X, sign = None, 0
+    except RuntimeError as err:   # GMRES did not converge: first decide stability
+        failure, sign = err, 0
     if sign == 0:
         verdict = ms_stability(cl, method={"iterative": "arnoldi"}.get(method, method))
         sign = 1 if verdict.stable else -1
@@ -267,8 +267,8 @@ def steady_state_moment(
     if sign < 0:
         raise ValueError(f"cl is not mean-square stable ({detail}): it has no steady-state "
                          "moment")
-    if X is None:
-        X = solve_stationary(cl, pi, method)
+    if failure is not None:
+        raise failure
     return X if per_mode else X.sum(axis=0)
 
 
