@@ -103,7 +103,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, decide_below, operator_matrix, single_thread
+from ._lyapunov import DENSE_LIMIT, decide_below, gmres_shifted, operator_matrix, single_thread
 from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem, check_system
@@ -679,33 +679,23 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
                           restarts: int) -> np.ndarray:
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
 
-    Continuous time: GMRES on Y + D^{-1} O(Y) = D^{-1} rhs, the regular splitting in which
-    D_i(Y) = Acl_i^T Y_i + Y_i Acl_i + q_ii Y_i is one Lyapunov operator per mode (solved with
-    Schur forms computed once) and O(Y)_i = sum_{j != i} q_ij Y_j; for a mean-square stable
-    loop rho(D^{-1} O) < 1.  Discrete time: GMRES on I - T*, whose spectrum lies in the disc
-    of radius rho(T) < 1 around 1.
+    Continuous time: L* is the second-moment operator of the transposed loop with the
+    transposed generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
+    on its regular splitting (one Lyapunov operator per mode; for a mean-square stable
+    loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
+    GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
-    N, n = prob.N, prob.n
-    shape, dim = (N, n, n), N * n * n
-    if prob.discrete:
-        def matvec(v: np.ndarray) -> np.ndarray:
-            Y = v.reshape(shape)
-            return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
+    if not prob.discrete:
+        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=LYAPUNOV_RTOL,
+                             maxiter=restarts)[0]
+    shape, dim = rhs.shape, rhs.size
 
-        b = rhs.reshape(-1)
-    else:
-        # Solves (Acl_i^T + q_ii/2) Z + Z (Acl_i + q_ii/2) = Y: the moments helper applied to
-        # the transposed loop, which has the same generator.
-        blocks = LyapunovBlocks(_T(Acl), prob.G)
-        off = prob.G - np.diag(np.diag(prob.G))
+    def matvec(v: np.ndarray) -> np.ndarray:
+        Y = v.reshape(shape)
+        return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
 
-        def matvec(v: np.ndarray) -> np.ndarray:
-            Y = v.reshape(shape)
-            return (Y + blocks.solve(np.einsum("ij,jab->iab", off, Y))).reshape(-1)
-
-        b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread():
-        x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
-                                         maxiter=restarts)
+        x, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1), rtol=LYAPUNOV_RTOL, atol=0.0,
+                                         restart=60, maxiter=restarts)
     return x.reshape(shape)
