@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import contextlib
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -192,6 +192,21 @@ class LyapunovBlocks:
         return out
 
 
+def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
+               ) -> tuple[LyapunovBlocks, Callable[[np.ndarray], np.ndarray]]:
+    """Regular splitting L - s = D + O (continuous time): D's blocks and X -> D^-1 O(X).
+
+    D(X)_i is the Lyapunov operator of A_i + (q_ii - s)/2 I, O(X)_i = sum_{j != i} q_ji X_j.
+    """
+    blocks = LyapunovBlocks(A, Q, shift)
+    off = Q - np.diag(np.diag(Q))
+
+    def coupled(X: np.ndarray) -> np.ndarray:
+        return blocks.solve(np.einsum("ji,jab->iab", off, X))
+
+    return blocks, coupled
+
+
 def gmres_shifted(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
                   rhs: np.ndarray, rtol: float = STEADY_RTOL, maxiter: int = 200
                   ) -> tuple[np.ndarray, int]:
@@ -210,12 +225,11 @@ def gmres_shifted(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
 
         b = (-rhs / shift).reshape(-1)
     else:
-        blocks = LyapunovBlocks(A, Q, shift)
-        off = Q - np.diag(np.diag(Q))
+        blocks, coupled = _splitting(A, Q, shift)
 
         def matvec(v: np.ndarray) -> np.ndarray:
             X = v.reshape(shape)
-            return (X + blocks.solve(np.einsum("ji,jab->iab", off, X))).reshape(-1)
+            return (X + coupled(X)).reshape(-1)
 
         b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
@@ -391,11 +405,10 @@ def splitting_sign(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
     else:
         if np.any(2 * np.linalg.eigvals(A).real.max(axis=1) + np.diag(Q) >= shift):
             return 0
-        blocks = LyapunovBlocks(A, Q, shift)
-        off = Q - np.diag(np.diag(Q))
+        _, coupled = _splitting(A, Q, shift)
 
         def positive(X: np.ndarray) -> np.ndarray:
-            return -blocks.solve(np.einsum("ji,jab->iab", off, X))
+            return -coupled(X)
 
     X = np.broadcast_to(np.eye(n), A.shape).copy()
     with np.errstate(all="ignore"):
