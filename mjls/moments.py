@@ -58,7 +58,7 @@ from ._validation import (
     check_timepts,
     disturbance_function,
 )
-from .model import MarkovJumpSystem, check_system
+from .model import MarkovJumpSystem, _count, check_system
 
 __all__ = [
     "MomentResponse",
@@ -339,10 +339,6 @@ class MomentResponse:
 
     def _repr_html_(self) -> str:
         return f"<pre>{html.escape(repr(self))}</pre>"
-
-
-def _count(k: int, noun: str) -> str:
-    return f"{k} {noun}{'' if k == 1 else 's'}"
 
 
 def moment_response(
