@@ -440,7 +440,7 @@ def _check_symmetric(stack: np.ndarray, name: str) -> np.ndarray:
         if asym > WEIGHT_RTOL * max(1.0, float(np.abs(M).max())):
             raise ValueError(f"{name} must be symmetric in every mode, got "
                              f"max |{name} - {name}^T| = {asym:.3g} in mode {i}")
-    return 0.5 * (stack + np.swapaxes(stack, 1, 2))
+    return sym(stack)
 
 
 def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
@@ -605,7 +605,7 @@ def _decoupled_riccati(prob: _Problem, i: int, qii: float, coupled: np.ndarray,
             raise np.linalg.LinAlgError(str(exc)) from None
     if not np.all(np.isfinite(Pi)):
         raise np.linalg.LinAlgError("the solution is not finite")
-    return 0.5 * (Pi + Pi.T)
+    return sym(Pi)
 
 
 # -- phase 2: Newton-Kleinman ------------------------------------------------------------------
