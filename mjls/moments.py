@@ -48,16 +48,17 @@ from ._lyapunov import (
     noise_cov,
     operator_matrix,
     operator_sparse,
-    solve_stationary,
 )
 from ._validation import (
     as_matrix,
     as_vector,
     check_distribution,
+    check_flag,
+    check_option,
     check_timepts,
     disturbance_function,
 )
-from .model import MarkovJumpSystem, check_system
+from .model import MarkovJumpSystem, _count, check_system
 
 __all__ = [
     "MomentResponse",
@@ -66,18 +67,6 @@ __all__ = [
     "ms_stability",
     "steady_state_moment",
 ]
-
-def _check_option(value: Any, name: str, options: tuple[str, ...]) -> str:
-    if not isinstance(value, str) or value not in options:
-        listed = ", ".join(repr(o) for o in options)
-        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
-    return value
-
-
-def _check_flag(value: Any, name: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
 
 
 # -- stability -------------------------------------------------------------------------------
@@ -183,7 +172,7 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
     (True, -1.69, True)
     """
     cl = check_system(cl, "cl")
-    _check_option(method, "method", ("auto", "dense", "arnoldi"))
+    check_option(method, "method", ("auto", "dense", "arnoldi"))
     dim = cl.nmodes * cl.nstates**2
     if method == "auto":
         method = "dense" if dim <= DENSE_LIMIT else "arnoldi"
@@ -259,13 +248,14 @@ def steady_state_moment(
     True
     """
     cl = check_system(cl, "cl")
-    per_mode = _check_flag(per_mode, "per_mode")
-    _check_option(method, "method", ("auto", "dense", "iterative"))
+    per_mode = check_flag(per_mode, "per_mode")
+    check_option(method, "method", ("auto", "dense", "iterative"))
     pi = cl.stationary_distribution()
+    failure = None
     try:
         X, sign = certified_stationary(cl, pi, method)
-    except RuntimeError:
-        X, sign = None, 0
+    except RuntimeError as err:   # GMRES did not converge: first decide stability
+        failure, sign = err, 0
     if sign == 0:
         verdict = ms_stability(cl, method={"iterative": "arnoldi"}.get(method, method))
         sign = 1 if verdict.stable else -1
@@ -277,8 +267,8 @@ def steady_state_moment(
     if sign < 0:
         raise ValueError(f"cl is not mean-square stable ({detail}): it has no steady-state "
                          "moment")
-    if X is None:
-        X = solve_stationary(cl, pi, method)
+    if failure is not None:
+        raise failure
     return X if per_mode else X.sum(axis=0)
 
 
@@ -349,10 +339,6 @@ class MomentResponse:
 
     def _repr_html_(self) -> str:
         return f"<pre>{html.escape(repr(self))}</pre>"
-
-
-def _count(k: int, noun: str) -> str:
-    return f"{k} {noun}{'' if k == 1 else 's'}"
 
 
 def moment_response(

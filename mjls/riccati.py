@@ -103,7 +103,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import DENSE_LIMIT, LyapunovBlocks, decide_below, operator_matrix, single_thread
+from ._lyapunov import DENSE_LIMIT, decide_below, gmres_shifted, operator_matrix, single_thread
 from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem, check_system
@@ -123,16 +123,8 @@ LYAPUNOV_RTOL = 1e-12
 #: Relative residual of the coupled Lyapunov equation accepted when GMRES stops early.
 LYAPUNOV_ACCEPT = 1e-9
 
-#: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve,
-#: and in the start-up's stability test of the gains of a sweep.
+#: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve.
 NEWTON_RESTARTS = 200
-TRIAL_RESTARTS = 5
-
-#: Stability test of the start-up sweeps' gains: ``"certificate"``, one shifted solve
-#: decided by its residual (``mjls._lyapunov``, GMRES to a loose tolerance suffices), or
-#: ``"solve"``, an accurate cost solve checked as a Lyapunov certificate (the former
-#: default, kept for ``benchmarks/bench_riccati.py --compare``).
-STARTUP_TEST = "certificate"
 
 #: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
 #: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
@@ -448,7 +440,7 @@ def _check_symmetric(stack: np.ndarray, name: str) -> np.ndarray:
         if asym > WEIGHT_RTOL * max(1.0, float(np.abs(M).max())):
             raise ValueError(f"{name} must be symmetric in every mode, got "
                              f"max |{name} - {name}^T| = {asym:.3g} in mode {i}")
-    return 0.5 * (stack + np.swapaxes(stack, 1, 2))
+    return sym(stack)
 
 
 def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
@@ -541,37 +533,17 @@ def _T(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
-def _certifies(prob: _Problem, Y: np.ndarray, K: np.ndarray) -> bool:
-    """True if Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
-
-    That is a Lyapunov certificate of mean-square stability of u = K x (Costa, Fragoso and
-    Todorov 2013, ch. 3; Costa, Fragoso and Marques 2005, ch. 3), checked in floating
-    point on the given Y with the relative margin ``WEIGHT_RTOL``.
-    """
-    if not np.all(np.isfinite(Y)):
-        return False
-    eig_y = np.linalg.eigvalsh(sym(Y))
-    eig_m = np.linalg.eigvalsh(sym(prob.lyapunov(Y, K)))
-    return bool(eig_y.min() > WEIGHT_RTOL * np.abs(eig_y).max()
-                and eig_m.max() < -WEIGHT_RTOL * np.abs(eig_m).max())
-
-
 def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     """Exact mean-square stability test of u = K x through one coupled Lyapunov solve.
 
     The loop is stable if and only if the shifted equation of its moment operator with
     right-hand side -I has a positive definite solution; ``mjls._lyapunov`` decides that
     from the residual of the computed solution, so a loose solve suffices and an
-    inconclusive one counts as "no" (the sweeps go on).  With ``STARTUP_TEST = "solve"``
-    the cost equation with unit stage weight is solved accurately instead and its solution
-    checked to be a Lyapunov certificate.
+    inconclusive one counts as "no" (the sweeps go on).
     """
-    if STARTUP_TEST == "certificate":
-        dense = prob.N * prob.n**2 <= DENSE_LIMIT
-        return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
-                            1.0 if prob.discrete else 0.0) > 0
-    eye = np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n))
-    return _certifies(prob, _cost_solve(prob, K, eye, TRIAL_RESTARTS), K)
+    dense = prob.N * prob.n**2 <= DENSE_LIMIT
+    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
+                        1.0 if prob.discrete else 0.0) > 0
 
 
 # -- phase 1: decoupled Riccati sweeps ---------------------------------------------------------
@@ -633,7 +605,7 @@ def _decoupled_riccati(prob: _Problem, i: int, qii: float, coupled: np.ndarray,
             raise np.linalg.LinAlgError(str(exc)) from None
     if not np.all(np.isfinite(Pi)):
         raise np.linalg.LinAlgError("the solution is not finite")
-    return 0.5 * (Pi + Pi.T)
+    return sym(Pi)
 
 
 # -- phase 2: Newton-Kleinman ------------------------------------------------------------------
@@ -707,33 +679,23 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
                           restarts: int) -> np.ndarray:
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
 
-    Continuous time: GMRES on Y + D^{-1} O(Y) = D^{-1} rhs, the regular splitting in which
-    D_i(Y) = Acl_i^T Y_i + Y_i Acl_i + q_ii Y_i is one Lyapunov operator per mode (solved with
-    Schur forms computed once) and O(Y)_i = sum_{j != i} q_ij Y_j; for a mean-square stable
-    loop rho(D^{-1} O) < 1.  Discrete time: GMRES on I - T*, whose spectrum lies in the disc
-    of radius rho(T) < 1 around 1.
+    Continuous time: L* is the second-moment operator of the transposed loop with the
+    transposed generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
+    on its regular splitting (one Lyapunov operator per mode; for a mean-square stable
+    loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
+    GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
-    N, n = prob.N, prob.n
-    shape, dim = (N, n, n), N * n * n
-    if prob.discrete:
-        def matvec(v: np.ndarray) -> np.ndarray:
-            Y = v.reshape(shape)
-            return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
+    if not prob.discrete:
+        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=LYAPUNOV_RTOL,
+                             maxiter=restarts)[0]
+    shape, dim = rhs.shape, rhs.size
 
-        b = rhs.reshape(-1)
-    else:
-        # Solves (Acl_i^T + q_ii/2) Z + Z (Acl_i + q_ii/2) = Y: the moments helper applied to
-        # the transposed loop, which has the same generator.
-        blocks = LyapunovBlocks(_T(Acl), prob.G)
-        off = prob.G - np.diag(np.diag(prob.G))
+    def matvec(v: np.ndarray) -> np.ndarray:
+        Y = v.reshape(shape)
+        return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
 
-        def matvec(v: np.ndarray) -> np.ndarray:
-            Y = v.reshape(shape)
-            return (Y + blocks.solve(np.einsum("ij,jab->iab", off, Y))).reshape(-1)
-
-        b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread():
-        x, _ = scipy.sparse.linalg.gmres(op, b, rtol=LYAPUNOV_RTOL, atol=0.0, restart=60,
-                                         maxiter=restarts)
+        x, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1), rtol=LYAPUNOV_RTOL, atol=0.0,
+                                         restart=60, maxiter=restarts)
     return x.reshape(shape)
