@@ -79,8 +79,9 @@ Todorov 2013, ch. 5; Costa, Fragoso and Marques 2005, ch. 4).  The certificate s
 value next to the exact :func:`mjls.h2_norm`.
 
 cvxpy is imported when one of these functions is called, not by ``import mjls``.  The
-module is longer than most (about 800 lines) because the two-sided certificate needs its own
-exact Gramian, policy-iteration and excitation machinery, which the H2 certificate and
+module is longer than most (about 780 lines) because the two-sided certificate needs its own
+policy-iteration and excitation machinery (its exact Gramians solve the adjoint of the
+second-moment operator of ``mjls._lyapunov``), which the H2 certificate and
 ``mjls.norm_synthesis`` reuse; split, the pieces would only import each other.
 """
 
@@ -95,6 +96,7 @@ import numpy as np
 import scipy.linalg
 
 from ._linalg import readonly, sym
+from ._lyapunov import _matrix
 from ._sdp import (
     Checks,
     definite_slack,
@@ -176,25 +178,6 @@ def _feedthrough(value: Any, N: int, r: int, l: int) -> np.ndarray:
 
 
 # -- exact quadratic forms: coupled observability Gramians -------------------------------------
-def _adjoint_operator(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
-    """Matrix of Z -> (A_i^T Z_i + Z_i A_i + sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i."""
-    N, n = A.shape[0], A.shape[1]
-    eye = np.eye(n)
-    M = np.zeros((N * n * n, N * n * n))
-    for i in range(N):
-        rows = slice(i * n * n, (i + 1) * n * n)
-        for j in range(N):
-            cols = slice(j * n * n, (j + 1) * n * n)
-            if discrete:
-                M[rows, cols] = Q[i, j] * np.kron(A[i].T, A[i].T)
-            elif i == j:
-                M[rows, cols] = (np.kron(A[i].T, eye) + np.kron(eye, A[i].T)
-                                 + Q[i, i] * np.eye(n * n))
-            else:
-                M[rows, cols] = Q[i, j] * np.eye(n * n)
-    return M
-
-
 def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
               check: bool = True) -> list | None:
     """Coupled observability Gramians for each weight stack R; None if not MS stable.
@@ -203,7 +186,9 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
     its Gramian for the weight I is positive definite, so that weight rides along.
     """
     N, n = A.shape[0], A.shape[1]
-    M = _adjoint_operator(A, Q, discrete)
+    # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i + sum_j q_ij Z_j)_i
+    # or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix on the row-major vec.
+    M = _matrix(A, Q, discrete).T
     lhs = np.eye(M.shape[0]) - M if discrete else -M
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
     rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
