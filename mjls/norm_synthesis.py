@@ -410,18 +410,27 @@ def _solve_lmis(cp, d: _Data, Y, U, cons, hinf: bool, solver, margin, backoff,
 
 def _verify(cl: MarkovJumpSystem, hinf: bool, level: float, rtol: float, solver,
             solver_options, what: str, status: str):
-    """Exact MS test and the achieved norm by analysis; raise unless it is <= level."""
-    verdict = ms_stability(cl)
-    if not verdict.stable:
-        raise InfeasibleError(f"{what}: the recovered gains do not stabilise the loop in mean "
-                              f"square (abscissa {verdict.abscissa:.3g})", status=status)
+    """Exact MS test and the achieved norm by analysis; raise unless it is <= level.
+
+    Returns the abscissa, the H-infinity certificate (None for H2) and the achieved norm.
+    :func:`mjls.hinf_norm` runs the exact mean-square test itself (no P when unstable), so
+    it is not repeated here.
+    """
     analysis = hinf_norm(cl, solver=solver, solver_options=solver_options) if hinf else None
+    if hinf:
+        stable, abscissa = analysis.P is not None, analysis.abscissa
+    else:
+        verdict = ms_stability(cl)
+        stable, abscissa = verdict.stable, verdict.abscissa
+    if not stable:
+        raise InfeasibleError(f"{what}: the recovered gains do not stabilise the loop in mean "
+                              f"square (abscissa {abscissa:.3g})", status=status)
     achieved = analysis.norm if hinf else h2_norm(cl)
     if not achieved <= level * (1 + rtol):
         raise InfeasibleError(f"{what}: achieved norm {achieved:.6g} (by analysis) exceeds the "
                               f"promised level {level:.6g}", status=status,
                               margin=level * (1 + rtol) - achieved)
-    return verdict, analysis, float(achieved)
+    return abscissa, analysis, float(achieved)
 
 
 def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_options,
@@ -437,14 +446,14 @@ def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_opti
     except (np.linalg.LinAlgError, TypeError):
         raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
     cl = d.loop(K, hinf)
-    verdict, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
+    abscissa, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
                                           status)
     Yv = sym(np.stack([Yi.value for Yi in Y]))
     return NormSynthesis(
         criterion="Hinf" if hinf else "H2", feedback=d.feedback,
         gains=[readonly(Ki) for Ki in K], level=level, optimum=optimum, norm=achieved,
         analysis=analysis,
-        P=[readonly(np.linalg.inv(Yi)) for Yi in Yv], abscissa=verdict.abscissa,
+        P=[readonly(np.linalg.inv(Yi)) for Yi in Yv], abscissa=abscissa,
         closed_loop=cl, exact=d.feedback == "state", margin=margin, rtol=rtol,
         status=status, solver=solver, solve_time=elapsed)
 
