@@ -306,7 +306,7 @@ def critical_arrival_probability(
 
 # -- expected covariance bounds for i.i.d. arrivals -------------------------------------------
 @dataclass(frozen=True, repr=False)
-class CovarianceBounds:
+class CovarianceBounds(_report.Summary):
     r"""Bounds :math:`\bar S \le \lim E[P_t] \le \bar V` for independent arrivals.
 
     Attributes
@@ -342,12 +342,8 @@ class CovarianceBounds:
             ("iterations", str(self.iterations), "fixed-point iterations for upper"),
         ]
 
-    def __repr__(self) -> str:
-        return _report.text("CovarianceBounds: lower <= lim E[P_t] <= upper", self._rows())
-
-    def _repr_html_(self) -> str:
-        return _report.html_table("CovarianceBounds: lower <= lim E[P_t] <= upper",
-                                  self._rows())
+    def _title(self) -> str:
+        return "CovarianceBounds: lower <= lim E[P_t] <= upper"
 
 
 def _riccati_step(A, C, Q, R, P, gamma):
@@ -430,7 +426,7 @@ def expected_covariance_bounds(
 
 # -- Markovian arrivals: Monte Carlo of the random Riccati recursion ------------------------
 @dataclass(frozen=True, repr=False)
-class RiccatiMonteCarlo:
+class RiccatiMonteCarlo(_report.Summary):
     r"""Monte Carlo estimate of :math:`E[P_t]` under Gilbert-Elliott arrivals.
 
     Attributes
@@ -481,13 +477,8 @@ class RiccatiMonteCarlo:
             ("n_paths", str(self.n_paths), "channel paths"),
         ]
 
-    def __repr__(self) -> str:
-        return _report.text("RiccatiMonteCarlo: E[P_t] under Gilbert-Elliott arrivals",
-                            self._rows())
-
-    def _repr_html_(self) -> str:
-        return _report.html_table("RiccatiMonteCarlo: E[P_t] under Gilbert-Elliott arrivals",
-                                  self._rows())
+    def _title(self) -> str:
+        return "RiccatiMonteCarlo: E[P_t] under Gilbert-Elliott arrivals"
 
 
 def gilbert_elliott_covariance(

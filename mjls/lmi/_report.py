@@ -59,3 +59,19 @@ def html_table(title: str, rows: Sequence[Row]) -> str:
         f"<td>{html.escape(note)}</td></tr>" for name, value, note in rows)
     return (f"<div><p><b>{html.escape(title)}</b></p>"
             f"<table>{body}</table></div>")
+
+
+class Summary:
+    """Text and HTML views of a result from its ``_title()`` and ``_rows()``."""
+
+    def _title(self) -> str:
+        raise NotImplementedError
+
+    def _rows(self) -> list[Row]:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return text(self._title(), self._rows())
+
+    def _repr_html_(self) -> str:
+        return html_table(self._title(), self._rows())

@@ -79,7 +79,7 @@ _OBJECTIVES = ("bound", "gamma3")
 
 
 @dataclass(frozen=True, repr=False)
-class UBSCertificate:
+class UBSCertificate(_report.Summary):
     r"""A verified Proposition 1 certificate of mean-square ultimate boundedness.
 
     Attributes
@@ -242,12 +242,6 @@ class UBSCertificate:
         return (f"UBSCertificate (Proposition 1, {domain} time, objective "
                 f"{self.objective!r}): verified; {self.solver} {self.status}, "
                 f"{self.solve_time:.3g} s")
-
-    def __repr__(self) -> str:
-        return _report.text(self._title(), self._rows())
-
-    def _repr_html_(self) -> str:
-        return _report.html_table(self._title(), self._rows())
 
 
 def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, margin: float,

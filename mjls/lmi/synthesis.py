@@ -106,7 +106,7 @@ __all__ = ["SynthesisResult", "pgc_synthesis", "ssc_synthesis"]
 
 
 @dataclass(frozen=True, repr=False)
-class SynthesisResult:
+class SynthesisResult(_report.Summary):
     r"""Verified gains from Proposition 2 (SSC) or Proposition 3 (PGC).
 
     Attributes
@@ -231,12 +231,6 @@ class SynthesisResult:
              _report.nums(self.vertex_abscissae), "exact mean-square test, < 0"),
         ]
         return rows
-
-    def __repr__(self) -> str:
-        return _report.text(self._title(), self._rows())
-
-    def _repr_html_(self) -> str:
-        return _report.html_table(self._title(), self._rows())
 
 
 def _check_design(gamma1: Any, gamma2: Any, gamma3: Any,
