@@ -54,6 +54,17 @@ def random_loop(seed, dt, N=3, n=3, l=2, r=2):
     return mjls.MarkovJumpSystem(A, E, C, random_chain(rng, N, dt), dt=dt, process_noise=E)
 
 
+def one_mode_plant(rng, n, outputs, dt):
+    """A stable (A, E, C) with two disturbance inputs, drawn in that order."""
+    A = stable_modes(rng, 1, n, dt)[0]
+    return A, rng.normal(size=(n, 2)), rng.normal(size=(outputs, n))
+
+
+def one_mode(A, E, C, dt):
+    """The plant as a one-mode Markov jump system."""
+    return mjls.MarkovJumpSystem(A, E, C, [[1.0]] if dt else [[0.0]], dt=dt)
+
+
 def sweep_norm(A, E, C, dt):
     """Peak of sigma_max(C (sI - A)^-1 E) over frequency: a grid, then a bounded refinement."""
     n = A.shape[0]
@@ -75,10 +86,8 @@ def sweep_norm(A, E, C, dt):
 @settings(max_examples=8)
 @given(seed=SEEDS, dt=DTS)
 def test_one_mode_equals_the_frequency_sweep(seed, dt):
-    rng = np.random.default_rng(seed)
-    A = stable_modes(rng, 1, 3, dt)[0]
-    E, C = rng.normal(size=(3, 2)), rng.normal(size=(2, 3))
-    cert = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, [[1.0]] if dt else [[0.0]], dt=dt))
+    A, E, C = one_mode_plant(np.random.default_rng(seed), 3, 2, dt)
+    cert = mjls.hinf_norm(one_mode(A, E, C, dt))
     assert cert.verified
     assert cert.norm == pytest.approx(sweep_norm(A, E, C, dt), rel=1e-6)
 
@@ -87,12 +96,10 @@ def test_one_mode_equals_the_frequency_sweep(seed, dt):
 @settings(max_examples=8)
 @given(seed=SEEDS, dt=DTS)
 def test_one_mode_equals_slicot(seed, dt):
-    rng = np.random.default_rng(seed)
-    A = stable_modes(rng, 1, 4, dt)[0]
-    E, C = rng.normal(size=(4, 2)), rng.normal(size=(3, 4))
+    A, E, C = one_mode_plant(np.random.default_rng(seed), 4, 3, dt)
     sys = control.ss(A, E, C, np.zeros((3, 2)), dt=dt if dt else 0)
     reference = control.norm(sys, "inf", tol=1e-10, method="slycot")
-    cert = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, [[1.0]] if dt else [[0.0]], dt=dt))
+    cert = mjls.hinf_norm(one_mode(A, E, C, dt))
     assert cert.norm == pytest.approx(reference, rel=1e-6)
 
 
@@ -100,9 +107,8 @@ def test_one_mode_equals_slicot(seed, dt):
 @given(seed=SEEDS, dt=DTS)
 def test_identical_modes_give_the_one_mode_norm(seed, dt):
     rng = np.random.default_rng(seed)
-    A = stable_modes(rng, 1, 3, dt)[0]
-    E, C = rng.normal(size=(3, 2)), rng.normal(size=(2, 3))
-    one = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, [[1.0]] if dt else [[0.0]], dt=dt))
+    A, E, C = one_mode_plant(rng, 3, 2, dt)
+    one = mjls.hinf_norm(one_mode(A, E, C, dt))
     many = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, random_chain(rng, 3, dt), dt=dt))
     assert many.norm == pytest.approx(one.norm, rel=1e-6)
 
