@@ -1,8 +1,8 @@
 r"""Pieces shared by the analysis, synthesis and sweep modules of :mod:`mjls.lmi`.
 
 The coupled Lyapunov expression of a loop in either time domain, the validation of the
-arguments every LMI function takes (the loop, the vertex generators, the margin), the
-decay rate of :math:`E[V]` and the floating-point check of a certificate.
+vertex generators every LMI function takes, the decay rate of :math:`E[V]` and the
+floating-point check of a certificate.
 
 For :math:`V(x, i) = x^T P_i x` the expected one-step (or infinitesimal) change is
 :math:`x^T \mathcal{Q}_i x + \operatorname{tr}(W_i^T \Pi_i W_i)` with
@@ -25,8 +25,8 @@ import scipy.linalg
 from .._linalg import sym
 from .._lyapunov import solve_stationary
 from .._sdp import EIG_RTOL, Checks, norm2
-from .._validation import check_generator, check_positive
-from ..model import MarkovJumpSystem, check_system
+from .._validation import check_generator
+from ..model import MarkovJumpSystem
 
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
 #: :math:`P_i \ge I` (any positive value gives the same feasibility verdict).
@@ -47,15 +47,6 @@ EXACT_DENSE_LIMIT = 100
 #: from :math:`\bar\gamma_1 > 0`; the margin keeps the decay-rate claim clear of the
 #: solver's tolerance.
 PGC_MARGIN = 1e-6
-
-
-def check_loop(sys: Any, name: str) -> MarkovJumpSystem:
-    """A MarkovJumpSystem in either time domain (the LMIs dispatch on ``sys.dt``)."""
-    return check_system(sys, name)
-
-
-def check_margin(margin: Any) -> float:
-    return check_positive(margin, "margin")
 
 
 def check_vertices(sys: MarkovJumpSystem, generators: Any) -> np.ndarray:

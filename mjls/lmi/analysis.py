@@ -57,16 +57,14 @@ import scipy.optimize
 
 from .._linalg import readonly, sym
 from .._sdp import Checks, failure_hint, require_cvxpy, resolve_solver, solve
-from .._validation import as_vector, check_mode
+from .._validation import as_vector, check_mode, check_positive
 from ..exceptions import InfeasibleError
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
 from . import _report
 from ._common import (
     ANALYSIS_MARGIN,
     check_certificate,
-    check_loop,
-    check_margin,
     conservatism,
     coupled_lyapunov,
     noise_term,
@@ -466,8 +464,8 @@ def ubs_analysis(
     bound 1.3333, exact 1.3333
     """
     cp = require_cvxpy("ubs_analysis")
-    cl = check_loop(cl, "cl")
-    margin = check_margin(margin)
+    cl = check_system(cl, "cl")
+    margin = check_positive(margin, "margin")
     if objective not in _OBJECTIVES:
         raise ValueError(f"objective must be one of {_OBJECTIVES}, got {objective!r}")
     solver = resolve_solver(cp, solver)

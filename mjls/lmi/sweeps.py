@@ -21,9 +21,9 @@ import numpy as np
 from .._sdp import require_cvxpy, resolve_solver, solve
 from .._validation import check_positive
 from ..exceptions import InfeasibleError
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from . import _report
-from ._common import PGC_MARGIN, check_loop, check_margin, check_vertices
+from ._common import PGC_MARGIN, check_vertices
 from ._synthesis_lmi import SynthesisLMI
 from .synthesis import verify_synthesis
 
@@ -249,12 +249,12 @@ def pgc_sweep(
     [0.178, 0.545]
     """
     cp = require_cvxpy("pgc_sweep")
-    sys = check_loop(sys, "sys")
+    sys = check_system(sys, "sys")
     g1s, g2s, g3s = _grid(gamma1, "gamma1"), _grid(gamma2, "gamma2"), _grid(gamma3, "gamma3")
     if sys.isdtime() and max(g1s) >= 1:
         raise ValueError("every gamma1 must lie in (0, 1) for a discrete-time system (a "
                          f"decay of E[V] per step), got {max(g1s):g}")
-    margin = check_margin(margin)
+    margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     start = time.perf_counter()

@@ -87,15 +87,13 @@ import numpy as np
 from .._linalg import readonly, sym
 from .._sdp import FEAS_RTOL, Checks, require_cvxpy, resolve_solver, solve
 from .._validation import check_positive
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from ..moments import ms_stability
 from . import _report
 from ._common import (
     PGC_MARGIN,
     SSC_MARGIN,
     check_certificate,
-    check_loop,
-    check_margin,
     check_vertices,
     conservatism,
 )
@@ -393,8 +391,8 @@ def ssc_synthesis(
     (0.1, True)
     """
     cp = require_cvxpy("ssc_synthesis")
-    sys = check_loop(sys, "sys")
-    margin = check_margin(margin)
+    sys = check_system(sys, "sys")
+    margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
@@ -489,9 +487,9 @@ def pgc_synthesis(
     eq. 41: 50.3, proven: 34.0, exact: 0.545
     """
     cp = require_cvxpy("pgc_synthesis")
-    sys = check_loop(sys, "sys")
+    sys = check_system(sys, "sys")
     design = _check_design(gamma1, gamma2, gamma3, sys.isdtime())
-    margin = check_margin(margin)
+    margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     lmi = SynthesisLMI(cp, sys, vertices, "pgc", margin)
