@@ -150,14 +150,14 @@ def _design(sys: Any, detector: Any, hinf: bool, input: Any, output: Any,
     except (np.linalg.LinAlgError, TypeError, AttributeError):
         raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
     cl = _performance_loop(sys, detector, d, K, hinf)
-    verdict, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
-                                          status)
+    abscissa, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
+                                           status)
     Yv = sym(np.stack([Ya.value for Ya in Y]))
     return NormSynthesis(
         criterion="Hinf" if hinf else "H2", feedback="output",
         gains=[readonly(Kl) for Kl in K], level=level, optimum=optimum, norm=achieved,
         analysis=analysis, P=[readonly(np.linalg.inv(Ya)) for Ya in Yv],
-        abscissa=verdict.abscissa, closed_loop=cl, exact=False, margin=margin, rtol=rtol,
+        abscissa=abscissa, closed_loop=cl, exact=False, margin=margin, rtol=rtol,
         status=status, solver=solver, solve_time=elapsed,
         outputs=tuple(detector.output_names))
 
