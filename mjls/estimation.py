@@ -78,6 +78,7 @@ from ._validation import (
     check_positive,
     real_array,
 )
+from ._vanloan import interval_maps
 from .model import MarkovJumpSystem, check_system
 
 __all__ = [
@@ -92,70 +93,16 @@ __all__ = [
 MEASUREMENTS = _MEASUREMENTS
 
 
-def _covariance_step(A: np.ndarray, GGT: np.ndarray, t: float) -> np.ndarray:
-    """Van Loan's ``int_0^t e^{As} GG^T e^{A^T s} ds`` for a step with ``||A t|| <= 1``.
-
-    The integral is linear in ``G G^T``, which enters the block exponential scaled to
-    ``||G G^T t|| = 1``: the exponential is accurate relative to its norm, and this makes
-    that norm the size of the integral.
-    """
-    n = A.shape[0]
-    scale = float(np.linalg.norm(GGT, 1)) * t
-    if scale == 0:
-        return np.zeros((n, n))
-    V = np.zeros((2 * n, 2 * n))
-    V[:n, :n], V[:n, n:], V[n:, n:] = -A, GGT / scale, A.T
-    W = scipy.linalg.expm(V * t)
-    return scale * (W[n:, n:].T @ W[:n, n:])
-
-
-def _covariance(A: np.ndarray, GGT: np.ndarray, h: float) -> np.ndarray:
-    """``Qd = int_0^h e^{As} GG^T e^{A^T s} ds`` without overflow for stiff stable ``A``.
-
-    Van Loan's block exponential holds ``e^{-Ah}``, which overflows for a stiff stable
-    ``A`` (``a = -1e4``, ``h = 0.1``: ``e^{1000}``) although ``Qd`` is small.  When
-    ``||A h|| > 1`` the step is split into ``2^s`` pieces with ``||A h|| / 2^s <= 1``; the
-    integral over one piece is computed in the real Schur basis ``A = U T U^T`` and
-    doubled ``s`` times by the exact semigroup rule
-    ``Qd(2t) = Qd(t) + Phi(t) Qd(t) Phi(t)^T``, carried in ``E = Phi - I`` so that slow
-    modes, whose ``Phi`` is close to ``I`` on a piece, keep their digits (as ``expm1``
-    does): ``Qd(2t) = 2 Qd + E Qd + Qd E^T + E Qd E^T`` and ``E(2t) = 2E + E^2``.  Every
-    ``Qd`` is positive semidefinite and grows with ``t``, so the sums lose nothing to
-    cancellation.
-    """
-    norm = float(np.linalg.norm(A, 1)) * h
-    if norm <= 1:
-        Qd = _covariance_step(A, GGT, h)
-        return 0.5 * (Qd + Qd.T)
-    s = int(np.ceil(np.log2(norm)))
-    n = A.shape[0]
-    t = h / 2.0**s
-    T, U = scipy.linalg.schur(A, output="real")
-    Qd = _covariance_step(T, U.T @ GGT @ U, t)
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n], M[:n, n:] = T, np.eye(n)
-    E = T @ scipy.linalg.expm(M * t)[:n, n:]  # e^{Tt} - I = T int_0^t e^{Ts} ds
-    with np.errstate(over="ignore", invalid="ignore"):
-        for _ in range(s):
-            EQ = E @ Qd
-            Qd = 2 * Qd + EQ + EQ.T + EQ @ E.T
-            E = 2 * E + E @ E
-        Qd = U @ Qd @ U.T
-    return 0.5 * (Qd + Qd.T)
-
-
 def _van_loan(A: np.ndarray, B: np.ndarray, GGT: np.ndarray, h: float):
     """Phi = e^{Ah}, Gamma = int_0^h e^{As} B ds and Qd = int_0^h e^{As} GG^T e^{A^T s} ds.
 
-    ``Phi`` and ``Gamma`` are blocks of one exponential (Van Loan 1978), which holds no
-    growing term for a stable ``A``; ``Qd`` comes from :func:`_covariance`.
+    Van Loan's block exponential over ``h / 2^k`` composed ``k`` times
+    (:func:`mjls._vanloan.interval_maps`), so a stiff stable ``A`` does not overflow.
     """
-    n, k = B.shape
-    M = np.zeros((n + k, n + k))
-    M[:n, :n], M[:n, n:] = A, B
+    noisy = bool(np.any(GGT))
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported by the caller
-        F = scipy.linalg.expm(M * h)
-        return F[:n, :n], F[:n, n:], _covariance(A, GGT, h)
+        T = interval_maps(A[None], B[None], GGT[None] if noisy else None, h)
+    return T.phi[0], T.gam[0], T.sig[0] if noisy else np.zeros_like(A)
 
 
 def discretize(

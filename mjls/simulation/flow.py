@@ -31,17 +31,17 @@ rather than on the exponential.
 Intervals cut by the chain's jumps have random lengths.  Their maps come from a table:
 with ``s = h_max (sum_j d_j R^-(j+1)) + rho`` (digits ``d_j`` in base ``R``), the map is the
 composition of the tabulated maps of ``h_max d_j R^-(j+1)`` and of the Taylor map of the
-short remainder ``rho``, all in the same mode (so they commute).
+short remainder ``rho``, all in the same mode (so they commute).  The block matrices, the
+triples, their composition and the maps over one long interval are those of
+:mod:`mjls._vanloan`, which :func:`mjls.discretize` uses too.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-import scipy.linalg
 
-from .._linalg import psd_factor, sym
+from .._linalg import psd_factor
+from .._vanloan import Triple, generator, interval_maps, then, triple
 from .threads import engine_blas_threads
 
 #: Base of the digits of interval lengths in the table of maps.
@@ -54,32 +54,10 @@ TAYLOR_THETA = 2.0**-10
 TAYLOR_DEGREE = 4
 
 
-class Triple:
-    """Stacks ``(Phi, Gamma, Sigma)`` of affine Gaussian maps; ``Sigma`` None if noiseless."""
-
-    __slots__ = ("gam", "phi", "sig")
-
-    def __init__(self, phi: np.ndarray, gam: np.ndarray, sig: np.ndarray | None) -> None:
-        self.phi, self.gam, self.sig = phi, gam, sig
-
-    def take(self, index) -> Triple:
-        return Triple(self.phi[index], self.gam[index],
-                      None if self.sig is None else self.sig[index])
-
-
 def _put(table: Triple, index, value: Triple) -> None:
     table.phi[index], table.gam[index] = value.phi, value.gam
     if table.sig is not None:
         table.sig[index] = value.sig
-
-
-def then(first: Triple, second: Triple) -> Triple:
-    """The map ``first`` followed by ``second`` (stacks broadcast against each other)."""
-    P = second.phi
-    sig = None
-    if first.sig is not None:        # symmetric up to rounding; factors symmetrise
-        sig = P @ first.sig @ np.swapaxes(P, -1, -2) + second.sig
-    return Triple(P @ first.phi, P @ first.gam + second.gam, sig)
 
 
 class Flow:
@@ -104,14 +82,9 @@ class Flow:
         r = Bin.shape[2]
         self.n, self.m, self.r = n, m, r
         self.noisy = bool(np.any(W))
-        K = 2 * n + r if self.noisy else n + r
-        H = np.zeros((N, K, K))
-        H[:, :n, :n] = A
-        H[:, :n, K - r:] = Bin
-        if self.noisy:
-            H[:, :n, n:2 * n] = W
-            H[:, n:2 * n, n:2 * n] = -np.swapaxes(A, 1, 2)
-        self.H = H
+        self.A, self.Bin, self.W = A, Bin, (W if self.noisy else None)
+        self.H = H = generator(A, Bin, self.W)
+        K = H.shape[1]
         self.h_max = float(h_max)
         norm = float(np.abs(H).sum(axis=1).max()) * self.h_max
         self.levels = 0
@@ -138,32 +111,12 @@ class Flow:
         for i in np.unique(modes):                  # one product per mode
             sel = modes == i
             F[sel] = (coef[sel] @ self.taylor_rows[i]).reshape(-1, n, K)
-        return self._triple(F)
-
-    def _triple(self, F: np.ndarray) -> Triple:
-        """The maps in (the first block rows of) block exponentials of bounded norm."""
-        n, r = self.n, self.r
-        phi = np.ascontiguousarray(F[:, :n, :n])          # contiguous stacks multiply faster
-        gam = np.ascontiguousarray(F[:, :n, F.shape[2] - r:])
-        sig = sym(F[:, :n, n:2 * n] @ np.swapaxes(phi, 1, 2)) if self.noisy else None
-        return Triple(phi, gam, sig)
-
-    def _long(self, modes: np.ndarray, s: float) -> Triple:
-        """Maps over one length ``s`` of any size: the block exponential over ``s / 2^k``
-        with ``||H||_1 s / 2^k <= 1`` (:func:`scipy.linalg.expm`), doubled ``k`` times."""
-        norm = float(np.abs(self.H[modes]).sum(axis=1).max()) * s
-        k = max(0, math.ceil(math.log2(norm))) if norm > 0 else 0
-        F = scipy.linalg.expm(self.H[modes] * (s / 2.0**k))
-        T = self._triple(F)
-        for _ in range(k):
-            T = then(T, T)
-        return T
+        return triple(F, n, self.r, self.noisy)
 
     def _level(self, j: int) -> Triple:
         """Table level ``j``: maps over ``h_max d / R^(j+1)`` for ``d = 0..R-1``, (R, N, ...)."""
         N = self.H.shape[0]
-        modes = np.arange(N)
-        one = self._long(modes, self.h_max / float(RADIX) ** (j + 1))
+        one = interval_maps(self.A, self.Bin, self.W, self.h_max / float(RADIX) ** (j + 1))
         n, r = self.n, self.r
         phi = np.empty((RADIX, N, n, n))
         gam = np.empty((RADIX, N, n, r))
