@@ -50,10 +50,10 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
-import threadpoolctl
 
 from . import _markov
 from ._linalg import sym
+from ._threads import blas_threads
 
 #: Number of second-moment unknowns N n^2 up to which dense Kronecker matrices are used.
 #: Chosen by ``benchmarks/bench_moments.py --switch`` (min of 5 runs, 2 shared cores, one
@@ -101,19 +101,12 @@ BISECTION_STEPS = 120
 KRYLOV_BLAS_THREADS: int | None = 1
 
 _EPS = np.finfo(float).eps
-_CONTROLLER: threadpoolctl.ThreadpoolController | None = None
 
 
 @contextlib.contextmanager
 def single_thread() -> Iterator[None]:
     """Limit BLAS to ``KRYLOV_BLAS_THREADS`` for the small products of Krylov loops."""
-    if KRYLOV_BLAS_THREADS is None:
-        yield
-        return
-    global _CONTROLLER
-    if _CONTROLLER is None:     # inspecting the loaded libraries costs about a millisecond
-        _CONTROLLER = threadpoolctl.ThreadpoolController()
-    with _CONTROLLER.limit(limits=KRYLOV_BLAS_THREADS, user_api="blas"):
+    with blas_threads(KRYLOV_BLAS_THREADS):
         yield
 
 

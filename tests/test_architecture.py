@@ -21,7 +21,8 @@ SOURCES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "conftest.py")
 PRIVATE_ARRAYS = {"_A", "_B", "_C", "_D", "_G", "_E"}
 
 FOUNDATION = {"mjls.exceptions", "mjls._validation", "mjls._linalg", "mjls._chain",
-              "mjls._markov", "mjls._sdp", "mjls.plotting", "mjls._vanloan"}
+              "mjls._markov", "mjls._sdp", "mjls.plotting", "mjls._vanloan",
+              "mjls._threads"}
 
 #: Longest module (lines) without the reason stated in its docstring (which then names its
 #: size, "over 600 lines" or "about 800 lines", and says why), and longest function (lines

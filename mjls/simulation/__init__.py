@@ -81,10 +81,10 @@ The generator of every stream is numpy's default (PCG64).
 The parts
 ---------
 :mod:`~mjls.simulation.controller` (the controller interface), :mod:`~mjls.simulation.flow`
-(the exact flow between jumps), :mod:`~mjls.simulation.chain` (the chain inside the
-engine), :mod:`~mjls.simulation.streams` (the random streams),
+(the exact flow between jumps, on :mod:`mjls._vanloan`), :mod:`~mjls.simulation.chain`
+(the chain inside the engine), :mod:`~mjls.simulation.streams` (the random streams),
 :mod:`~mjls.simulation.engine` (the step loop of one chunk, on one BLAS thread:
-:mod:`~mjls.simulation.threads`),
+:mod:`mjls._threads`),
 :mod:`~mjls.simulation.result` (the result object) and :mod:`~mjls.simulation.driver`
 (:func:`simulate`: checks, chunks, executors).
 """

@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from .._threads import blas_threads
 from .chain import ContinuousChain, DiscreteChain
 from .controller import Controller
-from .flow import Flow
+from .flow import ENGINE_BLAS_THREADS, Flow
 from .result import mode_counts
 from .streams import PATHS_PER_STREAM, STEPS_PER_DRAW, Block, fill_normals, stream
-from .threads import engine_blas_threads
 
 
 @dataclass
@@ -89,7 +89,7 @@ def run_chunk(plan: Plan, root: np.random.SeedSequence, blocks: list[tuple[int, 
         controller.reset(c, stream(root, 1, chunk_index))
     chain = (DiscreteChain if plan.discrete else ContinuousChain)(plan, streams, c)
     rec = Recorder(plan, streams, c)
-    with engine_blas_threads():
+    with blas_threads(ENGINE_BLAS_THREADS):
         Loop(plan, chain, streams, c, controller, rec).run()
     return rec.output()
 

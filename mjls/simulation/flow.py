@@ -41,8 +41,12 @@ from __future__ import annotations
 import numpy as np
 
 from .._linalg import psd_factor
+from .._threads import blas_threads
 from .._vanloan import Triple, generator, interval_maps, then, triple
-from .threads import engine_blas_threads
+
+#: BLAS threads while the engine runs: its products are small (:mod:`mjls._threads`);
+#: parallelism comes from chunks on an executor instead.
+ENGINE_BLAS_THREADS = 1
 
 #: Base of the digits of interval lengths in the table of maps.
 RADIX = 256
@@ -96,7 +100,7 @@ class Flow:
         # first block rows of H_i^k / k!, flattened: (N, degree + 1, n K)
         self.taylor_rows = np.stack(powers, axis=1)[:, :, :n, :].reshape(N, TAYLOR_DEGREE + 1, -1)
         # small dense products: more BLAS threads only wait for each other
-        with engine_blas_threads():
+        with blas_threads(ENGINE_BLAS_THREADS):
             self.table = [self._level(j) for j in range(self.levels)]
 
     # -- building blocks ---------------------------------------------------------------------
