@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._validation import check_flag
 from ..simulation import Controller
 from .model import DESIRED_GAP, INITIAL_LEADER, acc_system
 from .sampled import discretize_plant
@@ -85,9 +86,7 @@ class PerceivedGap:
                  dead_reckoning: bool = True) -> None:
         self.sample_period = float(sample_period)
         self.initial_gap = float(initial_gap)
-        if not isinstance(dead_reckoning, bool):
-            raise ValueError(f"dead_reckoning must be True or False, got {dead_reckoning!r}")
-        self.dead_reckoning = dead_reckoning
+        self.dead_reckoning = check_flag(dead_reckoning, "dead_reckoning")
 
     def reset(self, n_paths: int) -> None:
         """Start all paths from the initial gap."""

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._validation import check_measurement, check_positive
+from .._validation import check_flag, check_measurement, check_positive
 from ..model import MarkovJumpSystem
 from .model import (
     DESIRED_GAP,
@@ -134,8 +134,7 @@ class Setting:
 
     def __post_init__(self) -> None:
         check_measurement(self.measurement)
-        if not isinstance(self.dead_reckoning, bool):
-            raise ValueError(f"dead_reckoning must be True or False, got {self.dead_reckoning!r}")
+        check_flag(self.dead_reckoning, "dead_reckoning")
 
     @property
     def initial_gap(self) -> float:

@@ -35,13 +35,6 @@ def diagonal_bounds(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, n
     return lo, up
 
 
-def check_flag(value: object, name: str) -> bool:
-    """``value`` if it is a bool (``"no"`` and 0/1 are not flags)."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
-
-
 def check_level(value: object, name: str = "confidence") -> float:
     """A real number strictly between 0 and 1."""
     if isinstance(value, (bool, np.bool_, str, bytes)) or not isinstance(

@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_matrix, check_generator, check_positive
+from .._validation import as_matrix, check_flag, check_generator, check_positive
 from ._common import (
     assemble,
-    check_flag,
     diagonal_bounds,
     html_block,
     matrix_html,

@@ -41,10 +41,10 @@ import scipy.linalg
 import scipy.optimize
 
 from .._chain import sample_on_grid, sample_path
+from .._validation import check_flag
 from ._common import (
     SAMPLE_RTOL,
     assemble,
-    check_flag,
     check_level,
     diagonal_bounds,
     html_block,

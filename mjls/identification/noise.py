@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_mode_stack
-from ._common import check_flag, check_level, html_block, matrix_html
+from .._validation import as_mode_stack, check_flag
+from ._common import check_level, html_block, matrix_html
 from .generator import sample_period
 from .log import PerceptionLog
 

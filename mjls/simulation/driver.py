@@ -12,6 +12,7 @@ import numpy as np
 from .._validation import (
     as_vector,
     check_distribution,
+    check_flag,
     check_measurement,
     check_positive,
     check_timepts,
@@ -167,8 +168,7 @@ def simulate(
     n_paths = _check_count(n_paths, "n_paths")
     root = _root_seed(rng)
     check_measurement(measurement)
-    if not isinstance(return_paths, (bool, np.bool_)):
-        raise ValueError(f"return_paths must be True or False, got {return_paths!r}")
+    check_flag(return_paths, "return_paths")
     events = _check_events(events)
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(
