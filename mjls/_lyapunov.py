@@ -84,14 +84,26 @@ PERRON_RTOL = 1e-4
 #: Spectral norm of every block of the residual below which a shifted solve decides.
 CERTIFICATE_RESIDUAL = 0.5
 
-#: Relative residual asked of GMRES in a certificate solve: the decision needs only the
-#: residual bound below CERTIFICATE_RESIDUAL, which is checked on the result.
-CERTIFICATE_RTOL = 1e-4
+#: Relative residuals asked of GMRES in a certificate solve, in turn: the decision needs
+#: only the true residual bound below CERTIFICATE_RESIDUAL, which is checked on each
+#: result (the preconditioned residual that GMRES controls can hide a larger true one).
+CERTIFICATE_RTOLS = (1e-4, 1e-8, 1e-12)
 
 #: Power-iteration steps of the splitting test tried before a matrix-free shifted solve,
 #: and the relative margin from 1 that its Collatz-Wielandt ratios must clear.
 SPLITTING_STEPS = 25
 SPLITTING_MARGIN = 1e-6
+
+#: Ratio of the largest rate to the modes' size beyond which the dense spectrum goes
+#: straight to aggregated coordinates (the mode-coordinate certificate's rounding bound
+#: grows with the rates; below this ratio it stays under ABSCISSA_RTOL for moderately
+#: conditioned Perron vectors).
+FAST_SWITCHING = 1e4
+
+#: Unknowns up to which ``ms_stability(method="auto")`` repeats a matrix-free analysis
+#: densely when its certified bracket is wider than PERRON_RTOL (fast switching, nearly
+#: defective Perron vectors): under a second at 1152 unknowns on two cores.
+DENSE_FALLBACK_LIMIT = 1200
 
 #: Bisection steps at most when the spectrum estimate cannot be certified directly.
 BISECTION_STEPS = 120
@@ -104,11 +116,29 @@ KRYLOV_BLAS_THREADS: int | None = 1
 _EPS = np.finfo(float).eps
 
 
+#: Unknowns below which the BLAS thread limit is skipped: OpenBLAS runs a product of
+#: m x k by k x n on one thread anyway while m n k is below 4 * 65536 (its
+#: ``GEMM_MULTITHREAD_THRESHOLD`` times ``SMP_THRESHOLD_MIN``), and setting the limit costs
+#: tens of microseconds, more than a whole tiny analysis.
+SMALL_BLAS = 64
+
+
 @contextlib.contextmanager
-def single_thread() -> Iterator[None]:
-    """Limit BLAS to ``KRYLOV_BLAS_THREADS`` for the small products of Krylov loops."""
+def single_thread(size: int | None = None) -> Iterator[None]:
+    """Limit BLAS to ``KRYLOV_BLAS_THREADS`` for the small products of Krylov loops.
+
+    ``size`` (number of unknowns) below :data:`SMALL_BLAS` leaves BLAS alone.
+    """
+    if size is not None and size < SMALL_BLAS:
+        yield
+        return
     with blas_threads(KRYLOV_BLAS_THREADS):
         yield
+
+
+def _frobenius(X: np.ndarray) -> np.ndarray:
+    """Frobenius norm of each matrix of a stack (an upper bound on its spectral norm)."""
+    return np.sqrt(np.einsum("iab,iab->i", X, X))
 
 
 def noise_cov(sys: Any) -> np.ndarray:
@@ -134,16 +164,26 @@ def apply_operator(sys: Any, X: np.ndarray) -> np.ndarray:
 
 
 def _kron_sums(A: np.ndarray) -> np.ndarray:
-    eye = np.eye(A.shape[1])
-    return np.array([np.kron(Ai, eye) + np.kron(eye, Ai) for Ai in A])
+    """The stack of ``A_i kron I + I kron A_i`` (row-major vec), built in one broadcast."""
+    N, n = A.shape[0], A.shape[1]
+    eye = np.eye(n)
+    K = (A[:, :, None, :, None] * eye[None, None, :, None, :]
+         + eye[None, :, None, :, None] * A[:, None, :, None, :])
+    return K.reshape(N, n * n, n * n)
 
 
 def _matrix(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
-    m = A.shape[1] ** 2
+    N, m = A.shape[0], A.shape[1] ** 2
     if discrete:
-        blocks = [np.kron(Ai, Ai) for Ai in A]
-        return np.kron(Q.T, np.eye(m)) @ scipy.linalg.block_diag(*blocks)
-    return scipy.linalg.block_diag(*_kron_sums(A)) + np.kron(Q.T, np.eye(m))
+        blocks = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(N, m, m)
+        # (P^T kron I) blockdiag(A_i kron A_i): block (j, i) is p_ij A_i kron A_i.
+        return (Q.T[:, None, :, None] * blocks[None, :, :, :].transpose(0, 2, 1, 3)
+                ).reshape(N * m, N * m)
+    M = (Q.T[:, None, :, None] * np.eye(m)[None, :, None, :]).reshape(N * m, N * m)
+    K = _kron_sums(A)
+    for i in range(N):
+        M[i * m:(i + 1) * m, i * m:(i + 1) * m] += K[i]
+    return M
 
 
 def operator_matrix(sys: Any) -> np.ndarray:
@@ -290,7 +330,7 @@ class DenseOperator:
         dim = self.M.shape[0]
         Ms = self.M - shift * np.eye(dim)
         B = np.stack([self.to_vec(R) for R in rhs], axis=1)
-        with warnings.catch_warnings(), np.errstate(all="ignore"), single_thread():
+        with warnings.catch_warnings(), np.errstate(all="ignore"), single_thread(dim):
             warnings.simplefilter("ignore")
             try:
                 V = scipy.linalg.lu_solve(scipy.linalg.lu_factor(Ms, check_finite=False), B,
@@ -320,9 +360,37 @@ class DenseOperator:
         return np.linalg.norm(modes, axis=1)
 
     def estimate(self, discrete: bool) -> float:
-        with single_thread():
+        with single_thread(self.M.shape[0]):
             eig = np.linalg.eigvals(self.M)
         return float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
+
+
+def _dense_perron(A: np.ndarray, Q: np.ndarray, discrete: bool
+                  ) -> tuple[float, np.ndarray | None]:
+    """Spectrum estimate from the plain Kronecker matrix and its Perron vector (or None).
+
+    The extreme eigenvalue ``s`` is real (module doc); its eigenvector comes from two steps
+    of inverse iteration with ``M - s'``, ``s'`` a hair above ``s``, started on the stack
+    of identities (LAPACK's ``getrf``/``getrs`` directly: a singular pivot gives a
+    non-finite vector, which the caller's certificate rejects).
+    """
+    N, n = A.shape[0], A.shape[1]
+    M = _matrix(A, Q, discrete)
+    with single_thread(M.shape[0]), np.errstate(all="ignore"):
+        eig = np.linalg.eigvals(M)
+        value = float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
+        if not np.isfinite(value):
+            return value, None
+        size = np.abs(M).max(initial=0.0)
+        shifted = M - (value + 1e-10 * (abs(value) + size) + 1e-300) * np.eye(M.shape[0])
+        lu, piv, info = scipy.linalg.lapack.dgetrf(shifted, overwrite_a=1)
+        if info < 0:
+            return value, None
+        v = np.broadcast_to(np.eye(n).reshape(-1), (N, n * n)).reshape(-1)
+        for _ in range(2):
+            v, _ = scipy.linalg.lapack.dgetrs(lu, piv, v)
+            v = v / np.abs(v).max()
+    return value, v.reshape(N, n, n)
 
 
 def _unique_pi(Q: np.ndarray) -> np.ndarray | None:
@@ -349,15 +417,21 @@ class Shifted:
         out = []
         n = self.A.shape[1]
         for R in rhs:
-            X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R,
-                                rtol=CERTIFICATE_RTOL, maxiter=5)
-            X = sym(X)
-            with np.errstate(all="ignore"):
-                E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
-                norms = np.linalg.norm(X, axis=(1, 2))
-                res = (np.linalg.norm(E, axis=(1, 2))
-                       + 8 * n * _EPS * (self._scale + abs(shift)) * norms.max())
-            out.append((X, float(res.max()) if np.all(np.isfinite(res)) else np.inf))
+            # GMRES's own residual is that of the preconditioned system; on non-normal
+            # modes it can be small while the true one is not, so ask again more tightly.
+            for rtol in CERTIFICATE_RTOLS:
+                X, _ = gmres_shifted(self.A, self.Q, self.discrete, shift, R, rtol=rtol,
+                                     maxiter=5)
+                X = sym(X)
+                with np.errstate(all="ignore"):
+                    E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
+                    norms = np.linalg.norm(X, axis=(1, 2))
+                    res = (np.linalg.norm(E, axis=(1, 2))
+                           + 8 * n * _EPS * (self._scale + abs(shift)) * norms.max())
+                res = float(res.max()) if np.all(np.isfinite(res)) else np.inf
+                if res < CERTIFICATE_RESIDUAL:
+                    break
+            out.append((X, res))
         return out
 
     def sign(self, shift: float) -> int:
@@ -370,14 +444,6 @@ class Shifted:
         eye = np.broadcast_to(np.eye(self.A.shape[1]), self.A.shape)
         X, res = self.solve(shift, [-eye])[0]
         return certificate_sign(X, res)
-
-    def estimate(self) -> tuple[float, tuple[float, float] | None]:
-        """A spectrum estimate and, matrix-free, Collatz-Wielandt bounds (or None)."""
-        if self.dense is not None:
-            return self.dense.estimate(self.discrete), None
-        value, V = _arnoldi_estimate(self.A, self.Q, self.discrete)
-        with single_thread():
-            return value, collatz_wielandt(self.A, self.Q, self.discrete, V)
 
 
 def splitting_sign(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
@@ -480,24 +546,41 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
     were the abscissa below ``s``).  The extreme ``s`` are generalized eigenvalues of the
     pairs ``(L(V)_i, V_i)``, widened by a bound on the rounding; tight when ``V`` is the
     (definite) Perron eigenvector.  None if V is not definite.
+
+    The rounding of ``L(V)`` is bounded elementwise by ``gamma_k (|A_i||V_i| + |V_i||A_i|^T
+    + sum_j |q_ji||V_j|)`` (discrete: ``gamma_k sum_i p_ij |A_i||V_i||A_i|^T``), ``gamma_k
+    = k eps / (1 - k eps)`` with ``k`` the length of the longest dot product (Higham 2002,
+    ch. 3); that of the eigenvalue solve by ``2 n eps (||L(V)_i|| + |w| ||V_i||)`` (LAPACK
+    Users' Guide, section 4.10).  Both are divided by the smallest eigenvalue of ``V_i``.
     """
     if V is None or not np.all(np.isfinite(V)):
         return None
+    V = sym(V)
     V = V if np.trace(V.sum(axis=0)) > 0 else -V
-    LV = _apply(A, Q, discrete, V)
-    n = A.shape[1]
-    lo, hi = np.inf, -np.inf
-    try:
-        for Vi, LVi in zip(V, LV, strict=True):
-            w = scipy.linalg.eigh(sym(LVi), Vi, eigvals_only=True)
-            low = np.linalg.eigvalsh(Vi)[0]
-            if not low > 0:
-                return None
-            scale = (2 * np.linalg.norm(A, axis=(1, 2)).max() if not discrete else
-                     np.linalg.norm(A, axis=(1, 2)).max() ** 2) + np.abs(Q).max()
-            pad = 64 * n * _EPS * (scale + abs(w).max()) * np.linalg.norm(V) / low
-            lo, hi = min(lo, w[0] - pad), max(hi, w[-1] + pad)
-    except np.linalg.LinAlgError:
+    n, N = A.shape[1], A.shape[0]
+    with np.errstate(all="ignore"):
+        LV = sym(_apply(A, Q, discrete, V))
+        low = np.linalg.eigvalsh(V)[:, 0]
+        if not ((low > 0).all() and np.isfinite(LV).all()):
+            return None
+        try:
+            Linv = np.linalg.inv(np.linalg.cholesky(V))
+        except np.linalg.LinAlgError:
+            return None
+        w = np.linalg.eigvalsh(sym(Linv @ LV @ np.swapaxes(Linv, 1, 2)))
+        absA, absV = np.abs(A), np.abs(V)
+        if discrete:
+            k = 2 * n + N
+            err = _apply(absA, np.abs(Q), True, absV)
+        else:
+            k = n + N + 2
+            err = _apply(absA, np.abs(Q), False, absV)
+        gamma = k * _EPS / (1 - k * _EPS)
+        wmax = np.abs(w).max(axis=1)
+        pad = ((1 + 1e-6) * gamma * _frobenius(err)
+               + 2 * n * _EPS * (_frobenius(LV) + wmax * _frobenius(V))) / low
+        lo, hi = float(np.min(w[:, 0] - pad)), float(np.max(w[:, -1] + pad))
+    if not (np.isfinite(lo) and np.isfinite(hi)):
         return None
     return lo, hi
 
@@ -530,10 +613,13 @@ def balanced(A: np.ndarray) -> np.ndarray:
     mapped to itself) and is exact in floating point; it tames non-normal A_i whose large
     off-diagonal entries would otherwise swamp the certificate's residual in rounding.
     """
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
-        warnings.simplefilter("ignore")
-        _, (scale, _) = scipy.linalg.matrix_balance(np.abs(A).sum(axis=0), permute=False,
-                                                    separate=True)
+    with np.errstate(all="ignore"):
+        total = np.abs(A).sum(axis=0)
+        if not np.all(np.isfinite(total)):
+            return A
+        _, _, _, scale, info = scipy.linalg.lapack.dgebal(total, scale=1, permute=0)
+    if info != 0:
+        return A
     if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
         return A
     return A * scale[None, None, :] / scale[None, :, None]
@@ -551,22 +637,33 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     ``threshold``, 0 if undecided.
     """
     A = balanced(A)
-    shifted = Shifted(A, Q, discrete, dense)
-    lo, hi = a_priori_bracket(A, Q, discrete)
-    est, bounds = shifted.estimate()
-    if bounds is not None:
-        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    target = ABSCISSA_RTOL if dense else PERRON_RTOL
     # Absolute floor of the tolerance, from the size of the modes (not of the rates).
-    size = float(np.linalg.norm(A, 2, axis=(1, 2)).max())
+    size = float(_frobenius(A).max())
     floor = 1e-12 * (size**2 if discrete else 2 * size) + 1e-300
 
-    target = ABSCISSA_RTOL if dense else PERRON_RTOL
+    def narrow(low: float, high: float, rtol: float = target) -> bool:
+        return high - low <= 2 * rtol * max(abs(0.5 * (low + high)), floor)
+
+    # Fast path: the Perron vector of the spectrum estimate as a two-sided certificate.
+    # Rates far above the modes' size make its rounding bound too wide to decide
+    # (Collatz-Wielandt in the mode coordinates), so dense fast switching goes straight
+    # to the aggregated solves.
+    est, bounds = np.nan, None
+    if not (dense and fast_switching(A, Q, discrete)):
+        est, bounds = perron_bracket(A, Q, discrete, dense)
+        if bounds is not None and narrow(*bounds) and not bounds[0] < threshold <= bounds[1]:
+            return bounds[0], bounds[1], est, True, 1 if bounds[1] < threshold else -1
+    shifted = Shifted(A, Q, discrete, dense)
+    if shifted.dense is not None and not np.isfinite(est):
+        # In aggregated coordinates when possible, where fast switching cannot blur it.
+        est = shifted.dense.estimate(discrete)
+    lo, hi = a_priori_bracket(A, Q, discrete)
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
 
     def narrow_enough(rtol: float = target) -> bool:
-        return hi - lo <= 2 * rtol * max(abs(0.5 * (lo + hi)), floor)
-
-    if bounds is not None and narrow_enough(PERRON_RTOL) and not lo < threshold <= hi:
-        return lo, hi, est, True, 1 if hi < threshold else -1
+        return narrow(lo, hi, rtol)
 
     def probe(point: float) -> int:
         nonlocal lo, hi
@@ -599,6 +696,20 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     else:
         below = shifted.sign(threshold)
     return lo, hi, est, tight, below
+
+
+def perron_bracket(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
+                   ) -> tuple[float, tuple[float, float] | None]:
+    """Spectrum estimate and the Collatz-Wielandt bounds of its Perron vector (or None)."""
+    with single_thread(A.shape[0] * A.shape[1] ** 2):
+        est, V = _dense_perron(A, Q, discrete) if dense else _arnoldi_estimate(A, Q, discrete)
+        return est, collatz_wielandt(A, Q, discrete, V)
+
+
+def fast_switching(A: np.ndarray, Q: np.ndarray, discrete: bool) -> bool:
+    """Continuous-time rates above FAST_SWITCHING times the modes' (Frobenius) size."""
+    size = float(_frobenius(A).max())
+    return not discrete and Q.shape[0] > 1 and float(np.abs(Q).max()) > FAST_SWITCHING * size
 
 
 def decide_below(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool,

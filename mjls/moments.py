@@ -42,9 +42,11 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ._lyapunov import (
+    DENSE_FALLBACK_LIMIT,
     DENSE_LIMIT,
     certified_spectrum,
     certified_stationary,
+    fast_switching,
     noise_cov,
     operator_matrix,
     operator_sparse,
@@ -109,7 +111,7 @@ class StabilityResult:
     (True, -2.0, True)
     >>> res
     StabilityResult: mean-square stable (certified)
-      abscissa -2 (within 2e-12), method 'dense'
+      abscissa -2 (within 3.6e-15), method 'dense'
     """
 
     stable: bool
@@ -152,7 +154,10 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
         ``'dense'`` forms the N n^2 x N n^2 Kronecker matrix (in continuous time in
         coordinates that keep fast switching exact); ``'arnoldi'`` applies the operator
         matrix-free with ARPACK and GMRES (memory O(N n^2)).  ``'auto'`` picks dense up
-        to ``DENSE_LIMIT`` unknowns.
+        to ``DENSE_LIMIT`` unknowns, and repeats a matrix-free analysis densely when its
+        bracket is wider than ``PERRON_RTOL`` (or, under switching rates far above the
+        modes' size, answers densely at once) when there are at most
+        ``DENSE_FALLBACK_LIMIT`` unknowns; ``result.method`` says which answered.
 
     Returns
     -------
@@ -174,14 +179,22 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
     cl = check_system(cl, "cl")
     check_option(method, "method", ("auto", "dense", "arnoldi"))
     dim = cl.nmodes * cl.nstates**2
-    if method == "auto":
+    auto = method == "auto"
+    if auto:
         method = "dense" if dim <= DENSE_LIMIT else "arnoldi"
+    if auto and method == "arnoldi" and dim <= DENSE_FALLBACK_LIMIT and fast_switching(
+            cl.stacked.A, cl.generator, cl.isdtime()):
+        method = "dense"
     if method == "arnoldi" and dim < 4:
         method = "dense"
     discrete = cl.isdtime()
     threshold = 1.0 if discrete else 0.0
-    lo, hi, est, _, below = certified_spectrum(cl.stacked.A, cl.generator, discrete,
-                                               method == "dense", threshold)
+    lo, hi, est, tight, below = certified_spectrum(cl.stacked.A, cl.generator, discrete,
+                                                   method == "dense", threshold)
+    if auto and method == "arnoldi" and not tight and dim <= DENSE_FALLBACK_LIMIT:
+        method = "dense"
+        lo, hi, est, tight, below = certified_spectrum(cl.stacked.A, cl.generator,
+                                                       discrete, True, threshold)
     value = est if lo <= est <= hi else 0.5 * (lo + hi)
     stable = below > 0 if below else value < threshold
     if not discrete:

@@ -35,6 +35,18 @@ def assert_within_stated(res, exact):
         assert res.stable == (exact < 0)
 
 
+def kronecker_spectrum(A, Q, discrete):
+    """Extreme eigenvalue of the operator's Kronecker matrix, built here from its definition."""
+    n, eye = A[0].shape[0], np.eye(A[0].shape[0])
+    if discrete:
+        M = np.kron(np.asarray(Q).T, np.eye(n * n)) @ scipy.linalg.block_diag(
+            *[np.kron(a, a) for a in A])
+        return float(np.abs(np.linalg.eigvals(M)).max())
+    M = scipy.linalg.block_diag(*[np.kron(a, eye) + np.kron(eye, a) for a in A])
+    M = M + np.kron(np.asarray(Q).T, np.eye(n * n))
+    return float(np.linalg.eigvals(M).real.max())
+
+
 # -- regressions of the examples ---------------------------------------------------------------
 def nonnormal_loop():
     n = 31
@@ -258,11 +270,20 @@ def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
     sys = mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q)
     assert sys.nmodes * n * n > _lyapunov.DENSE_LIMIT
     exact = 2 * diag.max()
-    res = mjls.ms_stability(sys)
+    # Matrix-free alone: right within the stated tolerance, whose width non-normality can
+    # make large (shifted solves near the abscissa stall), and a certified verdict.
+    res = mjls.ms_stability(sys, method="arnoldi")
     assert res.method == "arnoldi"
     assert_within_stated(res, exact)
     if log_ratio <= 2:
-        assert res.certified and res.tolerance <= 1e-3 * abs(exact)
+        assert res.certified
+    # "auto" answers matrix-free, or densely when the matrix-free bracket is not tight.
+    auto = mjls.ms_stability(sys)
+    assert_within_stated(auto, exact)
+    if auto.method == "dense":
+        assert res.tolerance > _lyapunov.PERRON_RTOL * abs(res.abscissa)
+    if log_ratio <= 2:
+        assert auto.certified and auto.tolerance <= 1e-3 * abs(exact)
 
 
 @settings(max_examples=40, deadline=None)
@@ -303,3 +324,45 @@ def test_discrete_value_iteration_agrees_with_newton(monkeypatch):
     assert (fast.method, slow.method) == ("value iteration", "newton")
     for a, b in zip(fast.P + fast.gains, slow.P + slow.gains, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11 * np.abs(b).max())
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 5), st.integers(1, 4), st.booleans(),
+       st.floats(-1, 1))
+def test_perron_certificate_brackets_the_kronecker_spectrum(seed, n, N, discrete, shift):
+    # The fast path's bracket comes from the Perron vector alone (no shifted solve); it
+    # must contain the extreme eigenvalue of an independently built Kronecker matrix.
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((N, n, n)) / np.sqrt(n) + shift * np.eye(n)
+    Q = rng.exponential(1.0, (N, N))
+    if discrete:
+        Q /= Q.sum(axis=1, keepdims=True)
+    else:
+        np.fill_diagonal(Q, 0)
+        np.fill_diagonal(Q, -Q.sum(axis=1))
+    exact = kronecker_spectrum(A, Q, discrete)
+    lo, hi, _, tight, below = _lyapunov.certified_spectrum(A, Q, discrete, True,
+                                                           1.0 if discrete else 0.0)
+    slack = 1e-12 * max(abs(exact), 1.0)
+    assert lo - slack <= exact <= hi + slack
+    if tight:
+        assert hi - lo <= 2 * _lyapunov.ABSCISSA_RTOL * max(abs(exact), 1e-12) * 1.01
+    threshold = 1.0 if discrete else 0.0
+    if below and abs(exact - threshold) > 1e-9:
+        assert below == (1 if exact < threshold else -1)
+
+
+def test_fast_switching_above_the_dense_threshold_is_answered_densely():
+    # Same diagonal in both modes, different strictly upper parts: the operator is block
+    # triangular and its abscissa is exactly 2 max(diag) whatever the rates, while rates of
+    # 1e10 swamp the mode-coordinate certificates in rounding.
+    n, rng = 13, np.random.default_rng(5)
+    diag = -rng.uniform(0.5, 2.0, n)
+    A = [np.diag(diag) + 0.3 * np.triu(rng.standard_normal((n, n)), 1) for _ in range(2)]
+    sys = mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n),
+                                [[-1e10, 1e10], [3e10, -3e10]])
+    assert 2 * n * n > _lyapunov.DENSE_LIMIT
+    res = mjls.ms_stability(sys)
+    assert res.method == "dense" and res.certified and res.stable
+    assert_within_stated(res, 2 * diag.max())
+    assert res.tolerance <= _lyapunov.ABSCISSA_RTOL * 2 * abs(diag.max()) * 1.001
