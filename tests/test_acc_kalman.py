@@ -63,14 +63,27 @@ def cvxpy_mpc(mpc, xhat, u_prev):
     return u.value, s.value, sj.value, prob.value
 
 
-def piqp_objective(mpc, z, u_prev):
-    """The cost of the QP at z, constant terms (x_0 and u_{-1}^2) included as cvxpy has them."""
-    H = mpc._H.toarray()
-    H = H + np.triu(H, 1).T
-    c = mpc._c.copy()
-    c[mpc._nx] = mpc._c_uprev * u_prev
+def predicted_states(mpc, xhat, u):
+    """x_1 .. x_N of the sampled model under the inputs u, by plain recursion."""
+    x, out = np.asarray(xhat, float), []
+    for uj in u:
+        x = mpc.Phi @ x + mpc.Gamma[:, 0] * uj
+        out.append(x)
+    return np.array(out)
+
+
+def piqp_objective(mpc, z, xhat, u_prev):
+    """The MPC cost (as in the docstring and the cvxpy problem) at piqp's z = [u, s, s_J]."""
     p = mpc.params
-    return 0.5 * z @ H @ z + c @ z + p.jerk_weight / p.control_period * u_prev**2
+    N, Tc = p.horizon, p.control_period
+    Q, R = LQ_WEIGHTS
+    u, s, sj = z[:N], z[N], z[N + 1]
+    x = predicted_states(mpc, xhat, u)
+    du = np.diff(np.concatenate([[u_prev], u]))
+    cost = sum(x[j] @ Q @ x[j] * Tc for j in range(N - 1)) + x[-1] @ mpc.terminal @ x[-1]
+    cost += R[0, 0] * Tc * u @ u + p.jerk_weight / Tc * du @ du
+    (g1, g2), (j1, j2) = p.slack_weights, p.jerk_slack_weights
+    return cost + g1 * s + g2 * s**2 + j1 * sj + j2 * sj**2
 
 
 # -- the QP ------------------------------------------------------------------------------------
@@ -91,11 +104,15 @@ def test_mpc_matches_an_independent_cvxpy_solve(xhat, u_prev):
     mpc = make_mpc()
     u0, z = solve_one(mpc, xhat, u_prev)
     u_ref, s_ref, sj_ref, cost_ref = cvxpy_mpc(mpc, np.array(xhat), u_prev)
-    nx, N = mpc._nx, mpc.params.horizon
-    assert piqp_objective(mpc, z, u_prev) == pytest.approx(cost_ref, rel=1e-9)
-    assert u0 == z[nx]
+    Sx, Su = mpc.prediction
+    np.testing.assert_allclose(Sx @ xhat + Su @ z[:mpc.params.horizon],
+                               predicted_states(mpc, xhat, z[:mpc.params.horizon]).ravel(),
+                               rtol=1e-12, atol=1e-12)
+    N = mpc.params.horizon
+    assert piqp_objective(mpc, z, xhat, u_prev) == pytest.approx(cost_ref, rel=1e-9)
+    assert u0 == z[0]
     assert u0 == pytest.approx(u_ref[0], abs=1e-6)
-    np.testing.assert_allclose(z[nx:nx + N], u_ref, atol=1e-4)
+    np.testing.assert_allclose(z[:N], u_ref, atol=1e-4)
     np.testing.assert_allclose(z[-2:], [s_ref, sj_ref], atol=1e-6)
 
 
@@ -109,9 +126,9 @@ def test_mpc_respects_its_constraints_when_they_can_be_met():
     """
     mpc = make_mpc(jerk_slack_weights=(1e3, 1e3))
     u0, z = solve_one(mpc, [-5.0, -4.0], 0.0)
-    p, nx, N = mpc.params, mpc._nx, mpc.params.horizon
-    u = z[nx:nx + N]
-    x1 = z[0:nx:2]
+    p, N = mpc.params, mpc.params.horizon
+    u = z[:N]
+    x1 = predicted_states(mpc, [-5.0, -4.0], u)[:, 0]
     tol = 1e-6
     assert np.all(u >= ACCEL_LIMITS[0] - tol) and np.all(u <= ACCEL_LIMITS[1] + tol)
     assert np.all(np.abs(np.diff(np.concatenate([[0.0], u]))) <= p.jerk_limit * 0.1 + tol)
@@ -124,8 +141,7 @@ def test_mpc_respects_its_constraints_when_they_can_be_met():
 def test_mpc_softens_the_gap_when_it_cannot_be_kept_and_keeps_the_accel_range():
     mpc = make_mpc()
     _, z = solve_one(mpc, [4.5, 4.0], 0.0)
-    nx, N = mpc._nx, mpc.params.horizon
-    u = z[nx:nx + N]
+    u = z[:mpc.params.horizon]
     assert z[-2] > 0.1                      # the gap is violated
     assert np.all(u >= ACCEL_LIMITS[0] - 1e-6)
     assert mpc.stats.failures == 0
@@ -258,3 +274,61 @@ def test_sweep_reports_every_rate_and_controller():
         misdetection_sweep([1.0], controllers=["nope"])
     with pytest.raises(ValueError, match="q10"):
         misdetection_sweep([-1.0])
+
+
+# -- the active-set shortcut -------------------------------------------------------------------
+@requires("piqp")
+def test_active_set_shortcut_gives_the_piqp_commands_along_a_closed_loop():
+    """A receding-horizon run with the shortcut equals the one without it (piqp accuracy),
+    and the shortcut settles QPs on the way."""
+    rng = np.random.default_rng(7)
+    fast = KalmanMPC(filter_model(), LQ_WEIGHTS, H, ACCEL_LIMITS)
+    slow = KalmanMPC(filter_model(), LQ_WEIGHTS, H, ACCEL_LIMITS, shortcut=False)
+    for mpc in (fast, slow):
+        mpc.reset(30, np.random.default_rng(0))
+    x = rng.normal(size=(30, 2)) * [4.0, 3.0]
+    u = np.zeros(30)
+    for _ in range(25):
+        a = fast.solve_paths(x, u)[:, 0]
+        b = slow.solve_paths(x, u)[:, 0]
+        np.testing.assert_allclose(a, b, atol=1e-5)
+        x = x @ fast.Phi.T + np.outer(a, fast.Gamma[:, 0]) + rng.normal(size=x.shape) * 0.05
+        u = a
+    assert fast.stats.shortcuts > 0 and slow.stats.shortcuts == 0
+    assert fast.stats.solves < slow.stats.solves
+
+
+@requires("piqp")
+@requires("cvxpy")
+def test_a_verified_active_set_is_the_exact_optimum_and_a_wrong_one_is_refused():
+    mpc = make_mpc()
+    xhat, u_prev = np.array([-5.0, -4.0]), 0.0
+    mpc.reset(1, np.random.default_rng(0))
+    mpc.solve_paths(xhat[None], np.array([u_prev]))
+    key = mpc._keys[0]
+    assert key                                    # acceleration and jerk limits are active
+    c, hl, hu = mpc._qp_vectors(xhat[None], np.array([u_prev]))
+    lower = np.hstack([hl, mpc._xl[None]])
+    upper = np.hstack([hu, mpc._xu[None]])
+    z, ok = mpc._active.solve(key, c, lower, upper)
+    assert ok[0]
+    u_ref, s_ref, sj_ref, cost_ref = cvxpy_mpc(mpc, xhat, u_prev)
+    assert piqp_objective(mpc, z[0], xhat, u_prev) == pytest.approx(cost_ref, rel=1e-9)
+    np.testing.assert_allclose(z[0, :mpc.params.horizon], u_ref, atol=1e-4)
+    np.testing.assert_allclose(z[0, -2:], [s_ref, sj_ref], atol=1e-6)
+    # Every input at its upper bound is not optimal here: the check refuses it.
+    N = mpc.params.horizon
+    wrong = tuple(3 * N + j + 1 for j in range(N))
+    assert not mpc._active.solve(wrong, c, lower, upper)[1][0]
+    # Nor is the empty set (the unconstrained solution breaks the limits).
+    assert not mpc._active.solve((), c, lower, upper)[1][0]
+
+
+def test_shifted_active_set_moves_every_step_one_earlier():
+    from mjls.acc.mpc import _ActiveSets
+
+    N = 10
+    # Row 2 of block 0 at its upper bound, row 0 of block 1 at its lower (it leaves),
+    # the last step of block 3 (stays, and its predecessor joins), a slack bound (kept).
+    key = (3, -(N + 1), 3 * N + N, -(4 * N + 1))
+    assert _ActiveSets.shifted(key, N, 4) == (2, 3 * N + N - 1, 3 * N + N, -(4 * N + 1))
