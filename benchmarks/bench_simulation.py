@@ -11,6 +11,10 @@ output grid of 0.01 s (2001 times, the resolution a band plot of a 20 s run need
 * The reference, written here: Euler-Maruyama with step 1e-3, the mode switched by a
   per-step draw from the rows of I + Q dt, vectorised over paths with per-path gathers of
   the mode's matrices.
+* The lean floor, written here: one generator (PCG64, numpy's default, as the engine; and
+  once with SFC64 to show what the generator alone is worth), all normals of a window of
+  64 steps in one contiguous draw, one product and one per-path pick per grid step.  No
+  simulator that reports every grid step from numpy can be much faster.
 * The floor, written here: what any exact grid simulator must do and nothing else.  It
   draws the same normals as the engine (the same streams, blocks and batches) and per grid
   step makes the one product of ``[x, xi]`` with the per-mode one-step maps side by side
@@ -117,6 +121,43 @@ def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
     return out
 
 
+def lean_floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int,
+               bit_generator: type = np.random.PCG64) -> np.ndarray:
+    """The leanest floor: one generator, one contiguous draw per window, one product and
+    one pick per grid step (no streams per block of paths, no chain)."""
+    arrays = cl.stacked
+    N, n = cl.nmodes, cl.nstates
+    steps = round(HORIZON / GRID)
+    parts = []
+    for A, G in zip(arrays.A, arrays.process_noise, strict=True):
+        F = scipy.linalg.expm(np.block([[A, G @ G.T], [np.zeros((n, n)), -A.T]]) * GRID)
+        parts.append(np.vstack([F[:n, :n].T, np.linalg.cholesky(F[:n, n:] @ F[:n, :n].T).T]))
+    ops = np.concatenate(parts, axis=1)
+    gen = np.random.Generator(bit_generator(seed))
+    flat = np.arange(n_paths) * N + MODE0
+    out = np.empty((steps + 1, n_paths, n))
+    out[0] = X0
+    tmp = np.empty((n_paths, N * n))
+    rows = tmp.reshape(-1, n)
+    window = 64
+    Z = np.empty((window, n_paths, 2 * n))
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+        for s0 in range(0, steps, window):
+            k = min(window, steps - s0)
+            Z[:k, :, n:] = gen.standard_normal((k, n_paths, n))
+            for i in range(k):
+                z = Z[i]
+                z[:, :n] = out[s0 + i]
+                np.matmul(z, ops, out=tmp)
+                rows.take(flat, axis=0, out=out[s0 + i + 1])
+    return out
+
+
+def lean_floor_sfc64(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
+    """:func:`lean_floor` drawing from SFC64 instead of PCG64 (numpy's default)."""
+    return lean_floor(cl, n_paths, seed, np.random.SFC64)
+
+
 def timings(funcs, args, repeat: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Wall-clock and CPU times of each function, runs interleaved, ``repeat`` rounds.
 
@@ -164,7 +205,8 @@ def main() -> None:
     cl = acc_loop()
     exact = mjls.moment_response(cl, [0.0, HORIZON], X0, MODE0).mean_square[-1]
 
-    funcs = {"engine": exact_simulate, "floor": floor, "euler": euler_maruyama}
+    funcs = {"engine": exact_simulate, "floor": floor, "lean": lean_floor,
+             "lean-sfc": lean_floor_sfc64, "euler": euler_maruyama}
     if args.no_euler:
         funcs.pop("euler")
     wall, cpu = timings(funcs, (cl, 500, 1), repeat)
@@ -173,10 +215,14 @@ def main() -> None:
         for name, v in runs.items():
             print(f"  {kind:4s} {name:7s} min {v.min():.3f} s, median {np.median(v):.3f} s")
         print(ratio_line(f"{kind} engine / floor", runs["engine"], runs["floor"]))
+        print(ratio_line(f"{kind} engine / lean floor", runs["engine"], runs["lean"]))
+        print(ratio_line(f"{kind} lean floor PCG64 / SFC64", runs["lean"], runs["lean-sfc"]))
         if "euler" in runs:
             print(ratio_line(f"{kind} Euler-Maruyama (h={EULER_STEP}) / engine",
                              runs["euler"], runs["engine"]))
             print(ratio_line(f"{kind} Euler-Maruyama / floor", runs["euler"], runs["floor"]))
+            print(ratio_line(f"{kind} Euler-Maruyama / lean floor", runs["euler"],
+                             runs["lean"]))
 
     checks = [("mjls.simulate", exact_simulate)]
     if not args.no_euler:
