@@ -123,6 +123,12 @@ _EPS = np.finfo(float).eps
 SMALL_BLAS = 64
 
 
+#: Unknowns up to which the dense Perron vector comes with the eigenvalues (LAPACK's
+#: ``geev`` with vectors costs about 1.4 times the eigenvalues alone at 18 unknowns and
+#: 1.7 times at 48, where two inverse-iteration solves are cheaper).
+SMALL_EIG = 16
+
+
 @contextlib.contextmanager
 def single_thread(size: int | None = None) -> Iterator[None]:
     """Limit BLAS to ``KRYLOV_BLAS_THREADS`` for the small products of Krylov loops.
@@ -369,20 +375,27 @@ def _dense_perron(A: np.ndarray, Q: np.ndarray, discrete: bool
                   ) -> tuple[float, np.ndarray | None]:
     """Spectrum estimate from the plain Kronecker matrix and its Perron vector (or None).
 
-    The extreme eigenvalue ``s`` is real (module doc); its eigenvector comes from two steps
-    of inverse iteration with ``M - s'``, ``s'`` a hair above ``s``, started on the stack
-    of identities (LAPACK's ``getrf``/``getrs`` directly: a singular pivot gives a
-    non-finite vector, which the caller's certificate rejects).
+    The extreme eigenvalue ``s`` is real (module doc).  Up to :data:`SMALL_EIG` unknowns
+    its eigenvector comes with the eigenvalues; above, where that costs more than the
+    eigenvalues alone, from two steps of inverse iteration with ``M - s'``, ``s'`` a hair
+    above ``s``, started on the stack of identities (LAPACK's ``getrf``/``getrs``
+    directly: a singular pivot gives a non-finite vector, which the caller's certificate
+    rejects).
     """
     N, n = A.shape[0], A.shape[1]
     M = _matrix(A, Q, discrete)
+    if M.shape[0] <= SMALL_EIG:
+        eig, vecs = np.linalg.eig(M)
+        best = int(np.argmax(np.abs(eig) if discrete else eig.real))
+        value = float(abs(eig[best]) if discrete else eig[best].real)
+        return value, vecs[:, best].real.reshape(N, n, n)
     with single_thread(M.shape[0]), np.errstate(all="ignore"):
         eig = np.linalg.eigvals(M)
         value = float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
         if not np.isfinite(value):
             return value, None
-        size = np.abs(M).max(initial=0.0)
-        shifted = M - (value + 1e-10 * (abs(value) + size) + 1e-300) * np.eye(M.shape[0])
+        shifted = M   # not used again: shifted in place
+        shifted.flat[::M.shape[0] + 1] -= value + 1e-10 * (abs(value) + np.abs(M).max()) + 1e-300
         lu, piv, info = scipy.linalg.lapack.dgetrf(shifted, overwrite_a=1)
         if info < 0:
             return value, None
@@ -559,7 +572,9 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
     V = V if np.trace(V.sum(axis=0)) > 0 else -V
     n, N = A.shape[1], A.shape[0]
     with np.errstate(all="ignore"):
-        LV = sym(_apply(A, Q, discrete, V))
+        # eigvalsh reads one triangle: LV and the reduced matrix need no symmetrising (the
+        # rounding bound below covers the computed entries of that triangle).
+        LV = _apply(A, Q, discrete, V)
         low = np.linalg.eigvalsh(V)[:, 0]
         if not ((low > 0).all() and np.isfinite(LV).all()):
             return None
@@ -567,7 +582,7 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
             Linv = np.linalg.inv(np.linalg.cholesky(V))
         except np.linalg.LinAlgError:
             return None
-        w = np.linalg.eigvalsh(sym(Linv @ LV @ np.swapaxes(Linv, 1, 2)))
+        w = np.linalg.eigvalsh(Linv @ LV @ np.swapaxes(Linv, 1, 2))
         absA, absV = np.abs(A), np.abs(V)
         if discrete:
             k = 2 * n + N
@@ -618,9 +633,9 @@ def balanced(A: np.ndarray) -> np.ndarray:
         if not np.all(np.isfinite(total)):
             return A
         _, _, _, scale, info = scipy.linalg.lapack.dgebal(total, scale=1, permute=0)
-    if info != 0:
+    if info != 0 or not (np.isfinite(scale).all() and (scale > 0).all()):
         return A
-    if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+    if (scale == 1.0).all():
         return A
     return A * scale[None, None, :] / scale[None, :, None]
 
@@ -650,7 +665,7 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
     # (Collatz-Wielandt in the mode coordinates), so dense fast switching goes straight
     # to the aggregated solves.
     est, bounds = np.nan, None
-    if not (dense and fast_switching(A, Q, discrete)):
+    if not (dense and fast_switching(A, Q, discrete, size)):
         est, bounds = perron_bracket(A, Q, discrete, dense)
         if bounds is not None and narrow(*bounds) and not bounds[0] < threshold <= bounds[1]:
             return bounds[0], bounds[1], est, True, 1 if bounds[1] < threshold else -1
@@ -706,9 +721,12 @@ def perron_bracket(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
         return est, collatz_wielandt(A, Q, discrete, V)
 
 
-def fast_switching(A: np.ndarray, Q: np.ndarray, discrete: bool) -> bool:
+def fast_switching(A: np.ndarray, Q: np.ndarray, discrete: bool,
+                   size: float | None = None) -> bool:
     """Continuous-time rates above FAST_SWITCHING times the modes' (Frobenius) size."""
-    size = float(_frobenius(A).max())
+    if discrete or Q.shape[0] == 1:
+        return False
+    size = float(_frobenius(A).max()) if size is None else size
     return not discrete and Q.shape[0] > 1 and float(np.abs(Q).max()) > FAST_SWITCHING * size
 
 
