@@ -86,8 +86,9 @@ def exact_simulate(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.nda
     return mjls.simulate(cl, t, X0, MODE0, n_paths=n_paths, rng=seed).states
 
 
-def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
-    """The floor: the engine's normal draws and per-step products, without the chain."""
+def _step_loop(cl: mjls.MarkovJumpSystem, n_paths: int, draw) -> np.ndarray:
+    """Per grid step one product of ``[x, xi]`` with the modes' one-step maps side by side
+    and one per-path pick, modes held at MODE0; ``draw(k)`` gives (k, n_paths, n) normals."""
     arrays = cl.stacked
     N, n = cl.nmodes, cl.nstates
     steps = round(HORIZON / GRID)
@@ -97,10 +98,7 @@ def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
         F = scipy.linalg.expm(np.block([[A, G @ G.T], [np.zeros((n, n)), -A.T]]) * GRID)
         parts.append(np.vstack([F[:n, :n].T, np.linalg.cholesky(F[:n, n:] @ F[:n, :n].T).T]))
     ops = np.concatenate(parts, axis=1)                            # (2n, N n)
-    root = np.random.SeedSequence(seed)
-    per, window = 100, 64
-    gens = [np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=(0, b, 1)))
-            for b in range(-(-n_paths // per))]
+    window = 64
     flat = np.arange(n_paths) * N + MODE0
     out = np.empty((steps + 1, n_paths, n))
     out[0] = X0
@@ -110,47 +108,36 @@ def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
     with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):   # as the engine
         for s0 in range(0, steps, window):
             k = min(window, steps - s0)
-            for b, g in enumerate(gens):
-                sl = slice(b * per, min((b + 1) * per, n_paths))
-                Z[:k, sl, n:] = g.standard_normal((k, sl.stop - sl.start, n))
+            Z[:k, :, n:] = draw(k)
             for i in range(k):
                 z = Z[i]
                 z[:, :n] = out[s0 + i]
                 np.matmul(z, ops, out=tmp)
                 rows.take(flat, axis=0, out=out[s0 + i + 1])
     return out
+
+
+def floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
+    """The floor: the engine's normal draws (streams per block of 100 paths) and per-step
+    products, without the chain."""
+    root = np.random.SeedSequence(seed)
+    per, n = 100, cl.nstates
+    gens = [np.random.default_rng(np.random.SeedSequence(root.entropy, spawn_key=(0, b, 1)))
+            for b in range(-(-n_paths // per))]
+
+    def draw(k: int) -> np.ndarray:
+        return np.concatenate([g.standard_normal((k, min(per, n_paths - b * per), n))
+                               for b, g in enumerate(gens)], axis=1)
+
+    return _step_loop(cl, n_paths, draw)
 
 
 def lean_floor(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int,
                bit_generator: type = np.random.PCG64) -> np.ndarray:
     """The leanest floor: one generator, one contiguous draw per window, one product and
     one pick per grid step (no streams per block of paths, no chain)."""
-    arrays = cl.stacked
-    N, n = cl.nmodes, cl.nstates
-    steps = round(HORIZON / GRID)
-    parts = []
-    for A, G in zip(arrays.A, arrays.process_noise, strict=True):
-        F = scipy.linalg.expm(np.block([[A, G @ G.T], [np.zeros((n, n)), -A.T]]) * GRID)
-        parts.append(np.vstack([F[:n, :n].T, np.linalg.cholesky(F[:n, n:] @ F[:n, :n].T).T]))
-    ops = np.concatenate(parts, axis=1)
     gen = np.random.Generator(bit_generator(seed))
-    flat = np.arange(n_paths) * N + MODE0
-    out = np.empty((steps + 1, n_paths, n))
-    out[0] = X0
-    tmp = np.empty((n_paths, N * n))
-    rows = tmp.reshape(-1, n)
-    window = 64
-    Z = np.empty((window, n_paths, 2 * n))
-    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
-        for s0 in range(0, steps, window):
-            k = min(window, steps - s0)
-            Z[:k, :, n:] = gen.standard_normal((k, n_paths, n))
-            for i in range(k):
-                z = Z[i]
-                z[:, :n] = out[s0 + i]
-                np.matmul(z, ops, out=tmp)
-                rows.take(flat, axis=0, out=out[s0 + i + 1])
-    return out
+    return _step_loop(cl, n_paths, lambda k: gen.standard_normal((k, n_paths, cl.nstates)))
 
 
 def lean_floor_sfc64(cl: mjls.MarkovJumpSystem, n_paths: int, seed: int) -> np.ndarray:
