@@ -241,13 +241,14 @@ def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
 
 
 def gmres_shifted(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
-                  rhs: np.ndarray, rtol: float = STEADY_RTOL, maxiter: int = 200
-                  ) -> tuple[np.ndarray, int]:
+                  rhs: np.ndarray, rtol: float = STEADY_RTOL, maxiter: int = 200,
+                  x0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """GMRES for (L - s)(X) = rhs or (T - s)(X) = rhs, matrix-free; returns (X, info).
 
     Continuous time: the regular splitting L - s = D + O with D(X)_i the Lyapunov operator
     of A_i + (q_ii - s)/2 I and O(X)_i = sum_{j != i} q_ji X_j >= 0; when the abscissa is
-    below s, rho(D^-1 O) < 1 and GMRES runs on the well-conditioned I + D^-1 O.
+    below s, rho(D^-1 O) < 1 and GMRES runs on the well-conditioned I + D^-1 O.  ``x0``
+    (shape of ``rhs``, default 0) is the starting guess; the stopping test is the same.
     """
     shape = rhs.shape
     dim = rhs.size
@@ -267,8 +268,8 @@ def gmres_shifted(A: np.ndarray, Q: np.ndarray, discrete: bool, shift: float,
         b = blocks.solve(rhs).reshape(-1)
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread(), np.errstate(all="ignore"):
-        x, info = scipy.sparse.linalg.gmres(op, b, rtol=rtol, atol=0.0, restart=60,
-                                            maxiter=maxiter)
+        x, info = scipy.sparse.linalg.gmres(op, b, None if x0 is None else x0.reshape(-1),
+                                            rtol=rtol, atol=0.0, restart=60, maxiter=maxiter)
     return x.reshape(shape), info
 
 
