@@ -54,24 +54,37 @@ Method.  Two phases, both built on ``scipy.linalg`` solvers.
    :math:`A_i + \tfrac{q_{ii}}{2} I` and state weight
    :math:`Q_i + \sum_{j \ne i} q_{ij} P_j` (continuous time) or ``solve_discrete_are`` on
    :math:`\sqrt{p_{ii}} A_i, \sqrt{p_{ii}} B_i` with the other modes folded into the weights
-   (discrete time).  The sweeps increase monotonically and are bounded by the cost of any
-   stabilising gain, so they converge when the system is mean-square stabilisable and grow
-   without bound when it is not.  They stop at the first sweep whose gains are
-   mean-square stabilising, which one coupled Lyapunov solve decides exactly: the loop is
-   stable if and only if its cost equation with unit stage weight has a positive definite
-   solution, which is then checked to be a Lyapunov certificate.  If the state weight is
-   singular (the Schur complement :math:`Q_i - N_i R_i^{-1} N_i^T` is not positive
+   (discrete time).  In continuous time, from the second sweep on, a mode's equation is
+   solved by Kleinman steps (one ``solve_continuous_lyapunov`` each) from its solution in
+   the previous sweep, whose gain stabilises :math:`A_i + \tfrac{q_{ii}}{2} I + B_i K_i`
+   whatever the coupling term.  The sweeps increase monotonically and are bounded by the
+   cost of any stabilising gain, so they converge when the system is mean-square
+   stabilisable and grow without bound when it is not.  They stop at the first sweep whose
+   gains the exact test of ``mjls._lyapunov`` certifies mean-square stabilising (a
+   certificate whose rounding is bounded; an inconclusive test counts as "not yet").
+   Small or discrete-time problems use ``decide_below`` (a-priori bounds, the splitting
+   test, the shifted moment equation with right-hand side -I).  Matrix-free
+   continuous-time problems use the a-priori bounds and the splitting test while these
+   decide, then loose GMRES solves of the gains' cost equation: a positive definite
+   solution on which the loop's adjoint moment operator is negative definite certifies
+   stability (Collatz-Wielandt bounds) and is the first Newton iterate; an indefinite
+   solution with a residual below the stage weight shows instability.  If the state weight
+   is singular (the Schur complement :math:`Q_i - N_i R_i^{-1} N_i^T` is not positive
    definite in some mode) the sweeps use :math:`Q_i + s I`, with ``s`` the largest norm of
    the :math:`Q_i` (at least 1), so that they reach a stabilising gain whenever one
    exists; the true weights are used from phase 2 on.
 2. Newton-Kleinman (policy iteration; Kleinman 1968 for one mode): evaluate the cost of the
-   current gains exactly by the coupled Lyapunov equations of the closed loop, update the
-   gains from it, repeat.  From a stabilising start the iterates stay stabilising, decrease
+   current gains by the coupled Lyapunov equations of the closed loop, update the gains
+   from it, repeat.  From a stabilising start the iterates stay stabilising, decrease
    monotonically and converge quadratically to the stabilising solution.  The coupled
    Lyapunov equations are solved by a Kronecker solve for small problems and, beyond
    ``mjls._lyapunov.DENSE_LIMIT`` unknowns, matrix-free by GMRES (continuous time
    preconditioned with one Lyapunov solve per mode), so that memory stays
-   :math:`O(N n^2)`.
+   :math:`O(N n^2)`.  The matrix-free steps are inexact (Dembo, Eisenstat and Steihaug
+   1982; Feitzinger, Hylla and Sachs 2009 for Kleinman's iteration): each asks GMRES for a
+   relative residual of ``NEWTON_FORCING`` times the current Riccati residual and starts
+   from the previous cost matrices, which keeps the fast convergence at a fraction of the
+   cost; should that iteration fail, it is repeated with exact solves from zero.
 
 The iteration stops when the relative residual of the coupled Riccati equations (the
 Frobenius norm of the stacked residual divided by the sum of the norms of the terms of
@@ -79,8 +92,9 @@ the equations) is at most ``tol``.  A system that is not mean-square stabilisabl
 :class:`mjls.InfeasibleError`, as does a solve that does not reach ``tol``: no gains are
 returned that have not been verified.
 
-The module holds the whole solver (validation of the weights, both phases, the value
-iteration and their verification) and is therefore somewhat over 600 lines.
+The module holds the whole solver (validation of the weights, both phases with their
+stability tests and fallbacks, the value iteration and their verification) and is
+therefore about 950 lines.
 
 References
 ----------
@@ -89,7 +103,10 @@ Systems*, Springer, 2013.  O. L. V. Costa, M. D. Fragoso and R. P. Marques, *Dis
 Markov Jump Linear Systems*, Springer, 2005.  Z. Gajic and I. Borno, "Lyapunov iterations
 for optimal control of jump linear systems at steady state", IEEE Trans. Automatic Control
 40(11), 1995.  D. L. Kleinman, "On an iterative technique for Riccati equation
-computations", IEEE Trans. Automatic Control 13(1), 1968.
+computations", IEEE Trans. Automatic Control 13(1), 1968.  R. S. Dembo, S. C. Eisenstat and
+T. Steihaug, "Inexact Newton methods", SIAM J. Numerical Analysis 19(2), 1982.
+F. Feitzinger, T. Hylla and E. W. Sachs, "Inexact Kleinman-Newton method for Riccati
+equations", SIAM J. Matrix Analysis and Applications 31(2), 2009.
 """
 
 from __future__ import annotations
@@ -103,7 +120,17 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import DENSE_LIMIT, decide_below, gmres_shifted, operator_matrix, single_thread
+from ._lyapunov import (
+    DENSE_LIMIT,
+    a_priori_bracket,
+    balanced,
+    collatz_wielandt,
+    decide_below,
+    gmres_shifted,
+    operator_matrix,
+    single_thread,
+    splitting_sign,
+)
 from ._validation import as_mode_stack, as_vector, check_distribution, check_positive
 from .exceptions import InfeasibleError
 from .model import MarkovJumpSystem, check_system
@@ -126,6 +153,35 @@ LYAPUNOV_ACCEPT = 1e-9
 #: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve.
 NEWTON_RESTARTS = 200
 
+#: Inexact Newton (matrix-free problems): a step's GMRES solve is asked for the relative
+#: residual NEWTON_FORCING times the current Riccati residual (at most NEWTON_FORCING, at
+#: least LYAPUNOV_RTOL) and starts from the previous cost matrices; the iteration still
+#: stops only at a Riccati residual <= tol, and if it fails it is repeated with exact
+#: solves.  0 solves every step from zero to LYAPUNOV_RTOL.  At n = 30, N = 4 the whole
+#: solve was 2.2x faster with 0.1 than with 0 (``benchmarks/bench_riccati.py --compare``,
+#: min of 7 runs on 2 shared cores), 0.03 and 0.3 slightly slower than 0.1.
+NEWTON_FORCING = 0.1
+
+#: Start-up stability test of matrix-free continuous-time problems: ``"cost"`` certifies
+#: from loose solves of the gains' cost equation (reused as the first Newton iterate),
+#: ``"exact"`` runs ``mjls._lyapunov.decide_below`` after every sweep (see _StartupTest).
+#: ``"cost"`` made the whole solve 1.4x faster at n = 30, N = 4 (same benchmark).
+STARTUP_TEST = "cost"
+
+#: GMRES tolerances of the ``"cost"`` test, tried in turn, with at most STARTUP_RESTARTS
+#: restarts of 60 iterations each.
+STARTUP_RTOLS = (1e-2, 1e-4)
+STARTUP_RESTARTS = 2
+
+#: Continuous time: from the second sweep on, ``"kleinman"`` solves a mode's decoupled
+#: Riccati equation by Kleinman steps from its previous solution, ``"care"`` by
+#: ``scipy.linalg.solve_continuous_are`` every time (always in the first sweep and when
+#: Kleinman's iteration does not converge within KLEINMAN_STEPS to KLEINMAN_RTOL).
+#: ``"kleinman"`` made the whole solve 1.15x faster at n = 30, N = 4 (same benchmark).
+SWEEP_METHOD = "kleinman"
+KLEINMAN_STEPS = 30
+KLEINMAN_RTOL = 1e-13
+
 #: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
 #: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
 #: Value iteration was 5-40x faster at n = 10-30, N = 2-4 (``benchmarks/bench_riccati.py
@@ -135,6 +191,8 @@ VALUE_ITERATION_STEPS = 300
 
 #: Relative tolerance of the symmetry and semidefiniteness checks on the weights.
 WEIGHT_RTOL = 1e-10
+
+_EPS = np.finfo(float).eps
 
 
 @dataclass(frozen=True, eq=False)
@@ -384,9 +442,9 @@ def lqr(
         P, K, sweeps, residual = found
         newton, method = 0, "value iteration"
     else:
-        K, sweeps = _startup(prob, int(maxiter))
-        P, K, newton, residual = _newton(prob, K, tol, int(maxiter))
-        verdict, method = ms_stability(prob.loop(K)), "newton"
+        K, sweeps, Y = _startup(prob, int(maxiter))
+        P, K, newton, residual, verdict = _newton_verified(prob, K, Y, tol, int(maxiter))
+        method = "newton"
     if not verdict.stable:
         raise InfeasibleError(
             "the coupled Riccati solution does not give a mean-square stabilising loop "
@@ -546,23 +604,132 @@ def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
                         1.0 if prob.discrete else 0.0) > 0
 
 
+def _matrix_free(prob: _Problem) -> bool:
+    """Whether the coupled Lyapunov equations are solved by GMRES (beyond DENSE_LIMIT)."""
+    return prob.N * prob.n**2 > DENSE_LIMIT
+
+
+class _StartupTest:
+    """The start-up's stability test of each sweep's gains: True only when certified.
+
+    Dense or discrete-time problems, or ``STARTUP_TEST = "exact"``: :func:`_stabilises` on
+    every sweep.  Matrix-free continuous time (``"cost"``): the a-priori bounds and the
+    splitting test of ``mjls._lyapunov`` while they decide, then
+    :func:`_cost_certificate`, with :func:`_stabilises` for what neither decides.  A cost
+    solve that does not converge counts as "not yet", as an inconclusive certificate of
+    the exact test does; so that a stable loop whose solve is merely slow is not passed
+    over for ever, the 4th, 8th, 16th, ... such sweep runs the exact test as well.  ``Y``
+    holds the cost matrices of the certified gains when they were computed on the way (the
+    first Newton iterate, for the true weights only), else None.
+    """
+
+    def __init__(self, prob: _Problem, shift: float) -> None:
+        self.prob, self.shift = prob, shift
+        self.cost = STARTUP_TEST == "cost" and not prob.discrete and _matrix_free(prob)
+        self.quick = True
+        self.slow = 0
+        self.Y: np.ndarray | None = None
+
+    def __call__(self, K: np.ndarray) -> bool:
+        if not self.cost:
+            return _stabilises(self.prob, K)
+        verdict = 0
+        if self.quick:
+            verdict = _quick_sign(self.prob, K)
+            # Once the sweeps near the boundary the splitting test stops deciding.
+            self.quick = verdict != 0
+        if verdict != 0:
+            return verdict > 0
+        verdict, Y, converged = _cost_certificate(self.prob, K, self.shift)
+        self.Y = Y if self.shift == 0.0 else None
+        if verdict != 0:
+            return verdict > 0
+        if not converged:
+            self.slow += 1
+            # Powers of two from 4 on: at most log2(maxiter) exact tests in all.
+            if self.slow < 4 or self.slow & (self.slow - 1):
+                return False
+        return _stabilises(self.prob, K)
+
+
+def _quick_sign(prob: _Problem, K: np.ndarray) -> int:
+    """The solve-free part of the exact test (continuous time): +1, -1 or 0 undecided."""
+    A = prob.loop_matrices(K)
+    lo, hi = a_priori_bracket(A, prob.G, False)
+    if lo >= 0.0:
+        return -1
+    if hi < 0.0:
+        return 1
+    with single_thread():
+        return splitting_sign(balanced(A), prob.G, False, 0.0)
+
+
+def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
+                      ) -> tuple[int, np.ndarray | None, bool]:
+    """Decide the stability of u = K x (continuous time) from loose solves of its cost.
+
+    ``Y`` solves ``L*(Y) = -W + E``: ``L*`` the adjoint moment operator of the loop
+    (``Acl_i^T Y_i + Y_i Acl_i + sum_j q_ij Y_j``, the same spectrum as the moment
+    operator), ``W`` the stage weight plus ``shift I`` (positive definite), ``E`` the
+    residual of the solve.  Positive definite ``Y`` with ``L*(Y)`` negative definite is a
+    Lyapunov certificate of stability (``mjls._lyapunov.collatz_wielandt``, rounding
+    included).  ``Y`` with a negative eigenvalue while every ``W_i - E_i`` is positive
+    definite proves instability (for a stable loop ``-L*^{-1}`` maps positive definite
+    stacks to positive definite ones; the rounding of ``E`` is not bounded here, as this
+    verdict only lets the sweeps go on).  The solves are tightened through
+    ``STARTUP_RTOLS`` (each from the previous one) until one of the two holds.
+
+    Returns (+1, Y, True), (-1, None, True) or (0, None, converged): undecided, with
+    ``converged`` False if GMRES did not reach a tolerance within ``STARTUP_RESTARTS``.
+    """
+    At, Gt = _T(prob.loop_matrices(K)), prob.G.T
+    W = prob.stage_weight(K) + shift * np.eye(prob.n)
+    low_w = np.linalg.eigvalsh(W)[:, 0]
+    Y = None
+    for rtol in STARTUP_RTOLS:
+        Y, info = gmres_shifted(At, Gt, False, 0.0, -W, rtol=rtol, maxiter=STARTUP_RESTARTS,
+                                x0=Y)
+        Y = sym(Y)
+        if not np.all(np.isfinite(Y)):
+            return 0, None, False
+        bounds = collatz_wielandt(At, Gt, False, Y)
+        if bounds is not None and bounds[1] < 0.0:
+            return 1, Y, True
+        with np.errstate(over="ignore", invalid="ignore"):
+            E = np.linalg.norm(prob.lyapunov(Y, K) + W, axis=(1, 2))
+            low_y = np.linalg.eigvalsh(Y)[:, 0]
+        margin = 64 * prob.n * _EPS * np.linalg.norm(Y, axis=(1, 2))
+        if np.any(low_y < -margin) and np.all(E < 0.5 * low_w):
+            return -1, None, True
+        if info != 0:
+            return 0, None, False
+    return 0, None, True
+
+
 # -- phase 1: decoupled Riccati sweeps ---------------------------------------------------------
-def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int]:
-    """Decoupled Riccati sweeps from P = 0 until their gains are stabilising."""
+def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int, np.ndarray | None]:
+    """Decoupled Riccati sweeps from P = 0 until their gains are stabilising.
+
+    Returns the gains, the number of sweeps and the gains' cost matrices if the stability
+    test computed them (see :class:`_StartupTest`), else None.
+    """
     N, n = prob.N, prob.n
     schur = sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
     scale = max(1.0, max(np.linalg.norm(Qi, 2) for Qi in prob.Q))
     singular = np.linalg.eigvalsh(schur).min() <= WEIGHT_RTOL * scale
-    Qhat = prob.Q + (scale if singular else 0.0) * np.eye(n)
+    shift = scale if singular else 0.0
+    Qhat = prob.Q + shift * np.eye(n)
     diag = np.diag(prob.G)
     off = prob.G - np.diag(diag)
     P = np.zeros((N, n, n))
+    test = _StartupTest(prob, shift)
     for sweep in range(1, maxiter + 1):
         for i in range(N):
             # Gauss-Seidel: modes already updated in this sweep enter with their new P_j.
             coupled = np.einsum("j,jab->ab", off[i], P)
             try:
-                P[i] = _decoupled_riccati(prob, i, diag[i], coupled, Qhat[i])
+                P[i] = _decoupled_riccati(prob, i, diag[i], coupled, Qhat[i],
+                                          P[i] if sweep > 1 else None)
             except np.linalg.LinAlgError as exc:
                 pair = "sqrt(p_ii) (A_i, B_i)" if prob.discrete else "(A_i + q_ii/2 I, B_i)"
                 raise InfeasibleError(
@@ -572,8 +739,8 @@ def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int]:
                     "cases the system is not mean-square stabilisable by mode-dependent "
                     "state feedback", status="not stabilisable") from None
         K, _ = prob.gains_and_residual(P)
-        if _stabilises(prob, K):
-            return K, sweep
+        if test(K):
+            return K, sweep, test.Y
     raise InfeasibleError(
         f"no mean-square stabilising gain after {maxiter} decoupled Riccati sweeps (the "
         f"cost matrices grew to norm {np.linalg.norm(P):.3g}): the system is not "
@@ -584,13 +751,20 @@ def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int]:
 
 
 def _decoupled_riccati(prob: _Problem, i: int, qii: float, coupled: np.ndarray,
-                       Qi: np.ndarray) -> np.ndarray:
+                       Qi: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
     """Mode i's Riccati equation with the other modes frozen in ``coupled``.
 
-    Raises ``numpy.linalg.LinAlgError`` if it has no (finite) stabilising solution.
+    ``previous`` is mode i's solution in the previous sweep (continuous time, with
+    ``SWEEP_METHOD = "kleinman"``: Kleinman steps from its gain, see
+    :func:`_decoupled_kleinman`).  Raises ``numpy.linalg.LinAlgError`` if the equation has
+    no (finite) stabilising solution.
     """
     n = prob.n
     A, B, R, S = prob.A[i], prob.B[i], prob.R[i], prob.S[i]
+    if previous is not None and not prob.discrete and SWEEP_METHOD == "kleinman":
+        Pi = _decoupled_kleinman(A + 0.5 * qii * np.eye(n), B, Qi + coupled, R, S, previous)
+        if Pi is not None:
+            return Pi
     with np.errstate(over="ignore", invalid="ignore"):
         try:
             if prob.discrete:
@@ -608,10 +782,68 @@ def _decoupled_riccati(prob: _Problem, i: int, qii: float, coupled: np.ndarray,
     return sym(Pi)
 
 
+def _decoupled_kleinman(A: np.ndarray, B: np.ndarray, Qc: np.ndarray, R: np.ndarray,
+                        S: np.ndarray, previous: np.ndarray) -> np.ndarray | None:
+    """Kleinman's iteration for ``A^T X + X A + Qc - (X B + S) R^-1 (B^T X + S^T) = 0``.
+
+    Starts from the gain of ``previous``, the stabilising solution of the same equation
+    with another ``Qc`` (the previous sweep's coupling), so a gain that stabilises
+    ``A + B K``: each step is one ``solve_continuous_lyapunov``, the iterates decrease
+    monotonically to the stabilising solution (Kleinman 1968).  Returns the solution once
+    a step changes it by at most ``KLEINMAN_RTOL`` (relative, Frobenius), or None if
+    ``KLEINMAN_STEPS`` do not get there or an iterate is not finite (the caller then uses
+    ``solve_continuous_are``).
+    """
+    X = previous
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(KLEINMAN_STEPS):
+            K = -np.linalg.solve(R, B.T @ X + S.T)
+            SK = S @ K
+            try:
+                new = sym(scipy.linalg.solve_continuous_lyapunov(
+                    (A + B @ K).T, -(Qc + K.T @ R @ K + SK + SK.T)))
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+            if not np.all(np.isfinite(new)):
+                return None
+            if np.linalg.norm(new - X) <= KLEINMAN_RTOL * np.linalg.norm(new):
+                return new
+            X = new
+    return None
+
+
 # -- phase 2: Newton-Kleinman ------------------------------------------------------------------
-def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int):
-    """Policy evaluation and improvement from stabilising gains until the residual <= tol."""
-    P = _evaluate(prob, K)
+def _newton_verified(prob: _Problem, K: np.ndarray, Y: np.ndarray | None, tol: float,
+                     maxiter: int) -> tuple[np.ndarray, np.ndarray, int, float, StabilityResult]:
+    """Newton-Kleinman from the stabilising start-up gains K, then the exact stability test.
+
+    Matrix-free problems first run the inexact iteration (``NEWTON_FORCING``; ``Y``, the
+    cost matrices of K if the start-up computed them, is its first iterate); should it
+    fail or end on gains that are not stabilising, the exact iteration runs from K.
+    Returns (P, K, steps, residual, verdict); the caller raises on an unstable verdict.
+    """
+    if NEWTON_FORCING > 0.0 and _matrix_free(prob):
+        try:
+            P, gains, steps, residual = _newton(prob, K, tol, maxiter, NEWTON_FORCING, Y)
+            verdict = ms_stability(prob.loop(gains))
+            if verdict.stable:
+                return P, gains, steps, residual, verdict
+        except InfeasibleError:
+            pass
+    P, gains, steps, residual = _newton(prob, K, tol, maxiter)
+    return P, gains, steps, residual, ms_stability(prob.loop(gains))
+
+
+def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int, forcing: float = 0.0,
+            P: np.ndarray | None = None):
+    """Policy evaluation and improvement from stabilising gains until the residual <= tol.
+
+    ``forcing`` > 0 makes the matrix-free steps inexact and warm-started (see
+    ``NEWTON_FORCING``); after a step that does not lower the residual the next one is
+    exact.  ``P``, if given, is the cost of K already computed (the first iterate).
+    """
+    if P is None:
+        P = _evaluate(prob, K, _forcing(forcing, 1.0))
     K, residual = prob.gains_and_residual(P)
     steps, stalled = 1, 0
     while residual > tol:
@@ -619,7 +851,8 @@ def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int):
             raise InfeasibleError(
                 f"Newton-Kleinman iteration did not reach tol = {tol:.1e} in {maxiter} steps "
                 f"(relative Riccati residual {residual:.2e})", status="not converged")
-        P = _evaluate(prob, K)
+        rtol = _forcing(0.0 if stalled else forcing, residual)
+        P = _evaluate(prob, K, rtol, P if forcing > 0.0 else None)
         K, new = prob.gains_and_residual(P)
         steps += 1
         stalled = stalled + 1 if new >= residual else 0
@@ -632,14 +865,24 @@ def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int):
     return P, K, steps, residual
 
 
-def _evaluate(prob: _Problem, K: np.ndarray) -> np.ndarray:
-    """Cost matrices of stabilising gains K, checked to solve their cost equation."""
+def _forcing(forcing: float, residual: float) -> float:
+    """GMRES tolerance of an inexact Newton step at the given Riccati residual."""
+    return max(LYAPUNOV_RTOL, forcing * min(1.0, residual))
+
+
+def _evaluate(prob: _Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
+              x0: np.ndarray | None = None) -> np.ndarray:
+    """Cost matrices of stabilising gains K, checked to solve their cost equation.
+
+    ``rtol`` is the relative residual asked of a matrix-free solve (accepted up to
+    ``max(rtol, LYAPUNOV_ACCEPT)``), ``x0`` its starting guess.
+    """
     W = prob.stage_weight(K)
-    P = _cost_solve(prob, K, W, NEWTON_RESTARTS)
+    P = _cost_solve(prob, K, W, NEWTON_RESTARTS, rtol, x0)
     with np.errstate(over="ignore", invalid="ignore"):
         lhs = prob.lyapunov(P, K)
         residual = np.linalg.norm(lhs + W) / (np.linalg.norm(lhs) + np.linalg.norm(W))
-    if not residual <= LYAPUNOV_ACCEPT:
+    if not residual <= max(rtol, LYAPUNOV_ACCEPT):
         raise InfeasibleError(
             "a coupled Lyapunov solve of the Newton-Kleinman iteration failed (relative "
             f"residual {residual:.2e}): the current gains are not (robustly) stabilising",
@@ -647,7 +890,8 @@ def _evaluate(prob: _Problem, K: np.ndarray) -> np.ndarray:
     return P
 
 
-def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> np.ndarray:
+def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
+                rtol: float = LYAPUNOV_RTOL, x0: np.ndarray | None = None) -> np.ndarray:
     """Solve the cost equation of u = K x with stage weight W (NaN if the solve breaks down).
 
     Continuous: Acl_i^T Y_i + Y_i Acl_i + sum_j q_ij Y_j + W_i = 0.
@@ -655,13 +899,14 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> 
 
     The operator is the adjoint of the loop's second-moment operator: a Kronecker solve up
     to ``DENSE_LIMIT`` unknowns (its matrix is the transpose of ``operator_matrix``),
-    matrix-free GMRES with at most ``restarts`` restarts of 60 beyond.
+    matrix-free GMRES to the relative residual ``rtol`` from ``x0`` (default 0) with at
+    most ``restarts`` restarts of 60 beyond.
     """
     N, n = prob.N, prob.n
     loop = prob.loop(K)
     sign = 1.0 if prob.discrete else -1.0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if N * n * n <= DENSE_LIMIT:
+        if not _matrix_free(prob):
             M = operator_matrix(loop).T
             if prob.discrete:
                 M = np.eye(M.shape[0]) - M
@@ -671,12 +916,13 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int) -> 
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:
-            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts)
+            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts, rtol, x0)
     return sym(Y)
 
 
 def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
-                          restarts: int) -> np.ndarray:
+                          restarts: int, rtol: float = LYAPUNOV_RTOL,
+                          x0: np.ndarray | None = None) -> np.ndarray:
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
 
     Continuous time: L* is the second-moment operator of the transposed loop with the
@@ -686,8 +932,8 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
     GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
     if not prob.discrete:
-        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=LYAPUNOV_RTOL,
-                             maxiter=restarts)[0]
+        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=rtol,
+                             maxiter=restarts, x0=x0)[0]
     shape, dim = rhs.shape, rhs.size
 
     def matvec(v: np.ndarray) -> np.ndarray:
@@ -696,6 +942,7 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
 
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread():
-        x, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1), rtol=LYAPUNOV_RTOL, atol=0.0,
-                                         restart=60, maxiter=restarts)
+        x, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1),
+                                         None if x0 is None else x0.reshape(-1), rtol=rtol,
+                                         atol=0.0, restart=60, maxiter=restarts)
     return x.reshape(shape)
