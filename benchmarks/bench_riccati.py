@@ -15,8 +15,13 @@ Or with pytest-benchmark: ``pytest benchmarks/bench_riccati.py --benchmark-only
 
 ``python benchmarks/bench_riccati.py --compare`` measures the choices made in
 ``mjls.riccati`` within one run, alternating the variants (min and median of
-``--repeat`` runs, default 5): in discrete time value iteration against Newton-Kleinman
-(``DISCRETE_METHOD``) at n = 10-30, N = 2-4.
+``--repeat`` runs, default 5; speed-up medians are of the per-round ratios): in continuous
+time at n = 30, N = 4 the current method against the former one (``FORMER``: exact
+stability test after every start-up sweep, ``solve_continuous_are`` in every sweep, exact
+Newton steps from zero) and each of its three changes against the current method with
+only that change undone; in discrete time value iteration against Newton-Kleinman
+(``DISCRETE_METHOD``) at n = 10-30, N = 2-4.  ``--only continuous`` or
+``--only discrete`` runs one part.
 """
 
 from __future__ import annotations
@@ -30,6 +35,9 @@ import numpy as np
 import mjls
 
 TARGET_SECONDS = 10.0
+
+#: Settings of ``mjls.riccati`` that give the former continuous-time method.
+FORMER = {"STARTUP_TEST": "exact", "SWEEP_METHOD": "care", "NEWTON_FORCING": 0.0}
 
 
 def instance(n: int = 30, N: int = 4, m: int = 3, *, discrete: bool = False,
@@ -86,25 +94,41 @@ def _ratio_line(label: str, old: np.ndarray, new: np.ndarray) -> str:
             f"{old.min() / new.min():5.2f} median {np.median(old / new):5.2f}")
 
 
-def compare(repeat: int) -> None:
+def _with_settings(settings: dict, func):
     import mjls.riccati as ric
 
-    def with_setting(name, value, func):
-        def run():
-            saved = getattr(ric, name)
+    def run():
+        saved = {name: getattr(ric, name) for name in settings}
+        for name, value in settings.items():
             setattr(ric, name, value)
-            try:
-                return func()
-            finally:
-                setattr(ric, name, saved)
-        return run
+        try:
+            return func()
+        finally:
+            for name, value in saved.items():
+                setattr(ric, name, value)
+    return run
 
+
+def compare_continuous(repeat: int) -> None:
+    sys = instance()
+    variants = [("former", _with_settings(FORMER, lambda: solve(sys))),
+                ("current", lambda: solve(sys))]
+    variants += [(name, _with_settings({name: value}, lambda: solve(sys)))
+                 for name, value in FORMER.items()]
+    t = _alternate(variants, repeat)
+    print(_ratio_line("lqr continuous n=30 N=4 (former -> current)", t["former"],
+                      t["current"]))
+    for name, value in FORMER.items():
+        print(_ratio_line(f"  {name} = {value!r} -> current", t[name], t["current"]))
+
+
+def compare_discrete(repeat: int) -> None:
     for n, N in ((10, 2), (10, 4), (30, 2), (30, 4)):
         dsys = instance(n, N, 3, discrete=True)
-        t = _alternate([("newton", with_setting("DISCRETE_METHOD", "newton",
-                                                lambda s=dsys: solve(s))),
-                        ("auto", with_setting("DISCRETE_METHOD", "auto",
-                                              lambda s=dsys: solve(s)))], repeat)
+        t = _alternate([("newton", _with_settings({"DISCRETE_METHOD": "newton"},
+                                                  lambda s=dsys: solve(s))),
+                        ("auto", _with_settings({"DISCRETE_METHOD": "auto"},
+                                                lambda s=dsys: solve(s)))], repeat)
         print(_ratio_line(f"lqr discrete n={n} N={N} (Newton -> value it.)", t["newton"],
                           t["auto"]))
 
@@ -113,9 +137,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=None)
     parser.add_argument("--compare", action="store_true")
+    parser.add_argument("--only", choices=("continuous", "discrete"), default=None)
     args = parser.parse_args()
     if args.compare:
-        compare(args.repeat or 5)
+        if args.only != "discrete":
+            compare_continuous(args.repeat or 5)
+        if args.only != "continuous":
+            compare_discrete(args.repeat or 5)
         return
     args.repeat = args.repeat or 3
     for discrete in (False, True):

@@ -184,8 +184,9 @@ KLEINMAN_RTOL = 1e-13
 
 #: Discrete time: ``"auto"`` tries value iteration first (up to VALUE_ITERATION_STEPS,
 #: then Newton-Kleinman from the start-up sweeps), ``"newton"`` always runs the latter.
-#: Value iteration was 5-40x faster at n = 10-30, N = 2-4 (``benchmarks/bench_riccati.py
-#: --compare``); both results are verified the same way.
+#: Value iteration was 1.0-1.6x faster than Newton-Kleinman with inexact matrix-free steps
+#: at n = 10-30, N = 2-4 (``benchmarks/bench_riccati.py --compare``, min of 7 runs); both
+#: results are verified the same way.
 DISCRETE_METHOD = "auto"
 VALUE_ITERATION_STEPS = 300
 
