@@ -39,6 +39,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.special
 
 from .._chain import sample_on_grid, sample_path
 from .._validation import check_flag
@@ -251,15 +252,14 @@ def _forgets(detail: str) -> ValueError:
 
 def _check_memory(rates, theta, hi, counts, h, loglik, alpha) -> None:
     """Raise unless the fitted chain remembers its mode over one sample (module docstring)."""
-    from scipy.stats import chi2
-
     N = counts.shape[0]
     relaxation = -np.min(np.linalg.eigvals(assemble(N, off_diagonal(N), rates)).real) * h
     if relaxation >= RATE_CEILING * (1 - 1e-6) or np.any(theta >= np.log(hi) - 1e-6):
         raise _forgets(f"fastest relaxation rate times h = {relaxation:.3g}, limit "
                        f"RATE_CEILING = {RATE_CEILING:g}")
     stat = memory_statistic(counts, loglik)
-    threshold = chi2.ppf(1 - alpha, (N - 1) ** 2)
+    # Upper alpha quantile of chi-square with (N - 1)^2 degrees of freedom.
+    threshold = 2 * scipy.special.gammainccinv((N - 1) ** 2 / 2, alpha)
     if not stat > threshold:
         raise _forgets(
             f"likelihood ratio against independent modes at every sample {stat:.3g}, below "
@@ -498,8 +498,6 @@ def fit_generator(
     >>> bool(np.all(np.abs(fit.generator / sys.generator - 1) < 0.25))
     True
     """
-    from scipy.stats import norm
-
     confidence = _check_arguments(log, observation, confidence, simultaneous, interval, n_boot)
     pairs = off_diagonal(log.nmodes)
     level = 1 - (1 - confidence) / len(pairs) if simultaneous else confidence
@@ -510,7 +508,8 @@ def fit_generator(
     else:
         est = _fit_sampled_log(log, interval == "fisher", memory_alpha)
     rows = np.array(pairs)[:, 0]
-    spread = np.exp(norm.ppf(1 - alpha / 2) * np.where(est.positive, est.se_log, 0.0))
+    # -ndtri(alpha / 2): the upper alpha / 2 quantile of the standard normal.
+    spread = np.exp(-scipy.special.ndtri(alpha / 2) * np.where(est.positive, est.se_log, 0.0))
     lower = np.where(est.positive, est.rates / spread, 0.0)
     upper = np.where(est.positive, est.rates * spread, -np.log(alpha / 2) / est.exposure[rows])
     cov = est.cov

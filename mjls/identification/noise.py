@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.special
 
 from .._validation import as_mode_stack, check_flag
 from ._common import check_level, html_block, matrix_html
@@ -141,8 +142,6 @@ def fit_noise(
     if log.measurement is None or log.truth is None:
         missing = "measurement" if log.measurement is None else "truth"
         raise ValueError(f"fit_noise needs log.measurement and log.truth; log.{missing} is None")
-    from scipy.stats import chi2
-
     confidence = check_level(confidence)
     diagonal = check_flag(diagonal, "diagonal")
     h = sample_period(log, "fit_noise")
@@ -163,8 +162,11 @@ def fit_noise(
     mean = np.stack([e[log.mode == i].mean(axis=0) for i in range(N)])
     alpha = 1 - confidence
     diag = np.diagonal(R, axis1=1, axis2=2)
-    lower = nsamples[:, None] * diag / chi2.ppf(1 - alpha / 2, nsamples)[:, None]
-    upper = nsamples[:, None] * diag / chi2.ppf(alpha / 2, nsamples)[:, None]
+    # Chi-square quantiles with nsamples degrees of freedom: 2 x inverse regularised gamma.
+    upper_q = 2 * scipy.special.gammainccinv(nsamples / 2, alpha / 2)
+    lower_q = 2 * scipy.special.gammaincinv(nsamples / 2, alpha / 2)
+    lower = nsamples[:, None] * diag / upper_q[:, None]
+    upper = nsamples[:, None] * diag / lower_q[:, None]
     w, V = np.linalg.eigh(R)
     root = np.einsum("kij,kj,klj->kil", V, np.sqrt(np.clip(w, 0.0, None)), V)
     for arr in (R, lower, upper, root, mean, nsamples):
