@@ -14,7 +14,8 @@ Or with pytest-benchmark: ``pytest benchmarks/bench_riccati.py --benchmark-only
 -p no:cacheprovider``.
 
 ``python benchmarks/bench_riccati.py --compare`` measures the choices made in
-``mjls.riccati`` within one run, alternating the variants (min and median of
+``mjls.riccati`` (settings of its private modules) within one run, alternating the
+variants (min and median of
 ``--repeat`` runs, default 5; speed-up medians are of the per-round ratios): in continuous
 time at n = 30, N = 4 the current method against the former one (``FORMER``: exact
 stability test after every start-up sweep, ``solve_continuous_are`` in every sweep, exact
@@ -95,17 +96,20 @@ def _ratio_line(label: str, old: np.ndarray, new: np.ndarray) -> str:
 
 
 def _with_settings(settings: dict, func):
-    import mjls.riccati as ric
+    from mjls.riccati import _newton, _solver, _startup
+
+    home = {"STARTUP_TEST": _startup, "SWEEP_METHOD": _startup, "NEWTON_FORCING": _newton,
+            "DISCRETE_METHOD": _solver}
 
     def run():
-        saved = {name: getattr(ric, name) for name in settings}
+        saved = {name: getattr(home[name], name) for name in settings}
         for name, value in settings.items():
-            setattr(ric, name, value)
+            setattr(home[name], name, value)
         try:
             return func()
         finally:
             for name, value in saved.items():
-                setattr(ric, name, value)
+                setattr(home[name], name, value)
     return run
 
 

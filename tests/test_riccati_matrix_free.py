@@ -16,13 +16,17 @@ import pytest
 import scipy.linalg
 
 import mjls
-import mjls.riccati as ric
 from mjls import _lyapunov
 from mjls.exceptions import InfeasibleError
+from mjls.riccati import _newton, _solver, _startup
 
 #: The settings of the former method (exact test after every sweep, CARE in every sweep,
 #: exact Newton steps from zero).
 FORMER = {"STARTUP_TEST": "exact", "SWEEP_METHOD": "care", "NEWTON_FORCING": 0.0}
+
+#: The private module of mjls.riccati that owns each setting.
+HOME = {"STARTUP_TEST": _startup, "SWEEP_METHOD": _startup, "NEWTON_FORCING": _newton,
+        "DISCRETE_METHOD": _solver}
 
 
 def unstable_system(seed, n=10, N=4, m=2, discrete=False):
@@ -47,7 +51,7 @@ def solve(sys, settings=(), Q=None):
     Q = np.eye(sys.nstates) if Q is None else Q
     with pytest.MonkeyPatch.context() as patch:
         for name, value in dict(settings).items():
-            patch.setattr(ric, name, value)
+            patch.setattr(HOME[name], name, value)
         return mjls.lqr(sys, Q, np.eye(sys.ninputs))
 
 
@@ -87,7 +91,7 @@ def test_inexact_newton_in_discrete_time():
 def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
     sys = unstable_system(1)
     reference = solve(sys, {"NEWTON_FORCING": 0.0})
-    newton, forcings = ric._newton, []
+    newton, forcings = _newton._newton, []
 
     def failing(prob, K, tol, maxiter, forcing=0.0, P=None):
         forcings.append(forcing)
@@ -95,9 +99,9 @@ def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
             raise InfeasibleError("inexact step failed", status="numerical failure")
         return newton(prob, K, tol, maxiter, forcing, P)
 
-    monkeypatch.setattr(ric, "_newton", failing)
+    monkeypatch.setattr(_newton, "_newton", failing)
     res = mjls.lqr(sys, np.eye(sys.nstates), np.eye(sys.ninputs))
-    assert forcings == [ric.NEWTON_FORCING, 0.0]
+    assert forcings == [_newton.NEWTON_FORCING, 0.0]
     assert_same(res, reference, rel=1e-12)
 
 
@@ -119,7 +123,7 @@ def test_kleinman_steps_solve_the_decoupled_riccati_equation():
     L = rng.standard_normal((n, n))
     Q0, Q1 = np.eye(n), np.eye(n) + L @ L.T
     previous = scipy.linalg.solve_continuous_are(A, B, Q0, R, s=S)
-    X = ric._decoupled_kleinman(A, B, Q1, R, S, previous)
+    X = _startup._decoupled_kleinman(A, B, Q1, R, S, previous)
     reference = scipy.linalg.solve_continuous_are(A, B, Q1, R, s=S)
     np.testing.assert_allclose(X, reference, rtol=0, atol=1e-11 * np.abs(reference).max())
 
@@ -127,14 +131,14 @@ def test_kleinman_steps_solve_the_decoupled_riccati_equation():
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_cost_certificate_agrees_with_the_exact_test(monkeypatch, seed):
     sys = unstable_system(seed)
-    certificate, seen = ric._cost_certificate, []
+    certificate, seen = _startup._cost_certificate, []
 
     def recording(prob, K, shift):
         out = certificate(prob, K, shift)
         seen.append((out[0], mjls.ms_stability(prob.loop(K)).stable))
         return out
 
-    monkeypatch.setattr(ric, "_cost_certificate", recording)
+    monkeypatch.setattr(_startup, "_cost_certificate", recording)
     res = mjls.lqr(sys, np.eye(sys.nstates), np.eye(sys.ninputs))
     decided = [(verdict > 0, stable) for verdict, stable in seen if verdict != 0]
     assert decided and all(a == b for a, b in decided)
@@ -153,15 +157,15 @@ def test_cost_certificate_with_a_singular_state_weight():
 def test_slow_cost_solves_fall_back_to_the_exact_test_on_powers_of_two(monkeypatch):
     sys = unstable_system(0)
     reference = solve(sys, FORMER)
-    exact, tested = ric._stabilises, []
+    exact, tested = _startup._stabilises, []
 
     def counting(prob, K):
         tested.append(True)
         return exact(prob, K)
 
-    monkeypatch.setattr(ric, "_quick_sign", lambda prob, K: 0)
-    monkeypatch.setattr(ric, "_cost_certificate", lambda prob, K, shift: (0, None, False))
-    monkeypatch.setattr(ric, "_stabilises", counting)
+    monkeypatch.setattr(_startup, "_quick_sign", lambda prob, K: 0)
+    monkeypatch.setattr(_startup, "_cost_certificate", lambda prob, K, shift: (0, None, False))
+    monkeypatch.setattr(_startup, "_stabilises", counting)
     res = mjls.lqr(sys, np.eye(sys.nstates), np.eye(sys.ninputs))
     # The former method stops at sweep s; the exact test now runs at sweeps 4, 8, 16, ...
     s = reference.startup_iterations

@@ -204,14 +204,15 @@ def _stabilises_by_cost_solve(prob, K):
     Y solves the cost equation with unit stage weight; u = K x is mean-square stable if
     Y_i > 0 and the loop's adjoint moment operator at Y is < 0 in every mode.
     """
-    ric = mjls.riccati
-    Y = ric._cost_solve(prob, K, np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n)), 5)
+    from mjls.riccati import _newton, _problem
+
+    Y = _newton._cost_solve(prob, K, np.broadcast_to(np.eye(prob.n), (prob.N, prob.n, prob.n)), 5)
     if not np.all(np.isfinite(Y)):
         return False
     eig_y = np.linalg.eigvalsh(Y)
     eig_m = np.linalg.eigvalsh(mjls._linalg.sym(prob.lyapunov(Y, K)))
-    return bool(eig_y.min() > ric.WEIGHT_RTOL * np.abs(eig_y).max()
-                and eig_m.max() < -ric.WEIGHT_RTOL * np.abs(eig_m).max())
+    return bool(eig_y.min() > _problem.WEIGHT_RTOL * np.abs(eig_y).max()
+                and eig_m.max() < -_problem.WEIGHT_RTOL * np.abs(eig_m).max())
 
 
 @pytest.mark.parametrize("dt", [0, True])
@@ -230,7 +231,7 @@ def test_lqr_startup_tests_agree(monkeypatch, dt):
     sys = mjls.MarkovJumpSystem(list(A), list(rng.standard_normal((N, n, 2))), np.eye(n),
                                 chain, dt=dt)
     new = lqr(sys, np.eye(n), np.eye(2))
-    monkeypatch.setattr(mjls.riccati, "_stabilises", _stabilises_by_cost_solve)
+    monkeypatch.setattr(mjls.riccati._startup, "_stabilises", _stabilises_by_cost_solve)
     old = lqr(sys, np.eye(n), np.eye(2))
     for Kn, Ko in zip(new.gains, old.gains, strict=True):
         np.testing.assert_allclose(Kn, Ko, rtol=1e-9, atol=1e-12)
@@ -319,7 +320,7 @@ def test_discrete_value_iteration_agrees_with_newton(monkeypatch):
     sys = mjls.MarkovJumpSystem(list(A), list(rng.standard_normal((N, n, 2))), np.eye(n),
                                 chain, dt=True)
     fast = lqr(sys, np.eye(n), np.eye(2))
-    monkeypatch.setattr(mjls.riccati, "DISCRETE_METHOD", "newton")
+    monkeypatch.setattr(mjls.riccati._solver, "DISCRETE_METHOD", "newton")
     slow = lqr(sys, np.eye(n), np.eye(2))
     assert (fast.method, slow.method) == ("value iteration", "newton")
     for a, b in zip(fast.P + fast.gains, slow.P + slow.gains, strict=True):

@@ -1,0 +1,171 @@
+"""Phase 2 of ``lqr``: Newton-Kleinman from the start-up gains, exact or inexact."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse.linalg
+
+from .._linalg import sym
+from .._lyapunov import (
+    gmres_shifted,
+    operator_matrix,
+    single_thread,
+)
+from ..exceptions import InfeasibleError
+from ..moments import StabilityResult, ms_stability
+from ._problem import _T, _matrix_free, _Problem
+
+#: Relative residual asked of GMRES in the matrix-free coupled Lyapunov solves.
+LYAPUNOV_RTOL = 1e-12
+
+#: Relative residual of the coupled Lyapunov equation accepted when GMRES stops early.
+LYAPUNOV_ACCEPT = 1e-9
+
+#: GMRES restarts (of 60 iterations) allowed in a Newton step's coupled Lyapunov solve.
+NEWTON_RESTARTS = 200
+
+#: Inexact Newton (matrix-free problems): a step's GMRES solve is asked for the relative
+#: residual NEWTON_FORCING times the current Riccati residual (at most NEWTON_FORCING, at
+#: least LYAPUNOV_RTOL) and starts from the previous cost matrices; the iteration still
+#: stops only at a Riccati residual <= tol, and if it fails it is repeated with exact
+#: solves.  0 solves every step from zero to LYAPUNOV_RTOL.  At n = 30, N = 4 the whole
+#: solve was 2.2x faster with 0.1 than with 0 (``benchmarks/bench_riccati.py --compare``,
+#: min of 7 runs on 2 shared cores), 0.03 and 0.3 slightly slower than 0.1.
+NEWTON_FORCING = 0.1
+
+
+# -- phase 2: Newton-Kleinman ------------------------------------------------------------------
+def _newton_verified(prob: _Problem, K: np.ndarray, Y: np.ndarray | None, tol: float,
+                     maxiter: int) -> tuple[np.ndarray, np.ndarray, int, float, StabilityResult]:
+    """Newton-Kleinman from the stabilising start-up gains K, then the exact stability test.
+
+    Matrix-free problems first run the inexact iteration (``NEWTON_FORCING``; ``Y``, the
+    cost matrices of K if the start-up computed them, is its first iterate); should it
+    fail or end on gains that are not stabilising, the exact iteration runs from K.
+    Returns (P, K, steps, residual, verdict); the caller raises on an unstable verdict.
+    """
+    if NEWTON_FORCING > 0.0 and _matrix_free(prob):
+        try:
+            P, gains, steps, residual = _newton(prob, K, tol, maxiter, NEWTON_FORCING, Y)
+            verdict = ms_stability(prob.loop(gains))
+            if verdict.stable:
+                return P, gains, steps, residual, verdict
+        except InfeasibleError:
+            pass
+    P, gains, steps, residual = _newton(prob, K, tol, maxiter)
+    return P, gains, steps, residual, ms_stability(prob.loop(gains))
+
+
+def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int, forcing: float = 0.0,
+            P: np.ndarray | None = None):
+    """Policy evaluation and improvement from stabilising gains until the residual <= tol.
+
+    ``forcing`` > 0 makes the matrix-free steps inexact and warm-started (see
+    ``NEWTON_FORCING``); after a step that does not lower the residual the next one is
+    exact.  ``P``, if given, is the cost of K already computed (the first iterate).
+    """
+    if P is None:
+        P = _evaluate(prob, K, _forcing(forcing, 1.0))
+    K, residual = prob.gains_and_residual(P)
+    steps, stalled = 1, 0
+    while residual > tol:
+        if steps >= maxiter:
+            raise InfeasibleError(
+                f"Newton-Kleinman iteration did not reach tol = {tol:.1e} in {maxiter} steps "
+                f"(relative Riccati residual {residual:.2e})", status="not converged")
+        rtol = _forcing(0.0 if stalled else forcing, residual)
+        P = _evaluate(prob, K, rtol, P if forcing > 0.0 else None)
+        K, new = prob.gains_and_residual(P)
+        steps += 1
+        stalled = stalled + 1 if new >= residual else 0
+        residual = new
+        if stalled >= 2:
+            raise InfeasibleError(
+                f"Newton-Kleinman iteration stalled at relative Riccati residual "
+                f"{residual:.2e} > tol = {tol:.1e} (the rounding level of this problem; "
+                "pass a larger tol)", status="stalled")
+    return P, K, steps, residual
+
+
+def _forcing(forcing: float, residual: float) -> float:
+    """GMRES tolerance of an inexact Newton step at the given Riccati residual."""
+    return max(LYAPUNOV_RTOL, forcing * min(1.0, residual))
+
+
+def _evaluate(prob: _Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
+              x0: np.ndarray | None = None) -> np.ndarray:
+    """Cost matrices of stabilising gains K, checked to solve their cost equation.
+
+    ``rtol`` is the relative residual asked of a matrix-free solve (accepted up to
+    ``max(rtol, LYAPUNOV_ACCEPT)``), ``x0`` its starting guess.
+    """
+    W = prob.stage_weight(K)
+    P = _cost_solve(prob, K, W, NEWTON_RESTARTS, rtol, x0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        lhs = prob.lyapunov(P, K)
+        residual = np.linalg.norm(lhs + W) / (np.linalg.norm(lhs) + np.linalg.norm(W))
+    if not residual <= max(rtol, LYAPUNOV_ACCEPT):
+        raise InfeasibleError(
+            "a coupled Lyapunov solve of the Newton-Kleinman iteration failed (relative "
+            f"residual {residual:.2e}): the current gains are not (robustly) stabilising",
+            status="numerical failure")
+    return P
+
+
+def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
+                rtol: float = LYAPUNOV_RTOL, x0: np.ndarray | None = None) -> np.ndarray:
+    """Solve the cost equation of u = K x with stage weight W (NaN if the solve breaks down).
+
+    Continuous: Acl_i^T Y_i + Y_i Acl_i + sum_j q_ij Y_j + W_i = 0.
+    Discrete: Y_i = W_i + Acl_i^T E_i(Y) Acl_i.
+
+    The operator is the adjoint of the loop's second-moment operator: a Kronecker solve up
+    to ``DENSE_LIMIT`` unknowns (its matrix is the transpose of ``operator_matrix``),
+    matrix-free GMRES to the relative residual ``rtol`` from ``x0`` (default 0) with at
+    most ``restarts`` restarts of 60 beyond.
+    """
+    N, n = prob.N, prob.n
+    loop = prob.loop(K)
+    sign = 1.0 if prob.discrete else -1.0
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if not _matrix_free(prob):
+            M = operator_matrix(loop).T
+            if prob.discrete:
+                M = np.eye(M.shape[0]) - M
+            try:
+                with single_thread():
+                    Y = np.linalg.solve(M, sign * W.reshape(-1)).reshape(N, n, n)
+            except np.linalg.LinAlgError:
+                return np.full((N, n, n), np.nan)
+        else:
+            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts, rtol, x0)
+    return sym(Y)
+
+
+def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
+                          restarts: int, rtol: float = LYAPUNOV_RTOL,
+                          x0: np.ndarray | None = None) -> np.ndarray:
+    """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
+
+    Continuous time: L* is the second-moment operator of the transposed loop with the
+    transposed generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
+    on its regular splitting (one Lyapunov operator per mode; for a mean-square stable
+    loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
+    GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
+    """
+    if not prob.discrete:
+        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=rtol,
+                             maxiter=restarts, x0=x0)[0]
+    shape, dim = rhs.shape, rhs.size
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        Y = v.reshape(shape)
+        return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
+
+    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
+    with single_thread():
+        x, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1),
+                                         None if x0 is None else x0.reshape(-1), rtol=rtol,
+                                         atol=0.0, restart=60, maxiter=restarts)
+    return x.reshape(shape)
