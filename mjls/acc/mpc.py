@@ -555,8 +555,10 @@ class KalmanMPC(KalmanController):
                   hl: np.ndarray, hu: np.ndarray, out: np.ndarray) -> list[int]:
         """Settle the QPs whose path's last active set, as it was or one step on in the
         horizon, is optimal; return the rows left for piqp."""
-        N, nb = self.params.horizon, len(self._xl)
-        left = list(range(rows.size))
+        N, k = self.params.horizon, rows.size
+        lower_all = np.hstack([hl, np.broadcast_to(self._xl, (k, self._xl.size))])
+        upper_all = np.hstack([hu, np.broadcast_to(self._xu, (k, self._xu.size))])
+        left = list(range(k))
         for shift in (False, True):
             groups: dict[tuple[int, ...], list[int]] = {}
             for j in left:
@@ -565,9 +567,7 @@ class KalmanMPC(KalmanController):
                                   []).append(j)
             left = []
             for key, js in groups.items():
-                lower = np.hstack([hl[js], np.broadcast_to(self._xl, (len(js), nb))])
-                upper = np.hstack([hu[js], np.broadcast_to(self._xu, (len(js), nb))])
-                z, verified = self._active.solve(key, c[js], lower, upper)
+                z, verified = self._active.solve(key, c[js], lower_all[js], upper_all[js])
                 for j, z_j, good in zip(js, z, verified, strict=True):
                     if good:
                         out[rows[j], 0] = z_j[0]
