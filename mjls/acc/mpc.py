@@ -281,8 +281,9 @@ class KalmanMPC(KalmanController):
     and the jerk bounds of the first input.  Each path has its own ``piqp.DenseSolver``,
     set up on first use; later solves re-use its scaling and allocations and change only
     those vectors (piqp 0.7 does not take an initial iterate, so this is the warm start it
-    offers).  On this small problem the dense condensed form solves about 1.5 times
-    faster than the sparse one with the states kept (``benchmarks/bench_mpc.py``).
+    offers).  On this small problem the dense condensed form is about 1.3 times faster per
+    decision than the sparse one with the states kept (``benchmarks/bench_mpc.py
+    --compare``).
 
     **Screening.**  Before calling piqp, the controller computes the unconstrained
     solution for all paths at once (a precomputed linear map of :math:`\hat x_0` and
@@ -291,15 +292,16 @@ class KalmanMPC(KalmanController):
     multipliers :math:`\rho_1, \sigma_1 > 0` on :math:`s, s_J \ge 0`), and piqp is not
     called for that path.  ``screen=False`` solves every QP.
 
-    **Active-set shortcut.**  Consecutive decisions of a path usually have the same
-    active constraints.  The rows and bounds with a positive multiplier at the path's
-    last piqp solution are taken as the guess; the KKT system of the QP with those held
+    **Active-set shortcut.**  Consecutive decisions of a path often have the same active
+    constraints, or the same ones one step earlier in the receding horizon.  The rows and
+    bounds with a positive multiplier at the path's last piqp solution, as they are and
+    then shifted by one step, are taken as guesses; the KKT system of the QP with those held
     at their bounds is one small linear solve (its inverse is cached per active set and
     applied to every path sharing it).  The result is kept only when it meets every
     constraint, its multipliers have the right signs and its stationarity residual is at
     rounding level (relative ``1e-9``): then it is the QP's unique optimum, more accurate
     than an interior-point solution.  Otherwise piqp solves the QP and its active set
-    becomes the path's next guess.  About nine in ten QPs of the study are settled so.
+    becomes the path's next guess.  About six in ten QPs of the study are settled so.
 
     **A failed solve** (status other than ``PIQP_SOLVED``) is counted in :attr:`stats` and
     replaced by the unconstrained command clipped to the first step's acceleration and
