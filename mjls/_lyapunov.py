@@ -19,7 +19,9 @@ definite means ``X`` and ``-(L - s)(X) = I - E`` are both positive definite, a L
 certificate that the abscissa is below ``s``; ``X`` with a negative eigenvalue is
 impossible when the abscissa is below ``s`` (then ``-(L - s)^{-1}`` maps the positive
 definite ``I - E`` to a semidefinite stack), so the abscissa is at least ``s``.  Anything
-else is reported as inconclusive, never guessed.
+else is reported as inconclusive, never guessed.  Cheaper when it decides, and tried
+first: the Perron vector of the spectrum estimate, whose Collatz-Wielandt bounds (with a
+bound on their rounding computed from the operands) bracket the spectrum on both sides.
 
 Dense equations use the Kronecker matrix.  In continuous time, when the chain has a unique
 stationary distribution :math:`\pi`, they are written in aggregated coordinates
@@ -32,9 +34,9 @@ Hinrichsen) and spectra estimated by ARPACK, with BLAS limited to one thread ins
 loops (:func:`single_thread`), where the many small products otherwise lose more time to
 thread synchronisation than they gain.
 
-The module is somewhat over 600 lines because it is one idea: the certificate and the
-solves it checks belong together, and splitting them would make each half import the
-other's internals.
+The module is about 800 lines because it is one idea: the certificates (shifted solves
+and Perron-vector bounds) and the solves they check belong together, and splitting them
+would make each half import the other's internals.
 
 T. Damm, *Rational Matrix Equations in Stochastic Control*, Springer, 2004.
 """
@@ -645,10 +647,15 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
                        threshold: float) -> tuple[float, float, float, bool, int]:
     """Certified bracket ``lo <= value <= hi`` on the abscissa (radius), and the verdict.
 
-    Returns ``(lo, hi, estimate, tight, below)``: the bracket is proven (a priori bounds,
-    narrowed only by decisive shifted solves); ``tight`` is False if a shifted solve was
-    inconclusive before the bracket reached the relative width ``2 ABSCISSA_RTOL``
-    (matrix-free ``2 PERRON_RTOL``);
+    First the spectrum estimate's Perron vector is tried as a two-sided certificate
+    (:func:`collatz_wielandt`): when its bracket is already as narrow as the target and
+    does not contain ``threshold``, that is the answer.  Otherwise the bracket (a priori
+    bounds and those Collatz-Wielandt bounds) is narrowed by decisive shifted solves around
+    the estimate, then by bisection.
+
+    Returns ``(lo, hi, estimate, tight, below)``: the bracket is proven; ``tight`` is False
+    if a shifted solve was inconclusive before the bracket reached the relative width
+    ``2 ABSCISSA_RTOL`` (matrix-free ``2 PERRON_RTOL``);
     ``below`` is +1 if the value is proven below ``threshold``, -1 if proven at least
     ``threshold``, 0 if undecided.
     """
