@@ -656,3 +656,15 @@ def test_imports_go_one_way(module):
             if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module
             and id(node) not in typing_only}
     assert used <= _LAYERS[module], f"mjls.acc.{module} imports {sorted(used - _LAYERS[module])}"
+
+
+@pytest.mark.parametrize(("disturbance", "message"), [
+    (np.zeros((1, 11)) + 0j, "real"),
+    (np.zeros((1, 10)), "shape"),
+    (lambda s: [0.0], "callable"),
+    (np.full((1, 11), np.nan), "finite"),
+])
+def test_sampled_moments_refuses_a_bad_disturbance(disturbance, message):
+    t = np.arange(11) * 0.05
+    with pytest.raises(ValueError, match=message):
+        sampled_moments(acc_system(), K_PGC_REF, t, INITIAL_STATE, 1, disturbance)

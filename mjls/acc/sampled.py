@@ -48,6 +48,7 @@ from .._validation import (
     check_distribution,
     check_measurement,
     check_timepts,
+    disturbance_function,
 )
 from ..estimation import discretize
 from ..model import MarkovJumpSystem, check_system
@@ -354,16 +355,10 @@ def sampled_moments(
     cl = sampled_closed_loop(sys, gains, h, measurement=measurement, input_states=True)
     # One extra sample: u_k is the second block of z_{k+1}.
     ext = np.arange(t.size + 1) * h
-    d = None
-    if disturbance is not None:
-        d = np.asarray(disturbance, dtype=float)
-        if d.ndim == 1 and l == 1:
-            d = d[None, :]
-        if d.shape != (l, t.size):
-            raise ValueError(
-                f"disturbance must have shape ({l}, {t.size}) sampled on timepts, "
-                f"got shape {d.shape}"
-            )
+    if callable(disturbance):
+        raise ValueError("disturbance must be an array sampled on timepts, got a callable")
+    d = disturbance_function(disturbance, t, l)
+    if d is not None:
         d = np.concatenate([d, d[:, -1:]], axis=1)
     res = moment_response(cl, ext, np.concatenate([x0, np.zeros(m)]), pi0, d)
     return SampledMoments(
