@@ -450,13 +450,19 @@ class Shifted:
             out.append((X, res))
         return out
 
-    def sign(self, shift: float) -> int:
-        """+1 if the abscissa (radius) is certified below ``shift``, -1 if at least, else 0."""
+    def sign(self, shift: float, solve: bool = True) -> int:
+        """+1 if the abscissa (radius) is certified below ``shift``, -1 if at least, else 0.
+
+        ``solve=False`` stops before the shifted solve (matrix-free: after the splitting
+        test).
+        """
         if self.dense is None:
             with single_thread():
                 quick = splitting_sign(self.A, self.Q, self.discrete, shift)
             if quick:
                 return quick
+        if not solve:
+            return 0
         eye = np.broadcast_to(np.eye(self.A.shape[1]), self.A.shape)
         X, res = self.solve(shift, [-eye])[0]
         return certificate_sign(X, res)
@@ -586,13 +592,8 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
         except np.linalg.LinAlgError:
             return None
         w = np.linalg.eigvalsh(Linv @ LV @ np.swapaxes(Linv, 1, 2))
-        absA, absV = np.abs(A), np.abs(V)
-        if discrete:
-            k = 2 * n + N
-            err = _apply(absA, np.abs(Q), True, absV)
-        else:
-            k = n + N + 2
-            err = _apply(absA, np.abs(Q), False, absV)
+        err = _apply(np.abs(A), np.abs(Q), discrete, np.abs(V))
+        k = 2 * n + N if discrete else n + N + 2
         gamma = k * _EPS / (1 - k * _EPS)
         wmax = np.abs(w).max(axis=1)
         pad = ((1 + 1e-6) * gamma * _frobenius(err)
@@ -739,14 +740,18 @@ def fast_switching(A: np.ndarray, Q: np.ndarray, discrete: bool,
 
 
 def decide_below(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool,
-                 threshold: float) -> int:
-    """Certified sign of ``threshold - abscissa`` (+1 below, -1 not below, 0 undecided)."""
+                 threshold: float, solve: bool = True) -> int:
+    """Certified sign of ``threshold - abscissa`` (+1 below, -1 not below, 0 undecided).
+
+    ``solve=False`` uses only the solve-free tests: the a priori bounds and, matrix-free,
+    the splitting test.
+    """
     lo, hi = a_priori_bracket(A, Q, discrete)
     if lo >= threshold:
         return -1
     if hi < threshold:
         return 1
-    return Shifted(balanced(A), Q, discrete, dense).sign(threshold)
+    return Shifted(balanced(A), Q, discrete, dense).sign(threshold, solve)
 
 
 # -- the stationary second moment ------------------------------------------------------------

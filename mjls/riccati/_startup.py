@@ -8,14 +8,9 @@ import scipy.sparse.linalg
 
 from .._linalg import sym
 from .._lyapunov import (
-    DENSE_LIMIT,
-    a_priori_bracket,
-    balanced,
     collatz_wielandt,
     decide_below,
     gmres_shifted,
-    single_thread,
-    splitting_sign,
 )
 from ..exceptions import InfeasibleError
 from ._problem import _EPS, _T, WEIGHT_RTOL, _matrix_free, _Problem
@@ -49,8 +44,7 @@ def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     from the residual of the computed solution, so a loose solve suffices and an
     inconclusive one counts as "no" (the sweeps go on).
     """
-    dense = prob.N * prob.n**2 <= DENSE_LIMIT
-    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, dense,
+    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, not _matrix_free(prob),
                         1.0 if prob.discrete else 0.0) > 0
 
 
@@ -98,15 +92,8 @@ class _StartupTest:
 
 
 def _quick_sign(prob: _Problem, K: np.ndarray) -> int:
-    """The solve-free part of the exact test (continuous time): +1, -1 or 0 undecided."""
-    A = prob.loop_matrices(K)
-    lo, hi = a_priori_bracket(A, prob.G, False)
-    if lo >= 0.0:
-        return -1
-    if hi < 0.0:
-        return 1
-    with single_thread():
-        return splitting_sign(balanced(A), prob.G, False, 0.0)
+    """The solve-free part of the exact test (continuous time, matrix-free): +1, -1 or 0."""
+    return decide_below(prob.loop_matrices(K), prob.G, False, False, 0.0, solve=False)
 
 
 def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
