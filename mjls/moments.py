@@ -178,23 +178,22 @@ def ms_stability(cl: MarkovJumpSystem, *, method: str = "auto") -> StabilityResu
     """
     cl = check_system(cl, "cl")
     check_option(method, "method", ("auto", "dense", "arnoldi"))
+    A, Q, discrete = cl.stacked.A, cl.generator, cl.isdtime()
     dim = cl.nmodes * cl.nstates**2
-    auto = method == "auto"
-    if auto:
-        method = "dense" if dim <= DENSE_LIMIT else "arnoldi"
-    if auto and method == "arnoldi" and dim <= DENSE_FALLBACK_LIMIT and fast_switching(
-            cl.stacked.A, cl.generator, cl.isdtime()):
-        method = "dense"
+    # "auto" may answer densely up to DENSE_FALLBACK_LIMIT: at once under fast switching,
+    # or after a matrix-free bracket that is not tight.
+    fallback = method == "auto" and dim <= DENSE_FALLBACK_LIMIT
+    if method == "auto":
+        dense = dim <= DENSE_LIMIT or (fallback and fast_switching(A, Q, discrete))
+        method = "dense" if dense else "arnoldi"
     if method == "arnoldi" and dim < 4:
         method = "dense"
-    discrete = cl.isdtime()
     threshold = 1.0 if discrete else 0.0
-    lo, hi, est, tight, below = certified_spectrum(cl.stacked.A, cl.generator, discrete,
-                                                   method == "dense", threshold)
-    if auto and method == "arnoldi" and not tight and dim <= DENSE_FALLBACK_LIMIT:
+    lo, hi, est, tight, below = certified_spectrum(A, Q, discrete, method == "dense",
+                                                   threshold)
+    if fallback and method == "arnoldi" and not tight:
         method = "dense"
-        lo, hi, est, tight, below = certified_spectrum(cl.stacked.A, cl.generator,
-                                                       discrete, True, threshold)
+        lo, hi, est, tight, below = certified_spectrum(A, Q, discrete, True, threshold)
     value = est if lo <= est <= hi else 0.5 * (lo + hi)
     stable = below > 0 if below else value < threshold
     if not discrete:
