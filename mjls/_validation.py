@@ -194,13 +194,21 @@ def check_labels(labels: Any, count: int, name: str, prefix: str) -> tuple[str, 
     return labels
 
 
+def check_int(value: Any, name: str, minimum: int = 1, maximum: int | None = None) -> int:
+    """A Python or numpy integer (not a bool) in ``minimum..maximum``, as an ``int``."""
+    if maximum is not None:
+        expected = f"an integer in {minimum}..{maximum}"
+    else:
+        expected = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < minimum or (maximum is not None and value > maximum):
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+    return int(value)
+
+
 def check_mode(mode: Any, nmodes: int, name: str = "mode") -> int:
     """An integer mode index in ``range(nmodes)``."""
-    if isinstance(mode, (bool, np.bool_)) or not isinstance(mode, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer in 0..{nmodes - 1}, got {mode!r}")
-    if not 0 <= int(mode) < nmodes:
-        raise ValueError(f"{name} must be an integer in 0..{nmodes - 1}, got {mode}")
-    return int(mode)
+    return check_int(mode, name, 0, nmodes - 1)
 
 
 def check_distribution(value: Any, nmodes: int, name: str) -> np.ndarray:

@@ -73,6 +73,7 @@ from ._validation import MEASUREMENTS as _MEASUREMENTS
 from ._validation import (
     as_matrix,
     as_vector,
+    check_int,
     check_measurement,
     check_mode,
     check_positive,
@@ -445,9 +446,7 @@ class BatchKalmanFilter:
     def __init__(self, sys: MarkovJumpSystem, n_paths: int, initial_state: Any = None,
                  initial_cov: Any = None) -> None:
         self._model = model = _SampledModel(sys)
-        if isinstance(n_paths, (bool, np.bool_)) or not isinstance(n_paths, (int, np.integer)) \
-                or n_paths < 1:
-            raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
+        n_paths = check_int(n_paths, "n_paths")
         n = sys.nstates
         if initial_state is not None and np.ndim(initial_state) == 2:
             x0 = real_array(initial_state, "initial_state")

@@ -64,7 +64,13 @@ import scipy.linalg
 
 from ._linalg import psd_factor, sym
 from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve, values
-from ._validation import as_matrix, check_distribution, check_generator, check_positive
+from ._validation import (
+    as_matrix,
+    check_distribution,
+    check_generator,
+    check_int,
+    check_positive,
+)
 from .lmi import _report
 from .model import MarkovJumpSystem
 from .moments import ms_stability, steady_state_moment
@@ -532,12 +538,8 @@ def gilbert_elliott_covariance(
     T = check_generator(transition, "transition", discrete=True)
     if T.shape != (2, 2):
         raise ValueError(f"transition must have shape (2, 2), got shape {T.shape}")
-    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) \
-            or steps < 1:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    if isinstance(n_paths, (bool, np.bool_)) or not isinstance(n_paths, (int, np.integer)) \
-            or n_paths < 2:
-        raise ValueError(f"n_paths must be an integer >= 2, got {n_paths!r}")
+    steps = check_int(steps, "steps")
+    n_paths = check_int(n_paths, "n_paths", 2)
     P0 = Q if initial_cov is None else _check_psd(
         as_matrix(initial_cov, "initial_cov", (n, n)), "initial_cov")
 

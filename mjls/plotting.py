@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ._validation import check_int
+
 if TYPE_CHECKING:
     import control
 
@@ -208,10 +210,7 @@ def plot_modes(
 
     if result.modes is None:
         raise ValueError("plot_modes needs the sample paths: simulate with return_paths=True")
-    if isinstance(path, (bool, np.bool_)) or not isinstance(path, (int, np.integer)) or not (
-        0 <= path < result.n_paths
-    ):
-        raise ValueError(f"path must be an integer in 0..{result.n_paths - 1}, got {path!r}")
+    path = check_int(path, "path", 0, result.n_paths - 1)
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 2.2))
     lines = ax.step(result.time, result.modes[path], where="post", color=color, label=label)

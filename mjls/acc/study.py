@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from .._chain import sample_on_grid
-from .._validation import check_measurement
+from .._validation import check_int, check_measurement
 from ..moments import ms_stability
 from ..simulation import Controller, StaticGain, simulate
 from .controllers import CONTROLLERS, plant_for
@@ -276,12 +276,6 @@ def _check_choice(values: Sequence[Any] | None, allowed: Sequence[Any], name: st
     return chosen
 
 
-def _check_count(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _stderr(message: str) -> None:
     print(message, file=_sys.stderr, flush=True)
 
@@ -411,9 +405,9 @@ def run_study(
     start = _time.perf_counter()
     chosen_setup, chosen, measurement = _resolve(setup, controllers, measurement)
     chosen_scenarios = _check_choice(scenarios, sorted(SCENARIOS), "scenarios")
-    n_paths = _check_count(n_paths, "n_paths", 1)
-    seed = _check_count(seed, "seed", 0)
-    jobs = _check_count(jobs, "jobs", 1)
+    n_paths = check_int(n_paths, "n_paths", 1)
+    seed = check_int(seed, "seed", 0)
+    jobs = check_int(jobs, "jobs", 1)
     if engine not in ("continuous", "discrete"):
         raise ValueError(f"engine must be 'continuous' or 'discrete', got {engine!r}")
     time = time_grid(horizon, sample_period)
@@ -555,7 +549,7 @@ def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> lis
     """
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    jobs = _check_count(jobs, "jobs", 1)
+    jobs = check_int(jobs, "jobs", 1)
     figures: list[tuple[Callable[..., Path], tuple, dict]] = [
         (plot_mode_paths, (result.mode_paths, folder / "modes.png"), {})]
     for number in result.config["scenarios"]:

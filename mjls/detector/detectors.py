@@ -11,6 +11,7 @@ from .._linalg import readonly
 from .._validation import (
     as_mode_stack,
     check_distribution,
+    check_int,
     check_labels,
     check_positive,
     real_array,
@@ -336,7 +337,4 @@ def _discrete(dt: Any) -> bool:
 
 
 def _count(nmodes: Any) -> int:
-    if isinstance(nmodes, (bool, np.bool_)) or not isinstance(nmodes, (int, np.integer)) \
-            or nmodes < 1:
-        raise ValueError(f"nmodes must be a positive integer, got {nmodes!r}")
-    return int(nmodes)
+    return check_int(nmodes, "nmodes")

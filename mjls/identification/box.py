@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_matrix, check_flag, check_generator, check_positive
+from .._validation import as_matrix, check_flag, check_generator, check_int, check_positive
 from ._common import (
     assemble,
     diagonal_bounds,
@@ -214,8 +214,7 @@ class GeneratorBox:
         >>> Qs.shape, all(box.contains(Q) for Q in Qs)
         ((100, 2, 2), True)
         """
-        if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n must be a positive integer, got {n!r}")
+        n = check_int(n, "n")
         rng = np.random.default_rng(rng)
         pairs = off_diagonal(self.nmodes)
         rows, cols = np.array(pairs).T

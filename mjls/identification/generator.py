@@ -42,7 +42,7 @@ import scipy.optimize
 import scipy.special
 
 from .._chain import sample_on_grid, sample_path
-from .._validation import check_flag
+from .._validation import check_flag, check_int
 from ._common import (
     SAMPLE_RTOL,
     assemble,
@@ -401,9 +401,8 @@ def _check_arguments(log, observation, confidence, simultaneous, interval, n_boo
         raise ValueError(f"interval must be 'fisher' or 'bootstrap', got {interval!r}")
     confidence = check_level(confidence)
     check_flag(simultaneous, "simultaneous")
-    if interval == "bootstrap" and (isinstance(n_boot, (bool, np.bool_)) or not isinstance(
-            n_boot, (int, np.integer)) or n_boot < 20):
-        raise ValueError(f"n_boot must be an integer >= 20, got {n_boot!r}")
+    if interval == "bootstrap":
+        check_int(n_boot, "n_boot", 20)
     if log.nmodes < 2:
         raise ValueError("log has a single mode: there are no rates to estimate")
     return confidence

@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from .._chain import sample_path
-from .._validation import as_matrix, check_distribution, check_positive, real_array
+from .._validation import (
+    as_matrix,
+    check_distribution,
+    check_int,
+    check_positive,
+    real_array,
+)
 from ..model import MarkovJumpSystem, check_system
 from ..simulation import SimulationResult
 from ._common import SAMPLE_RTOL, html_block
@@ -277,9 +283,7 @@ class PerceptionLog:
             raise ValueError(f"result must be a SimulationResult, got {type(result).__name__}")
         if result.states is None:
             raise ValueError("result has no sample paths: simulate with return_paths=True")
-        if isinstance(path, (bool, np.bool_)) or not isinstance(path, (int, np.integer)) \
-                or not 0 <= path < result.n_paths:
-            raise ValueError(f"path must be an integer in 0..{result.n_paths - 1}, got {path!r}")
+        path = check_int(path, "path", 0, result.n_paths - 1)
         measured = result.inputs.shape[1] > 0
         return cls(
             result.time, result.modes[path],

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .._linalg import sym
-from .._validation import as_vector, check_distribution, check_positive
+from .._validation import as_vector, check_distribution, check_int, check_positive
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
@@ -268,9 +268,7 @@ def lqr(
     if sys.ninputs == 0:
         raise ValueError("sys must have at least one input (m >= 1), got m = 0")
     tol = check_positive(tol, "tol")
-    if isinstance(maxiter, (bool, np.bool_)) or not isinstance(maxiter, (int, np.integer)) \
-            or maxiter < 1:
-        raise ValueError(f"maxiter must be a positive integer, got {maxiter!r}")
+    maxiter = check_int(maxiter, "maxiter")
     beta = _check_discount(discount, sys)
     prob = _Problem(sys, *_check_weights(sys, Q, R, N), beta)
     found = _value_iteration(prob, tol) if prob.discrete and DISCRETE_METHOD == "auto" else None

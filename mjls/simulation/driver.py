@@ -13,6 +13,7 @@ from .._validation import (
     as_vector,
     check_distribution,
     check_flag,
+    check_int,
     check_measurement,
     check_positive,
     check_timepts,
@@ -165,7 +166,7 @@ def simulate(
     """
     sys = check_system(sys, "sys")
     t = check_timepts(_not_boolean(timepts, "timepts"))
-    n_paths = _check_count(n_paths, "n_paths")
+    n_paths = check_int(n_paths, "n_paths")
     root = _root_seed(rng)
     check_measurement(measurement)
     check_flag(return_paths, "return_paths")
@@ -304,14 +305,6 @@ def _not_boolean(value: Any, name: str) -> Any:
     return value
 
 
-def _check_count(value: Any, name: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value}")
-    return int(value)
-
-
 def _root_seed(rng: Any) -> np.random.SeedSequence:
     if isinstance(rng, np.random.SeedSequence):
         return rng
@@ -412,7 +405,7 @@ def _chunks(n_paths: int, chunk_size: Any, with_executor: bool) -> list[list[tup
         if with_executor:
             per = min(per, max(1, -(-n_blocks // EXECUTOR_CHUNKS)))
     else:
-        chunk_size = _check_count(chunk_size, "chunk_size")
+        chunk_size = check_int(chunk_size, "chunk_size")
         if chunk_size >= n_paths:
             per = n_blocks
         elif chunk_size % PATHS_PER_STREAM:

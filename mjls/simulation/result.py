@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .._validation import check_int
+
 if TYPE_CHECKING:
     import control
 
@@ -139,12 +141,7 @@ class SimulationResult:
         return self.states
 
     def _check_ddof(self, ddof: int) -> None:
-        if isinstance(ddof, (bool, np.bool_)) or not isinstance(ddof, (int, np.integer)) or (
-            not 0 <= ddof < self.n_paths
-        ):
-            raise ValueError(
-                f"ddof must be an integer in 0..{self.n_paths - 1} (n_paths - 1), got {ddof!r}"
-            )
+        check_int(ddof, "ddof", 0, self.n_paths - 1)
 
     @property
     def mean(self) -> np.ndarray:
