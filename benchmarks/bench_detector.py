@@ -8,7 +8,10 @@ gains, each measured 7 times (min and median, seconds):
 * a Monte Carlo of 1000 paths over 10 s at h = 0.05 s with ``StaticGain`` (the flag is the
   mode) against ``DetectorGain`` (the flag moved by a simulated detector);
 * one joint-chain synthesis (``detector_pgc_synthesis``, perfect detector) against
-  ``pgc_synthesis`` on the same problem.
+  ``pgc_synthesis`` on the same problem;
+* the detector constructors and ``Detector.joint`` at N = 25 .. 200 modes (time and
+  peak memory): a dense ``jump`` of shape (N, N, M, M) would hold N^4 numbers, 1.3 GB at
+  N = M = 100.
 
 The ratios are taken within one run, so machine load affects both sides alike.
 """
@@ -16,6 +19,7 @@ The ratios are taken within one run, so machine load affects both sides alike.
 from __future__ import annotations
 
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -62,5 +66,32 @@ def main() -> None:
               f"{d[1] / r[1]:>16.2f}")
 
 
+def constructors() -> None:
+    """Time and peak traced memory of building a detector and its joint chain."""
+    print(f"{'detector':<22} {'N':>4} {'build s':>9} {'joint s':>9} {'joint states':>12} "
+          f"{'peak MB':>8}")
+    for N in (25, 50, 100, 200):
+        Q = np.full((N, N), 1.0 / N)
+        np.fill_diagonal(Q, 1.0 / N - 1.0)
+        for name, build in (("perfect", lambda N=N: mjls.Detector.perfect(N)),
+                            ("lagging", lambda N=N: mjls.Detector.lagging(N, 0.5)),
+                            ("symmetric (dt = 0.1)",
+                             lambda N=N: mjls.Detector.symmetric(N, 0.1, dt=0.1))):
+            if name != "perfect" and N > 50:
+                continue        # a joint chain of N^2 states: (N^2)^2 numbers
+            P = np.eye(N) + 0.1 * Q
+            tracemalloc.start()
+            start = time.perf_counter()
+            det = build()
+            built = time.perf_counter()
+            chain = det.joint(P if det.dt else Q)
+            done = time.perf_counter()
+            peak = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+            print(f"{name:<22} {N:>4} {built - start:>9.4f} {done - built:>9.4f} "
+                  f"{chain.generator.shape[0]:>12} {peak:>8.1f}")
+
+
 if __name__ == "__main__":
     main()
+    constructors()

@@ -290,6 +290,7 @@ def test_perceived_gap_propagation_is_exact_without_noise():
         assert math.isclose(g[0], true_gap[k], abs_tol=1e-12) and c[0] == closing[k]
 
 
+@pytest.mark.slow
 def test_learned_policy_is_deterministic_under_the_seed():
     a = learn_linear_policy(H, rng=3, maxiter=15)
     b = learn_linear_policy(H, rng=3, maxiter=15)
@@ -370,6 +371,7 @@ def test_metric_definitions_on_a_known_signal():
 
 
 # -- the whole study ----------------------------------------------------------------------------
+@pytest.mark.slow
 @requires("cvxpy")
 def test_short_run_writes_every_file(tmp_path, capsys):
     from mjls.acc.__main__ import main
@@ -452,6 +454,7 @@ def test_cli_rejects_unusable_output_folders(tmp_path, capsys, monkeypatch):
         assert last.startswith("python -m mjls.acc: error: argument --out") and reason in last
 
 
+@pytest.mark.slow
 @requires("cvxpy")
 def test_cli_runs_the_paper_setup(tmp_path, capsys):
     from mjls.acc.__main__ import main
@@ -471,6 +474,7 @@ def test_cli_runs_the_paper_setup(tmp_path, capsys):
 
 
 # -- parallel jobs --------------------------------------------------------------------------------
+@pytest.mark.slow
 @requires("cvxpy")
 def test_parallel_study_is_identical_to_the_serial_one():
     from mjls.acc.study import run_study

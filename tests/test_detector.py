@@ -265,6 +265,7 @@ class TestSynthesis:
         with pytest.raises(ValueError, match="continuous"):
             mjls.detector_ssc_synthesis(dsys, mjls.Detector.perfect(2, dt=1))
 
+    @pytest.mark.slow
     @settings(max_examples=12)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3),
            error=st.floats(0.0, 0.5), refresh=st.floats(0.0, 3.0),

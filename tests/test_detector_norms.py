@@ -98,6 +98,7 @@ def test_mode_independent_gives_one_gain_for_every_mode(design, reference, hinf)
     assert res.norm >= reference(sys, feedback="state").optimum * (1 - 1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
 @settings(max_examples=6)
 @given(seed=SEEDS, error=st.sampled_from([0.0, 0.1, 0.3, 0.5]))

@@ -17,6 +17,7 @@ def run(script: str, *args: str, cwd: Path) -> str:
     return out.stdout
 
 
+@pytest.mark.slow
 @requires("cvxpy")
 def test_acc_design(tmp_path):
     text = run("acc_design.py", "--paths", "50", "--out", str(tmp_path / "new"), cwd=tmp_path)
@@ -34,6 +35,7 @@ def test_kalman_vs_pgc(tmp_path):
     assert (tmp_path / "new" / "kalman_vs_pgc.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 @requires("cvxpy")
 def test_robust_from_data(tmp_path):
     text = run("robust_from_data.py", str(tmp_path / "new" / "figure.png"), cwd=tmp_path)

@@ -83,6 +83,7 @@ def sweep_norm(A, E, C, dt):
 
 
 # -- one mode: the classical norm -------------------------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=8)
 @given(seed=SEEDS, dt=DTS)
 def test_one_mode_equals_the_frequency_sweep(seed, dt):
@@ -103,6 +104,7 @@ def test_one_mode_equals_slicot(seed, dt):
     assert cert.norm == pytest.approx(reference, rel=1e-6)
 
 
+@pytest.mark.slow
 @settings(max_examples=6)
 @given(seed=SEEDS, dt=DTS)
 def test_identical_modes_give_the_one_mode_norm(seed, dt):

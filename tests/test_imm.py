@@ -87,6 +87,7 @@ class TestModeTracking:
             imm.predict(u)
             kf.predict(int(r), u)
 
+    @pytest.mark.slow
     def test_without_the_flag_no_better_than_the_mode_aware_filter(self):
         # the mode-aware filter is the exact conditional mean given the modes; the IMM,
         # which must infer them, cannot beat it: paired difference of the per-path mean

@@ -145,6 +145,7 @@ class TestUBSAnalysis:
         assert overall >= cert.transient_bound(x0, t).max() * (1 - 1e-12)
         assert overall <= max(cert.gamma3 / cert.gamma2 * x0 @ x0, cert.bound)
 
+    @pytest.mark.slow
     @settings(max_examples=20)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 4),
            abscissa=st.floats(-3.0, -0.05))
@@ -305,6 +306,7 @@ class TestSSC:
         assert mjls.ms_stability(sys.feedback(res.gains)).stable
         assert_verified_synthesis(sys, res)
 
+    @pytest.mark.slow
     @settings(max_examples=20)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(2, 4), p=st.integers(2, 3),
            open_loop=st.floats(-1.0, 2.0))

@@ -80,6 +80,7 @@ def stabilisable_system(seed, N, n, m, radius=0.7):
 
 # -- Proposition 1 in discrete time -------------------------------------------------------------
 class TestOneMode:
+    @pytest.mark.slow
     @settings(max_examples=15)
     @given(seed=SEEDS, n=st.integers(1, 4), radius=st.floats(0.05, 0.95))
     def test_reduces_to_the_discrete_lyapunov_equation(self, seed, n, radius):
@@ -106,6 +107,7 @@ class TestOneMode:
 
 
 class TestUBSDiscrete:
+    @pytest.mark.slow
     @settings(max_examples=20)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 4),
            radius=st.floats(0.05, 0.97))
@@ -160,6 +162,7 @@ class TestUBSDiscrete:
         expected = ((1 - rho) ** k * V0 + (1 - (1 - rho) ** k) * cert_t.c1 / rho) / cert_t.gamma2
         np.testing.assert_allclose(bound, expected, rtol=1e-12)
 
+    @pytest.mark.slow
     @settings(max_examples=15)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3),
            radius=st.floats(1.02, 3.0))
@@ -175,6 +178,7 @@ class TestUBSDiscrete:
 
 # -- Propositions 2 and 3 in discrete time -----------------------------------------------------
 class TestSynthesisDiscrete:
+    @pytest.mark.slow
     @settings(max_examples=15)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3), m=st.integers(1, 2))
     def test_ssc_stabilises_or_raises(self, seed, N, n, m):
@@ -188,6 +192,7 @@ class TestSynthesisDiscrete:
         assert res.dt is True and res.method == "SSC"
         assert_verified_synthesis(sys, res, mjls.ms_stability)
 
+    @pytest.mark.slow
     @settings(max_examples=15)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3), m=st.integers(1, 2),
            gamma1=st.floats(0.005, 0.5))

@@ -84,6 +84,7 @@ def test_h2_weights_map_to_lqr_weights():
 
 
 # -- every synthesis: verified or InfeasibleError -------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=8)
 @given(seed=SEEDS, dt=DTS, feedback=st.sampled_from(["state", "output"]),
        criterion=st.sampled_from(["hinf", "h2"]))

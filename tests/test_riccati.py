@@ -187,6 +187,7 @@ class TestOneMode:
 
 
 # -- identical modes ------------------------------------------------------------------------------
+@pytest.mark.slow
 @given(st.integers(0, 2**32 - 1), st.integers(2, 4), st.booleans())
 def test_identical_modes_give_the_single_mode_answer(seed, N, discrete):
     rng = np.random.default_rng(seed)
@@ -461,6 +462,7 @@ def quantecon_instance(seed, chain):
 
 @requires("quantecon")
 class TestQuantEcon:
+    @pytest.mark.slow
     @pytest.mark.parametrize("seed", range(4))
     def test_agrees_when_the_next_mode_is_determined(self, seed):
         # With a deterministic chain (a cyclic permutation here) QuantEcon's fixed point is

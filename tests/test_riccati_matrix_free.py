@@ -63,6 +63,7 @@ def assert_same(a, b, rel=1e-10):
         assert err <= rel * np.abs(y).max(), f"max error {err:.3g}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_current_and_former_method_give_the_same_answer(seed):
     sys = unstable_system(seed)
@@ -72,6 +73,7 @@ def test_current_and_former_method_give_the_same_answer(seed):
     assert_same(new, old)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 3])
 def test_inexact_warm_started_newton_is_exact_newton(seed):
     sys = unstable_system(seed)
@@ -88,6 +90,7 @@ def test_inexact_newton_in_discrete_time():
     assert_same(inexact, exact)
 
 
+@pytest.mark.slow
 def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
     sys = unstable_system(1)
     reference = solve(sys, {"NEWTON_FORCING": 0.0})
@@ -145,6 +148,7 @@ def test_cost_certificate_agrees_with_the_exact_test(monkeypatch, seed):
     assert seen[-1][0] == 1 and res.stability.stable
 
 
+@pytest.mark.slow
 def test_cost_certificate_with_a_singular_state_weight():
     sys = unstable_system(2)
     Q = np.zeros((sys.nstates, sys.nstates))
@@ -154,6 +158,7 @@ def test_cost_certificate_with_a_singular_state_weight():
     assert_same(new, old)
 
 
+@pytest.mark.slow
 def test_slow_cost_solves_fall_back_to_the_exact_test_on_powers_of_two(monkeypatch):
     sys = unstable_system(0)
     reference = solve(sys, FORMER)

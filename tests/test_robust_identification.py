@@ -43,6 +43,7 @@ def iid_log(seed: int, N: int, T: int) -> mjls.PerceptionLog:
     return mjls.PerceptionLog(np.arange(T) * 0.1, modes, mode_names=[str(i) for i in range(N)])
 
 
+@pytest.mark.slow
 def test_memoryless_log_regression():
     # Seed 2 gave an empirical transition matrix with a positive second eigenvalue 0.02:
     # its matrix logarithm is a generator, and the old ceiling test accepted it with a
@@ -53,6 +54,7 @@ def test_memoryless_log_regression():
             mjls.fit_generator(log)
 
 
+@pytest.mark.slow
 @given(seed=st.integers(0, 2**32 - 1), N=st.integers(2, 3),
        T=st.sampled_from([60, 300, 3000]))
 def test_memoryless_logs_are_refused(seed, N, T):
@@ -65,6 +67,7 @@ def test_memoryless_logs_are_refused(seed, N, T):
         mjls.fit_generator(log, simultaneous=True, confidence=0.99)
 
 
+@pytest.mark.slow
 @given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.5, 2.0))
 def test_logs_with_memory_are_fitted(seed, scale):
     # Rates times h of 0.1-0.3 and 4000 samples: memory is evident (likelihood ratio in the

@@ -173,16 +173,19 @@ class TestAnalysis:
     def test_non_normal(self, seed, N, n, log_ratio, discrete):
         analyse(non_normal(seed, N, n, log_ratio, discrete), objective="gamma3")
 
+    @pytest.mark.slow
     @settings(max_examples=EXAMPLES)
     @given(seed=SEEDS, log_rate=st.floats(-10, 10))
     def test_fast_switching(self, seed, log_rate):
         analyse(fast_switching(seed, log_rate))
 
+    @pytest.mark.slow
     @settings(max_examples=EXAMPLES)
     @given(seed=SEEDS, N=st.integers(2, 3), log_stay=st.floats(0, 10))
     def test_near_absorbing_chains(self, seed, N, log_stay):
         analyse(near_absorbing(seed, N, log_stay))
 
+    @pytest.mark.slow
     def test_moderate_members_are_certified(self):
         # the property above must not pass by raising everywhere
         for cl in (stiff(1, 2, 3, 3.0, False), stiff(1, 2, 3, 3.0, True),
@@ -214,12 +217,14 @@ class TestAnalysis:
 
 # -- synthesis ---------------------------------------------------------------------------------
 class TestSynthesis:
+    @pytest.mark.slow
     @settings(max_examples=EXAMPLES)
     @given(seed=SEEDS, N=st.integers(1, 2), n=st.integers(2, 3),
            log_ratio=st.floats(0, 8), discrete=st.booleans())
     def test_stiff_open_loops(self, seed, N, n, log_ratio, discrete):
         design(stabilisable(stiff(seed, N, n, log_ratio, discrete), seed, 1))
 
+    @pytest.mark.slow
     @settings(max_examples=EXAMPLES)
     @given(seed=SEEDS, N=st.integers(1, 2), n=st.integers(2, 3),
            log_ratio=st.floats(0, 6), discrete=st.booleans(),
@@ -229,6 +234,7 @@ class TestSynthesis:
         design(sys)
         design(sys, gamma1)
 
+    @pytest.mark.slow
     @settings(max_examples=EXAMPLES)
     @given(seed=SEEDS, log_stay=st.floats(0, 10))
     def test_near_absorbing_open_loops(self, seed, log_stay):

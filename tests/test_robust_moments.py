@@ -255,6 +255,7 @@ def test_one_state_abscissa_over_twenty_decades_of_rates(log_a, data):
     assert res.tolerance <= _lyapunov.ABSCISSA_RTOL * abs(exact) * 1.001
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(0, 8), st.floats(-2, 1), st.integers(1, 3))
 def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):

@@ -68,6 +68,7 @@ def check_moments(states, exact, idx):
 
 
 # -- exactness against the moment equations -------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("with_disturbance", [False, True])
 def test_acc_loop_moments_match_moment_response(with_disturbance):
     cl = acc_open().feedback(K_REF)
@@ -142,6 +143,7 @@ def test_defective_dynamics_and_singular_noise_one_exact_step():
     assert np.all(cov_z(x1, exact_cov) < z)
 
 
+@pytest.mark.slow
 def test_flow_operators_match_closed_forms_for_defective_a():
     A = np.array([[[0.0, 1.0], [0.0, 0.0]], [[-1.0, 2.0], [0.0, -1.0]]])   # both defective
     B = np.array([[[0.0], [1.0]], [[1.0], [1.0]]])
@@ -287,6 +289,7 @@ def test_static_gain_controller_is_an_exact_sampled_data_loop():
         x = (plant.A + plant.B @ K) @ x
 
 
+@pytest.mark.slow
 def test_static_gain_loop_at_small_period_approaches_the_exact_closed_loop():
     # With white measurement noise, u = K y held over h tends to the closed loop of
     # feedback(K); the sampled-data bias is O(h) (about 0.1 % here), far below the
@@ -470,6 +473,7 @@ def test_process_pool_gives_the_serial_result():
     np.testing.assert_array_equal(moments.mean, _noisy_run(return_paths=False).mean)
 
 
+@pytest.mark.slow
 @requires("distributed")
 def test_dask_cluster_gives_the_serial_result():
     from distributed import Client, LocalCluster

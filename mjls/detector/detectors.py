@@ -103,20 +103,9 @@ class Detector:
                  output_names: Sequence[str] | None = None) -> None:
         probe = MarkovJumpSystem(0.0, 0.0, 0.0, [[1.0]] if _discrete(dt) else [[0.0]], dt=dt)
         self.dt = probe.dt
-        arr = real_array(jump, "jump")
-        if arr.ndim != 4 or arr.shape[0] != arr.shape[1] or arr.shape[2] != arr.shape[3] \
-                or 0 in arr.shape:
-            raise ValueError(f"jump must have shape (N, N, M, M) with N, M >= 1, "
-                             f"got shape {arr.shape}")
-        N, M = arr.shape[0], arr.shape[2]
-        self.jump = readonly(_stochastic(arr, "jump", (N, N, M, M)))
+        N, M = self._store_jump(jump)
         self.initial = readonly(_stochastic(initial, "initial", (N, M)))
         if self.isctime():
-            for i in range(N):
-                if not np.array_equal(self.jump[i, i], np.eye(M)):
-                    raise ValueError(
-                        f"jump[{i}, {i}] must be the identity in continuous time (the output "
-                        "moves without a mode jump through rates)")
             Lam = np.zeros((N, M, M)) if rates is None else as_mode_stack(rates, "rates", N,
                                                                          (M, M))
             for i in range(N):
@@ -135,8 +124,63 @@ class Detector:
                              if output_names is not None
                              else tuple(f"flag={k}" for k in range(M)))
 
-    nmodes = property(lambda self: self.jump.shape[0], doc="Number of modes N.")
-    noutputs = property(lambda self: self.jump.shape[2], doc="Number of outputs M.")
+    nmodes = property(lambda self: self.initial.shape[0], doc="Number of modes N.")
+    noutputs = property(lambda self: self.initial.shape[1], doc="Number of outputs M.")
+
+    # -- storage of jump ------------------------------------------------------------------
+    def _store_jump(self, jump: Any) -> tuple[int, int]:
+        """Check and keep ``jump`` (dense, or by target mode); return ``(N, M)``."""
+        if isinstance(jump, _ByTarget):
+            N, M = jump.kernel.shape[:2]
+            self._kernel = readonly(_stochastic(jump.kernel, "jump", (N, M, M)))
+            self._jump = None
+            return N, M
+        arr = real_array(jump, "jump")
+        if arr.ndim != 4 or arr.shape[0] != arr.shape[1] or arr.shape[2] != arr.shape[3] \
+                or 0 in arr.shape:
+            raise ValueError(f"jump must have shape (N, N, M, M) with N, M >= 1, "
+                             f"got shape {arr.shape}")
+        N, M = arr.shape[0], arr.shape[2]
+        self._jump = readonly(_stochastic(arr, "jump", (N, N, M, M)))
+        self._kernel = None
+        if self.isctime():
+            for i in range(N):
+                if not np.array_equal(self._jump[i, i], np.eye(M)):
+                    raise ValueError(
+                        f"jump[{i}, {i}] must be the identity in continuous time (the output "
+                        "moves without a mode jump through rates)")
+        return N, M
+
+    @property
+    def jump(self) -> np.ndarray:
+        """``jump[i, j, l, k]``, shape (N, N, M, M), read-only.
+
+        The constructors keep only ``jump[:, j]``, which does not depend on ``i``
+        (N M^2 numbers); the full array is assembled here, when asked for.
+        """
+        if self._jump is not None:
+            return self._jump
+        N, M = self.nmodes, self.noutputs
+        full = np.broadcast_to(self._kernel[None], (N, N, M, M))
+        if self.isctime():
+            full = full.copy()
+            full[np.arange(N), np.arange(N)] = np.eye(M)
+        return readonly(full)
+
+    def _rows(self, Q: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """Rows of the joint chain (module docstring) from the joint states ``i M + l``."""
+        N, M = self.nmodes, self.noutputs
+        i, l = np.divmod(states, M)
+        moves = (np.swapaxes(self._kernel[:, l, :], 0, 1) if self._jump is None
+                 else self._jump[i, :, l, :])             # (K, N, M): jump[i, :, l, :]
+        rows = Q[i][:, :, None] * moves
+        if self.isctime():
+            ends = np.arange(states.size)
+            rows[ends, i] = self.rates[i, l]
+            rows = rows.reshape(states.size, N * M)
+            rows[ends, states] -= rows.sum(axis=1)
+            return rows
+        return rows.reshape(states.size, N * M)
 
     def isctime(self) -> bool:
         """True for a continuous-time detector."""
@@ -173,14 +217,13 @@ class Detector:
         Psi = _stochastic(Psi, "matrix", Psi.shape)
         N, M = Psi.shape
         nu = check_positive(refresh_rate, "refresh_rate", allow_zero=True)
-        jump = np.broadcast_to(Psi[None, :, None, :], (N, N, M, M)).copy()
         rates = None
         if not _discrete(dt):
-            jump[np.arange(N), np.arange(N)] = np.eye(M)
             rates = nu * (Psi[:, None, :] - np.eye(M)[None])
         elif nu:
             raise ValueError("refresh_rate applies in continuous time only")
-        return cls(jump, Psi, rates, dt=dt, output_names=output_names)
+        kernel = np.broadcast_to(Psi[:, None, :], (N, M, M))
+        return cls(_ByTarget(kernel), Psi, rates, dt=dt, output_names=output_names)
 
     @classmethod
     def perfect(cls, nmodes: int, *, dt: float | bool = 0) -> Detector:
@@ -252,16 +295,14 @@ class Detector:
         if _discrete(dt):
             steps = delay / (1.0 if dt is True else float(dt))
             a = 1.0 / (1.0 + steps)
-            jump = np.empty((N, N, N, N))
-            for j in range(N):
-                jump[:, j] = (1 - a) * eye + a * eye[j][None, :]
-            return cls(jump, eye, dt=dt, output_names=[f"flag={k}" for k in range(N)])
-        jump = np.broadcast_to(eye, (N, N, N, N)).copy()
+            kernel = (1 - a) * eye[None] + a * eye[:, None, :]
+            return cls(_ByTarget(kernel), eye, dt=dt,
+                       output_names=[f"flag={k}" for k in range(N)])
         rates = np.zeros((N, N, N))
         for i in range(N):
             rates[i][:, i] = 1.0 / delay
             rates[i] -= np.diag(rates[i].sum(axis=1))
-        return cls(jump, eye, rates, dt=dt)
+        return cls(_ByTarget(np.broadcast_to(eye, (N, N, N))), eye, rates, dt=dt)
 
     # -- the joint chain ------------------------------------------------------------------
     def joint(self, generator: Any) -> JointChain:
@@ -289,24 +330,22 @@ class Detector:
         if Q.shape != (N, N):
             raise ValueError(f"generator must have shape ({N}, {N}) for this detector, "
                              f"got shape {Q.shape}")
-        # full[i, l, j, k]: rate or probability of (i, l) -> (j, k)
-        full = Q[:, None, :, None] * np.transpose(self.jump, (0, 2, 1, 3))
-        if self.isctime():
-            idx = np.arange(N)
-            full[idx, :, idx, :] = self.rates
-            full = full.reshape(N * M, N * M)
-            full -= np.diag(full.sum(axis=1))
-        else:
-            full = full.reshape(N * M, N * M)
+        # Only the pairs reachable from the start are built, a generation at a time, so
+        # the memory is that of the chain returned (a perfect detector: N states, not N M).
         keep = (self.initial > 0).ravel()
-        edges = (full > 0) & ~np.eye(N * M, dtype=bool)
-        while True:
-            grown = keep | (keep.astype(float) @ edges > 0)
-            if np.array_equal(grown, keep):
-                break
-            keep = grown
-        states = np.flatnonzero(keep)
-        G = full[np.ix_(states, states)]
+        frontier = np.flatnonzero(keep)
+        found, rows = [], []
+        while frontier.size:
+            block = self._rows(Q, frontier)
+            found.append(frontier)
+            rows.append(block)
+            reached = (block > 0).any(axis=0) & ~keep
+            keep |= reached
+            frontier = np.flatnonzero(reached)
+        found_all = np.concatenate(found)
+        order = np.argsort(found_all)
+        states = found_all[order]
+        G = np.concatenate(rows)[order][:, states]
         modes, outputs = states // M, states % M
         modes.setflags(write=False)
         outputs.setflags(write=False)
@@ -324,6 +363,13 @@ class Detector:
         chain = self.joint(generator)
         p = check_distribution(mode_distribution, self.nmodes, "mode_distribution")
         return p[chain.modes] * self.initial[chain.modes, chain.outputs]
+
+
+class _ByTarget(NamedTuple):
+    """``jump`` of a detector whose output moves by ``kernel[j]`` on a jump into mode ``j``,
+    whatever the mode left (``jump[i, j] = kernel[j]``, ``i != j`` in continuous time)."""
+
+    kernel: np.ndarray
 
 
 def _discrete(dt: Any) -> bool:
