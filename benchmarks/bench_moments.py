@@ -6,6 +6,7 @@ Run from a checkout::
     python benchmarks/bench_moments.py --switch   # dense vs matrix-free across DENSE_LIMIT
     python benchmarks/bench_moments.py --threads  # BLAS limited to one thread vs default
     python benchmarks/bench_moments.py --certify  # steady_state_moment vs a plain solve
+    python benchmarks/bench_moments.py --stiff    # moment_response, stiff vs mild A
 
 For each size a random mean-square-stable MJLS is analysed.  Every comparison is measured
 within one run, alternating the two variants, and reported as min and median of the
@@ -137,15 +138,46 @@ def certify(repeat: int) -> None:
         print(line(f"dense steady_state n={n} N={N} ({N * n * n})", a, b))
 
 
+def stiff(repeat: int) -> None:
+    """``moment_response`` at 6 time points on a one-mode loop, n = 23, stiff against mild.
+
+    The stiff ``A`` has eigenvalues from -1 to -3e5; the mild one from -1 to -10.  One mode
+    moves by the interval maps of ``simulate``; two identical modes go through the
+    exponential of the moment system (N n^2 = 1058 unknowns), whose cost grows with the
+    stiffness.
+    """
+    print("moment_response, n = 23, t = 0..5 (6 points); columns: stiff min/median s | "
+          "mild min/median s")
+    n = 23
+    rng = np.random.default_rng(0)
+    upper = 0.3 * np.triu(rng.standard_normal((n, n)), 1)
+    G = rng.standard_normal((n, 2))
+    t = np.linspace(0.0, 5.0, 6)
+
+    def loop(top: float, N: int) -> mjls.MarkovJumpSystem:
+        A = -np.diag(np.logspace(0, np.log10(top), n)) + upper
+        Q = [[0.0]] if N == 1 else [[-1.0, 1.0], [1.0, -1.0]]
+        return mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q,
+                                     process_noise=G)
+
+    for N in (1, 2):
+        if N == 2:
+            repeat = 1          # the stiff case takes minutes
+        a, b = compare(lambda N=N: mjls.moment_response(loop(3e5, N), t, np.ones(n)),
+                       lambda N=N: mjls.moment_response(loop(10.0, N), t, np.ones(n)), repeat)
+        print(line(f"moment_response N={N}", a, b))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--switch", action="store_true")
     parser.add_argument("--threads", action="store_true")
     parser.add_argument("--certify", action="store_true")
+    parser.add_argument("--stiff", action="store_true")
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
     chosen = [f for f, on in ((switch, args.switch), (threads, args.threads),
-                              (certify, args.certify)) if on]
+                              (certify, args.certify), (stiff, args.stiff)) if on]
     for func in chosen or [sizes_table]:
         func(args.repeat)
 

@@ -60,6 +60,7 @@ from ._validation import (
     check_timepts,
     disturbance_function,
 )
+from ._vanloan import Triple, interval_maps
 from .model import MarkovJumpSystem, _count, check_system
 
 __all__ = [
@@ -366,7 +367,9 @@ def moment_response(
 
     Integrates the moment equations of the module docstring.  With no disturbance, or a
     disturbance sampled on ``timepts`` (held constant between samples), each step is a
-    matrix exponential of the linear moment system, so the result is exact to rounding.
+    matrix exponential of the linear moment system, so the result is exact to rounding;
+    with one mode, the mean and covariance move by the interval maps of
+    :func:`mjls.simulate` (exact, and as fast for a stiff ``A`` as for a mild one).
     A callable disturbance is integrated with an adaptive Runge-Kutta method (DOP853,
     relative tolerance 1e-10, absolute 1e-12).  In discrete time the moment recursion is
     run step by step.
@@ -417,7 +420,7 @@ def moment_response(
     m0 = pi0[:, None] * x0
     X0 = pi0[:, None, None] * (np.outer(x0, x0) + P0)
     if cl.isctime():
-        pis, ms, Xs = _moments_continuous(cl, t, pi0, m0, X0, disturbance, dist)
+        pis, ms, Xs = _moments_continuous(cl, t, pi0, m0, X0, dist)
     else:
         pis, ms, Xs = _moments_discrete(cl, t, pi0, m0, X0, dist)
     mean = ms.sum(axis=1).T
@@ -469,8 +472,10 @@ def _augmented_matrix(cl: MarkovJumpSystem, d: np.ndarray | None, sparse: bool):
           for b in row] for row in blocks], format="csr")
 
 
-def _moments_continuous(cl, t, pi0, m0, X0, disturbance, dist):
+def _moments_continuous(cl, t, pi0, m0, X0, dist):
     N, n = cl.nmodes, cl.nstates
+    if N == 1 and not callable(dist):
+        return _moments_one_mode(cl, t, pi0[0], m0[0], X0[0], dist)
     z0 = np.concatenate([pi0, m0.reshape(-1), X0.reshape(-1)])
     dim = z0.size
     T = t.size
@@ -515,6 +520,37 @@ def _moments_continuous(cl, t, pi0, m0, X0, disturbance, dist):
     ms = Z[:, N:N + N * n].reshape(T, N, n)
     Xs = Z[:, N + N * n:].reshape(T, N, n, n)
     return pis, ms, Xs
+
+
+def _moments_one_mode(cl, t, p, m, X, dist):
+    """One mode: the mean and covariance move by the exact interval maps of ``simulate``.
+
+    Over a step of length ``h`` with ``d`` held, ``m <- Phi m + Gamma d`` and
+    ``Cov <- Phi Cov Phi^T + Sigma`` (:mod:`mjls._vanloan`), at a cost of O(n^3) however
+    stiff ``A`` is; the linear moment system of the general case has N n^2 unknowns and
+    its exponential costs grow with the stiffness.
+    """
+    n, T = cl.nstates, t.size
+    E = cl.stacked.disturbance
+    if E.shape[2] == 0:
+        E = np.zeros((1, n, 1))
+    d = np.zeros((E.shape[2], T)) if dist is None else dist
+    W = noise_cov(cl)
+    ms, Xs = np.empty((T, 1, n)), np.empty((T, 1, n, n))
+    ms[0, 0], Xs[0, 0] = m, X
+    m, X = m / p, X / p                      # moments given the mode (p is 1 to rounding)
+    cov = X - np.outer(m, m)
+    cache: dict[float, Triple] = {}
+    for k in range(T - 1):
+        h = float(t[k + 1] - t[k])
+        key = round(h, 14)
+        if key not in cache:
+            cache[key] = interval_maps(cl.stacked.A, E, W, h)
+        maps = cache[key]
+        m = maps.phi[0] @ m + maps.gam[0] @ d[:, k]
+        cov = maps.phi[0] @ cov @ maps.phi[0].T + maps.sig[0]
+        ms[k + 1, 0], Xs[k + 1, 0] = p * m, p * (cov + np.outer(m, m))
+    return np.full((T, 1), p), ms, Xs
 
 
 def _moments_discrete(cl, t, pi0, m0, X0, dist):

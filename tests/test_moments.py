@@ -345,3 +345,60 @@ def test_arnoldi_falls_back_to_a_wider_subspace(monkeypatch):
     assert calls == [1, 6]
     assert res.abscissa == pytest.approx(mjls.ms_stability(sys, method="dense").abscissa,
                                          abs=1e-8)
+
+
+# -- one mode: the interval maps of simulate -------------------------------------------------------
+def moment_exponential(sys, t, x0, d=None):
+    """The moment system's exponential (the general method), step by step, on mjls's matrix."""
+    from mjls.moments import _augmented_matrix
+
+    n = sys.nstates
+    z = np.concatenate([[1.0], x0, np.outer(x0, x0).ravel()])
+    out = [z]
+    for k in range(t.size - 1):
+        M = _augmented_matrix(sys, None if d is None else d[:, k], sparse=False)
+        z = scipy.linalg.expm(M * (t[k + 1] - t[k])) @ z
+        out.append(z)
+    Z = np.array(out)
+    return Z[:, 1:1 + n].T, np.moveaxis(Z[:, 1 + n:].reshape(-1, n, n), 0, -1)
+
+
+class TestOneModeMaps:
+    @pytest.mark.parametrize("seed", range(4))
+    def test_agrees_with_the_moment_exponential_on_mild_loops(self, seed):
+        rng = np.random.default_rng(seed)
+        n = 4
+        A = rng.standard_normal((n, n)) - 2 * np.eye(n)
+        sys = mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), [[0.0]],
+                                    process_noise=rng.standard_normal((n, 2)),
+                                    disturbance=rng.standard_normal((n, 1)))
+        t = np.array([0.0, 0.3, 0.5, 1.4, 2.0, 3.5])
+        x0, d = rng.standard_normal(n), rng.standard_normal((1, t.size))
+        for dist in (None, d):
+            res = mjls.moment_response(sys, t, x0, disturbance=dist)
+            mean, second = moment_exponential(sys, t, x0, dist)
+            np.testing.assert_allclose(res.mean, mean, rtol=1e-10, atol=1e-10 * abs(mean).max())
+            np.testing.assert_allclose(res.second_moment, second, rtol=1e-10,
+                                       atol=1e-10 * abs(second).max())
+
+    def test_stiff_diagonal_loop_matches_the_scalar_closed_form(self):
+        # a_i from -1 to -3e5: mean e^{a_i t} x_i, covariance W_ij (e^{(a_i + a_j) t} - 1) /
+        # (a_i + a_j), entry by entry.  The maps over t = 1 are a map over 2^-19 squared 19
+        # times, and each squaring can double the relative rounding of the slow entries:
+        # 2^19 * 2^-52 = 1.2e-10 per step, k times that after k steps.
+        n = 23
+        a = -np.logspace(0, np.log10(3e5), n)
+        G = np.random.default_rng(3).standard_normal((n, 2))
+        sys = mjls.MarkovJumpSystem(np.diag(a), np.zeros((n, 1)), np.eye(n), [[0.0]],
+                                    process_noise=G)
+        t = np.linspace(0.0, 5.0, 6)
+        x0 = np.ones(n)
+        res = mjls.moment_response(sys, t, x0)
+        s = a[:, None] + a[None, :]
+        for k, tk in enumerate(t):
+            rtol = k * 2.0**(19 - 52)
+            np.testing.assert_allclose(res.mean[:, k], np.exp(a * tk) * x0, rtol=rtol,
+                                       atol=1e-300)
+            cov = (G @ G.T) * np.expm1(s * tk) / s
+            np.testing.assert_allclose(res.cov[:, :, k], cov, rtol=rtol,
+                                       atol=rtol * abs(cov).max())
