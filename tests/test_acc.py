@@ -238,6 +238,7 @@ def test_engines_agree_for_a_nonlinear_controller():
 
 
 # -- controllers ----------------------------------------------------------------------------------
+@pytest.mark.slow
 @requires("cvxpy")
 @pytest.mark.parametrize("number", [1, 2, 3])
 def test_pgc_gains_are_the_reference_ones(number):
@@ -315,6 +316,7 @@ def test_ideal_lq_runs_on_the_true_state():
     assert np.allclose(mom.state_std, 0.0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_every_controller_consumes_y_and_mode_and_returns_one_input_per_path():
     setting = Setting.default(get_scenario(1), H)
     rng = np.random.default_rng(0)

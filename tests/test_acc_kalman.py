@@ -261,6 +261,7 @@ def test_kalman_lqr_rejects_switching_dynamics():
 
 
 # -- the sweep -----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_sweep_reports_every_rate_and_controller():
     res = misdetection_sweep([0.5, 6.0], controllers=["PGC", "KF-LQR"], n_paths=10,
                              horizon=2.0)
@@ -277,6 +278,7 @@ def test_sweep_reports_every_rate_and_controller():
 
 
 # -- the active-set shortcut -------------------------------------------------------------------
+@pytest.mark.slow
 @requires("piqp")
 def test_active_set_shortcut_gives_the_piqp_commands_along_a_closed_loop():
     """A receding-horizon run with the shortcut equals the one without it (piqp accuracy),

@@ -177,6 +177,7 @@ class TestDetectorFeedback:
                             controller=mjls.DetectorGain(det, K, 0.1))
         _assert_moments_agree(sim, exact, n)
 
+    @pytest.mark.slow
     def test_continuous_time_moments_match_a_simulated_detector(self):
         # continuous time: the sampled controller approximates the joint chain to O(h);
         # h = 0.005 makes that bias small against the Monte Carlo error of 4000 paths

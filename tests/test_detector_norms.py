@@ -114,6 +114,7 @@ def test_random_problems_verified_or_infeasible(design, reference, hinf, seed, e
     assert achieved(sys, det, res.gains, hinf) <= res.level * (1 + res.rtol) + 1e-8
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)
 @pytest.mark.parametrize("seed", [0, 4])
 @pytest.mark.parametrize("dt", [0.0, 0.2])

@@ -55,6 +55,7 @@ def test_sampled_chain_is_the_matrix_exponential_of_the_generator():
     np.testing.assert_allclose(dsys.generator, [[1 - p01, p01], [p10, 1 - p10]], atol=1e-14)
 
 
+@pytest.mark.slow
 def test_process_noise_covariance_against_a_fine_step_simulation():
     """The Van Loan covariance equals the spread of x(h) from x(0) = 0 under fine Euler steps.
 

@@ -10,6 +10,7 @@ import importlib.util
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.optimize
 from conftest import requires
 from hypothesis import given, settings
@@ -93,6 +94,7 @@ def test_one_mode_equals_the_frequency_sweep(seed, dt):
     assert cert.norm == pytest.approx(sweep_norm(A, E, C, dt), rel=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HAS_SLYCOT, reason="slycot is not installed")
 @settings(max_examples=8)
 @given(seed=SEEDS, dt=DTS)
@@ -139,6 +141,7 @@ def test_upper_and_lower_values_sandwich_the_norm(seed, dt):
     assert d.feedback.shape == (cl.nmodes, 2, cl.nstates)
 
 
+@pytest.mark.slow
 @settings(max_examples=6)
 @given(seed=SEEDS, dt=DTS)
 def test_certificate_satisfies_the_bounded_real_lemma(seed, dt):
@@ -169,6 +172,7 @@ def exact_gain(cl, L, mode, v, a):
     raise AssertionError("decay not on the grid")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dt", [0.0, 1.0])
 def test_explicit_disturbance_gain_agrees_with_monte_carlo(dt):
     """The energies of z and w under w = L_r x + e, simulated path by path."""
@@ -225,6 +229,7 @@ def test_mode_switching_can_destabilise_stable_modes():
     assert mjls.hinf_norm(cl).norm == np.inf
 
 
+@pytest.mark.slow
 def test_input_and_output_selection():
     sys = mjls.MarkovJumpSystem([[-1.0, 0.0], [0.0, -2.0]], [[1.0], [0.0]], [[1.0, 1.0]],
                                 [[-1, 1], [1, -1]], disturbance=[[0.0], [1.0]])
@@ -268,14 +273,33 @@ def test_display():
 
 
 # -- H2 by Gramian LMIs -------------------------------------------------------------------------
+def stationary_h2(cl):
+    """sqrt(sum_i tr C_i X_i C_i^T), X the stationary moments by one Kronecker solve here."""
+    N, n = cl.nmodes, cl.nstates
+    A, C, G = cl.stacked.A, cl.stacked.C, cl.stacked.process_noise
+    pi, Q, I = cl.stationary_distribution(), cl.generator, np.eye(n)
+    R = np.concatenate([pi[i] * (G[i] @ G[i].T).ravel() for i in range(N)])
+    if cl.isdtime():     # X_j = sum_i p_ij (A_i X_i A_i^T + pi_i G_i G_i^T)
+        T = np.kron(Q.T, np.eye(n * n)) @ scipy.linalg.block_diag(*[np.kron(a, a) for a in A])
+        X = np.linalg.solve(np.eye(N * n * n) - T, np.kron(Q.T, np.eye(n * n)) @ R)
+    else:
+        L = (scipy.linalg.block_diag(*[np.kron(a, I) + np.kron(I, a) for a in A])
+             + np.kron(Q.T, np.eye(n * n)))
+        X = np.linalg.solve(L, -R)
+    X = X.reshape(N, n, n)
+    return np.sqrt(sum(np.trace(C[i] @ X[i] @ C[i].T) for i in range(N)))
+
+
+@pytest.mark.slow
 @settings(max_examples=10)
 @given(seed=SEEDS, dt=DTS)
 def test_h2_lmi_equals_the_exact_norm(seed, dt):
     cl = random_loop(seed, dt)
     cert = mjls.h2_certificate(cl)
     assert cert.verified
-    assert cert.norm == pytest.approx(mjls.h2_norm(cl), rel=1e-6)
-    assert cert.exact == mjls.h2_norm(cl)
+    exact = stationary_h2(cl)
+    assert cert.norm == pytest.approx(exact, rel=1e-6)
+    assert cert.exact == pytest.approx(exact, rel=1e-9)
 
 
 @settings(max_examples=5)

@@ -167,6 +167,7 @@ def test_coarse_sampling_is_reported():
 # -- simulated event logs --------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_simulated_jumps_follow_the_generator():
     log = mjls.simulate_jumps(acc(), 20_000.0, initial_mode=0, rng=11)
     hold = np.diff(log.time)[:-1]
@@ -210,6 +211,7 @@ def test_sampled_estimate_is_the_matrix_logarithm_when_embeddable():
     np.testing.assert_allclose(fit.generator, scipy.linalg.logm(P).real / 0.05, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_sampled_estimate_maximises_the_likelihood_for_three_modes():
     Q = np.array([[-3.0, 1.0, 2.0], [0.5, -1.0, 0.5], [1.0, 2.0, -3.0]])
     (log,) = sampled_logs(Q, 1000.0, 0.2, 1, seed=5)
@@ -271,6 +273,7 @@ def test_error_shrinks_as_one_over_sqrt_duration(observation):
     assert 0.6 < rms[-1] / np.sqrt(9 / (4 * durations[-1])) < 1.6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("observation", "n_logs"), [("continuous", 300), ("sampled", 200)])
 def test_interval_coverage(observation, n_logs):
     # Each log contributes two 95 % intervals (about 90 jumps each); with 2 n_logs
@@ -293,6 +296,7 @@ def test_interval_coverage(observation, n_logs):
         assert joint >= 0.95 - 3 * np.sqrt(0.95 * 0.05 / n_logs), joint
 
 
+@pytest.mark.slow
 def test_bootstrap_agrees_with_the_information():
     # Two independent uncertainty estimates of the same estimator.  With B replicates the
     # bootstrap standard deviation has relative error ~ 1/sqrt(2B): 3.5 % for B = 400
@@ -313,6 +317,7 @@ def test_bootstrap_agrees_with_the_information():
     np.testing.assert_array_equal(boot.generator, fisher.generator)
 
 
+@pytest.mark.slow
 def test_rates_never_observed():
     Q = np.array([[-1.0, 1.0, 0.0], [0.5, -1.0, 0.5], [0.0, 1.0, -1.0]])
     sys = mjls.MarkovJumpSystem(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), Q)
@@ -399,6 +404,7 @@ def test_noise_intensity_does_not_depend_on_the_sample_period():
     assert per_sample[0] / per_sample[1] == pytest.approx(10, rel=0.15)
 
 
+@pytest.mark.slow
 def test_noise_interval_coverage():
     # The chi-square interval is exact: over 100 logs x 4 intensities the empirical coverage
     # of the 95 % intervals has standard deviation 0.011.

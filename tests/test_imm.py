@@ -59,6 +59,7 @@ class TestTransitionConvention:
 
 
 class TestModeTracking:
+    @pytest.mark.slow
     def test_mode_probabilities_follow_the_true_mode(self):
         # misdetected: the distance channel is pure noise of s.d. 1/sqrt(h) = 4.5 m;
         # detected: s.d. 0.05/sqrt(h) = 0.22 m.  Seeded: argmax mu matches the true mode in
@@ -74,6 +75,7 @@ class TestModeTracking:
         assert np.mean(hits) >= 0.95
         assert 0.05 < np.mean(modes == 0) < 0.2  # both modes were visited
 
+    @pytest.mark.slow
     def test_perfect_flag_reduces_the_imm_to_the_mode_aware_filter(self):
         dsys = mjls.discretize(acc_model(), H)
         modes, _, ys, us = sample_data(dsys, 300, np.random.default_rng(4))

@@ -115,6 +115,7 @@ def test_monte_carlo_mean_lies_between_the_bounds():
 
 
 # -- Markovian arrivals -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_gilbert_elliott_lower_bound_is_exact_for_invertible_C_and_no_noise():
     """C invertible, R = 0: P_{t+1} = (1 - gamma_t) A P_t A^T + Q exactly, the second moment
     of a jump linear system.  Monte Carlo of the Riccati recursion and the exact stationary
@@ -193,6 +194,7 @@ def test_import_error_names_the_extra(monkeypatch):
         mjls.critical_arrival_probability([[1.2]], [[1.0]])
 
 
+@pytest.mark.slow
 @requires("cvxpy")
 def test_result_summaries_are_short_and_use_attribute_names():
     crit = mjls.critical_arrival_probability([[1.5, 1.0], [0.0, 0.5]], [[1.0, 0.0]])

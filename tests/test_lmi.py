@@ -159,6 +159,7 @@ class TestUBSAnalysis:
         # a single scalar mode makes eq. 16 exact: allow for the last digit only
         assert cert.bound >= exact_mean_square(cl) * (1 - 1e-9)
 
+    @pytest.mark.slow
     @settings(max_examples=20)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 4),
            abscissa=st.floats(0.02, 3.0))
@@ -251,6 +252,7 @@ class TestPGCReference:
 
 
 class TestPGC:
+    @pytest.mark.slow
     @settings(max_examples=15)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 3), m=st.integers(1, 2),
            gamma1=st.floats(0.01, 1.0))

@@ -232,6 +232,7 @@ class TestValidation:
             mjls.MarkovJumpSystem(-1, 1, 1, [[0.0]], dt=dt)
 
 
+@pytest.mark.slow
 def test_import_stays_light():
     code = ("import sys, mjls; heavy = [m for m in ('cvxpy', 'filterpy', 'piqp', 'clarabel', "
             "'dask') if m in sys.modules]; print(','.join(heavy))")

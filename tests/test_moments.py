@@ -155,6 +155,7 @@ class TestRandomSystems:
         np.testing.assert_array_equal(total, total.T)
         assert np.linalg.eigvalsh(total).min() > -1e-10 * max(1.0, np.abs(total).max())
 
+    @pytest.mark.slow
     @given(systems)
     def test_unstable_systems_have_no_steady_moment(self, sys):
         assume(not mjls.ms_stability(sys).stable)
@@ -168,6 +169,7 @@ class TestRandomSystems:
         np.testing.assert_allclose(kron_reference(sys) @ X.reshape(-1),
                                    apply_operator(sys, X).reshape(-1), atol=1e-12)
 
+    @pytest.mark.slow
     @given(st.integers(0, 2**32 - 1), st.floats(0.3, 3.0))
     def test_transient_moments_converge_to_steady_state(self, seed, shift):
         sys = random_mjls(seed, 2, 3, shift)
@@ -347,7 +349,7 @@ def test_arnoldi_falls_back_to_a_wider_subspace(monkeypatch):
                                          abs=1e-8)
 
 
-# -- one mode: the interval maps of simulate -------------------------------------------------------
+# -- one mode: the interval maps of simulate -----------------------------------------------------
 def moment_exponential(sys, t, x0, d=None):
     """The moment system's exponential (the general method), step by step, on mjls's matrix."""
     from mjls.moments import _augmented_matrix

@@ -203,6 +203,7 @@ def test_identical_modes_give_the_single_mode_answer(seed, N, discrete):
 
 
 # -- the coupled equations, optimality ------------------------------------------------------------
+@pytest.mark.slow
 @given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(1, 4), st.booleans())
 def test_coupled_riccati_residual_below_1e_9(seed, N, n, discrete):
     rng = np.random.default_rng(seed)
@@ -259,6 +260,7 @@ def test_average_cost_is_the_squared_h2_norm_of_the_weighted_output(discrete):
     assert h2**2 == pytest.approx(average, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_discounted_cost_matches_monte_carlo():
     # E sum_k beta^k (x'Qx + u'Ru + 2x'Nu) from x0 in mode 0, paths written here with the
     # timing x_{k+1} = A_{r_k} x_k + B_{r_k} u_k, u_k = K_{r_k} x_k.
@@ -479,6 +481,7 @@ class TestQuantEcon:
         assert_close(np.stack(res.P), Ps, 1e-8)
         assert_close(np.stack(res.gains), -Fs, 1e-8)
 
+    @pytest.mark.slow
     @pytest.mark.parametrize("seed", range(3))
     def test_general_chain_quantecon_averages_the_minimum_over_the_next_mode(self, seed):
         # For a chain that is not deterministic QuantEcon 0.11 (solve_discrete_riccati_system)

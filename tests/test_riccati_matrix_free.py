@@ -108,6 +108,7 @@ def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
     assert_same(res, reference, rel=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 2])
 def test_kleinman_sweeps_are_care_sweeps(seed):
     sys = unstable_system(seed)
