@@ -8,7 +8,7 @@ Cross-checks: a perfect detector gives the mode-dependent output-feedback design
 import numpy as np
 import pytest
 from conftest import requires
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import mjls
@@ -108,7 +108,8 @@ def test_random_problems_verified_or_infeasible(design, reference, hinf, seed, e
     try:
         res = design(sys, det)
     except mjls.InfeasibleError:
-        return
+        # the LMI is only sufficient: an infeasible draw is a counted rejection
+        assume(False)
     assert len(res.gains) == 2 and res.abscissa < 0
     assert res.norm <= res.level * (1 + res.rtol)
     assert achieved(sys, det, res.gains, hinf) <= res.level * (1 + res.rtol) + 1e-8

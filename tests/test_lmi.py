@@ -12,7 +12,7 @@ import sys as _sys
 import numpy as np
 import pytest
 from conftest import requires
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from lmi_checks import assert_certifies, max_eig, qcal, stationary_second_moment
 from lmi_checks import assert_verified_synthesis as _assert_verified_synthesis
@@ -261,7 +261,8 @@ class TestPGC:
         try:
             res = mjls.pgc_synthesis(sys, gamma1, 0.01, 1.0)
         except mjls.InfeasibleError:
-            return
+            # the LMI is only sufficient: an infeasible draw is a counted rejection
+            assume(False)
         assert_verified_synthesis(sys, res)
         assert res.decay_rate <= gamma1
         assert res.proven_bound >= res.exact * (1 - 1e-9)

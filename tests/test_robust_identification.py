@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.stats
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 import mjls
@@ -59,8 +59,8 @@ def test_memoryless_log_regression():
        T=st.sampled_from([60, 300, 3000]))
 def test_memoryless_logs_are_refused(seed, N, T):
     log = iid_log(seed, N, T)
-    if np.any(np.bincount(log.mode[:-1], minlength=N) == 0):
-        return  # a mode never left: refused for that reason instead
+    # a mode never left is refused for that reason instead (a counted rejection)
+    assume(np.all(np.bincount(log.mode[:-1], minlength=N) > 0))
     with pytest.raises(ValueError, match=FORGETS):
         mjls.fit_generator(log)
     with pytest.raises(ValueError, match=FORGETS):
@@ -345,8 +345,7 @@ def test_stiff_two_states_match_the_eigen_formula(fast, slow, coupling, h):
     # A is upper triangular, so its eigenvalues are its (exactly stored) diagonal and the
     # reference is exact for the stored matrix; the coupling makes it non-normal.
     lam = -np.array([10.0**fast, 10.0**slow])
-    if lam[0] == lam[1]:
-        return
+    assume(lam[0] != lam[1])         # the eigen formula needs distinct eigenvalues
     b = coupling * (lam[1] - lam[0])
     A = np.array([[lam[0], b], [0.0, lam[1]]])
     V = np.array([[1.0, b / (lam[1] - lam[0])], [0.0, 1.0]])

@@ -87,9 +87,9 @@ since multiplying by :math:`[I\;\; A_{cl,a}]` and its transpose gives exactly th
 side; with :math:`V_\ell = S_a` it is the original inequality plus
 :math:`\tfrac{\epsilon}{2} A_{cl} S A_{cl}^T`.
 
-This module is longer than the usual 600 lines: the detector model, its loop, its
-simulated controller and the joint-chain synthesis share the joint-state bookkeeping and
-read best together.
+The package is split by role: the detector model and its joint chain (``detectors``),
+the loop and the simulated controller (``loop``), the joint-chain syntheses
+(``synthesis``) and the norm designs (``norms``).
 """
 
 from __future__ import annotations
