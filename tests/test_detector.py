@@ -8,6 +8,7 @@ the mode-dependent synthesis (perfect detector) and the exact test on the joint 
 
 import numpy as np
 import pytest
+from _systems import rate_matrix
 from conftest import requires
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -44,6 +45,36 @@ class TestJointChain:
             for j in range(2):
                 if j != i:
                     assert G[a, chain.modes == j].sum() == pytest.approx(Q[i, j])
+
+    @pytest.mark.parametrize("dt", [0.0, 0.1])
+    def test_constructors_equal_the_detector_of_their_dense_jump(self, dt):
+        # the constructors keep jump by target mode; the dense jump they report, given back
+        # to Detector, must make the same detector and exactly the same joint chain
+        P = np.array([[0.6, 0.3, 0.1], [0.2, 0.5, 0.3], [0.4, 0.4, 0.2]])
+        Q = P - np.eye(3)
+        for det in [mjls.Detector.perfect(3, dt=dt), mjls.Detector.symmetric(3, 0.2, dt=dt),
+                    mjls.Detector.lagging(3, 0.4, dt=dt),
+                    mjls.Detector.confusion(np.full((3, 2), 0.5), dt=dt)]:
+            dense = mjls.Detector(det.jump, det.initial, None if dt else det.rates, dt=dt)
+            assert det.jump.shape == (3, 3, det.noutputs, det.noutputs)
+            assert not det.jump.flags.writeable
+            for a, b in zip(det.joint(P if dt else Q), dense.joint(P if dt else Q),
+                            strict=True):
+                np.testing.assert_array_equal(a, b)
+
+    def test_a_perfect_detector_of_many_modes_needs_no_n4_memory(self):
+        import tracemalloc
+
+        N = 100                                  # a dense jump array: N^4 * 8 B = 800 MB
+        Q = np.full((N, N), 1.0 / N)
+        np.fill_diagonal(Q, 1.0 / N - 1.0)
+        tracemalloc.start()
+        chain = mjls.Detector.perfect(N).joint(Q)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 100 * 2**20
+        np.testing.assert_array_equal(chain.generator, Q)
+        assert chain.modes.tolist() == chain.outputs.tolist() == list(range(N))
 
     def test_joint_state_order_is_mode_major(self):
         chain = mjls.Detector.symmetric(3, 0.3).joint(-3 * np.eye(3) + 1)
@@ -300,9 +331,7 @@ def three_mode_system(seed):
 
 def random_system(seed, N, n):
     rng = np.random.default_rng(seed)
-    Q = rng.uniform(0.1, 2.0, (N, N))
-    np.fill_diagonal(Q, 0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
+    Q = rate_matrix(rng, N, 0.1, 2.0)
     A = [rng.normal(size=(n, n)) for _ in range(N)]
     B = [rng.normal(size=(n, 1)) for _ in range(N)]
     return mjls.MarkovJumpSystem(A, B, np.eye(n), Q, noise=0.1 * np.eye(n))

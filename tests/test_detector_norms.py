@@ -7,6 +7,7 @@ Cross-checks: a perfect detector gives the mode-dependent output-feedback design
 
 import numpy as np
 import pytest
+from _systems import rate_matrix
 from conftest import requires
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -43,9 +44,7 @@ def random_plant(seed, n=2, spread=0.6, dt=0.0):
     ``dt`` its Euler discretisation."""
     rng = np.random.default_rng(seed)
     A = rng.normal(size=(2, n, n)) * spread - 0.3 * np.eye(n)
-    Q = rng.uniform(0.3, 2.0, (2, 2))
-    np.fill_diagonal(Q, 0.0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
+    Q = rate_matrix(rng, 2, 0.3, 2.0)
     B, C, E = rng.normal(size=(2, n, 1)), rng.normal(size=(n, n)), rng.normal(size=(2, n, 1))
     if dt:
         return mjls.MarkovJumpSystem(np.eye(n) + dt * A, dt * B, C, np.eye(2) + dt * Q,

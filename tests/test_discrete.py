@@ -9,6 +9,7 @@ and the matrix-free path (n = 30) against a power iteration.
 import numpy as np
 import pytest
 import scipy.linalg
+from _systems import transition_matrix
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -17,16 +18,11 @@ import mjls
 P2 = np.array([[0.9, 0.1], [0.3, 0.7]])
 
 
-def random_transition(rng, N):
-    P = rng.random((N, N)) + 0.05
-    return P / P.sum(axis=1, keepdims=True)
-
-
 def random_dt_system(seed, N, n, scale, noise=True):
     rng = np.random.default_rng(seed)
     A = [scale * rng.standard_normal((n, n)) / np.sqrt(n) for _ in range(N)]
     G = [rng.standard_normal((n, 2)) for _ in range(N)] if noise else None
-    return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), random_transition(rng, N),
+    return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), transition_matrix(rng, N),
                                  process_noise=G, dt=True)
 
 
@@ -84,7 +80,7 @@ class TestTransitionMatrixValidation:
         assert mjls.MarkovJumpSystem(0.5, 1, 1, P2, dt=True).mode(0).dt is True
 
     def test_stationary_distribution_is_the_left_eigenvector(self):
-        P = random_transition(np.random.default_rng(3), 4)
+        P = transition_matrix(np.random.default_rng(3), 4)
         w, V = np.linalg.eig(P.T)
         v = np.real(V[:, np.argmin(np.abs(w - 1))])
         pi = mjls.MarkovJumpSystem(0.5, 1, 1, P, dt=True).stationary_distribution()

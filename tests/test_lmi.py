@@ -11,6 +11,7 @@ import sys as _sys
 
 import numpy as np
 import pytest
+from _systems import rate_matrix
 from conftest import requires
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -43,13 +44,6 @@ def assert_verified_synthesis(sys, res):
 
 
 # -- random systems ---------------------------------------------------------------------------
-def random_generator(rng, N):
-    Q = rng.exponential(1.0, (N, N))
-    np.fill_diagonal(Q, 0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
-    return Q
-
-
 def shifted_loop(seed, N, n, abscissa):
     """A random closed loop whose exact mean-square abscissa is exactly ``abscissa``.
 
@@ -57,7 +51,7 @@ def shifted_loop(seed, N, n, abscissa):
     """
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((N, n, n))
-    Q = random_generator(rng, N)
+    Q = rate_matrix(rng, N)
     G = [rng.standard_normal((n, 2)) for _ in range(N)]
     base = mjls.MarkovJumpSystem(list(A), np.zeros((n, 1)), np.eye(n), Q, process_noise=G)
     s = (mjls.ms_stability(base).abscissa - abscissa) / 2

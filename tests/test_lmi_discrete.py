@@ -9,6 +9,7 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+from _systems import transition_matrix
 from conftest import requires
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -28,11 +29,6 @@ pytestmark = requires("cvxpy")
 SEEDS = st.integers(0, 2**32 - 1)
 
 
-def random_transition(rng, N):
-    P = rng.uniform(0.05, 1.0, (N, N))
-    return P / P.sum(axis=1, keepdims=True)
-
-
 def scaled_loop(seed, N, n, radius, dt=True):
     """A random discrete loop whose second-moment operator has spectral radius ``radius``.
 
@@ -40,7 +36,7 @@ def scaled_loop(seed, N, n, radius, dt=True):
     """
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((N, n, n))
-    P = random_transition(rng, N)
+    P = transition_matrix(rng, N, 0.05, 1.0)
     G = [rng.standard_normal((n, 2)) for _ in range(N)]
     base = mjls.MarkovJumpSystem(list(A), np.zeros((n, 1)), np.eye(n), P, process_noise=G,
                                  dt=dt)

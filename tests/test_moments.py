@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
+from _systems import rate_matrix, transition_matrix
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
@@ -52,24 +53,16 @@ def reference_abscissa(sys):
     return np.log(np.abs(eig).max()) if sys.isdtime() else eig.real.max()
 
 
-def random_generator(rng, N):
-    Q = rng.exponential(1.0, (N, N))
-    np.fill_diagonal(Q, 0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
-    return Q
-
-
 def random_mjls(seed, N, n, shift, dt=0):
     rng = np.random.default_rng(seed)
     if dt:
-        P = rng.random((N, N)) + 0.1
-        P /= P.sum(axis=1, keepdims=True)
+        P = transition_matrix(rng, N, 0.1, 1.1)
         A = [rng.standard_normal((n, n)) / np.sqrt(n) * shift for _ in range(N)]
         return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), P, dt=dt,
                                      process_noise=[rng.standard_normal((n, 2))
                                                     for _ in range(N)])
     A = [rng.standard_normal((n, n)) - shift * np.eye(n) for _ in range(N)]
-    return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), random_generator(rng, N),
+    return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), rate_matrix(rng, N),
                                  process_noise=[rng.standard_normal((n, 2)) for _ in range(N)])
 
 

@@ -12,6 +12,7 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+from _systems import rate_matrix, transition_matrix
 from conftest import requires
 from hypothesis import given
 from hypothesis import strategies as st
@@ -45,13 +46,7 @@ def random_weights(rng, n, m, N, cross=True):
 
 
 def random_chain(rng, N, discrete):
-    if discrete:
-        P = rng.random((N, N)) + 0.05
-        return P / P.sum(axis=1, keepdims=True)
-    Q = rng.exponential(1.0, (N, N))
-    np.fill_diagonal(Q, 0.0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
-    return Q
+    return transition_matrix(rng, N) if discrete else rate_matrix(rng, N)
 
 
 def stabilisable_system(rng, n, m, N, discrete, G=None):

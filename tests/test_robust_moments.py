@@ -7,6 +7,7 @@ import mpmath
 import numpy as np
 import pytest
 import scipy.linalg
+from _systems import rate_matrix
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -165,9 +166,7 @@ def test_steady_state_refuses_an_unstable_loop_without_an_eigenvalue_test(monkey
 def random_stable(n, N, seed=0):
     rng = np.random.default_rng(seed)
     A = [rng.standard_normal((n, n)) / np.sqrt(n) - 1.5 * np.eye(n) for _ in range(N)]
-    Q = rng.exponential(1.0, (N, N))
-    np.fill_diagonal(Q, 0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
+    Q = rate_matrix(rng, N)
     G = [rng.standard_normal((n, 2)) for _ in range(N)]
     return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), Q, process_noise=G)
 
@@ -266,9 +265,7 @@ def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
     diag = -rng.uniform(0.5, 2.0, n)
     diag[0] = -(10.0**log_gap) if rng.random() < 0.8 else 10.0**log_gap
     A = np.diag(diag) + np.triu(rng.standard_normal((n, n)), 1) * 10.0**log_ratio / n
-    Q = rng.exponential(1.0, (N, N))
-    np.fill_diagonal(Q, 0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
+    Q = rate_matrix(rng, N)
     sys = mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q)
     assert sys.nmodes * n * n > _lyapunov.DENSE_LIMIT
     exact = 2 * diag.max()

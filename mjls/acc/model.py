@@ -218,6 +218,11 @@ def measurement_covariance(
 def gap(x1: Any) -> np.ndarray:
     """Gap between the vehicles, ``p_lead - p_ego = 5 - x1`` (m; > 0 while behind).
 
+    Parameters
+    ----------
+    x1 : array_like
+        The gap error state :math:`x_1` (m), any shape.
+
     Examples
     --------
     >>> from mjls.acc import gap, INITIAL_STATE
@@ -232,6 +237,11 @@ def relative_distance(x1: Any) -> np.ndarray:
 
     It is the negative of :func:`gap`; a collision is :math:`\delta_1 \ge 0`.
 
+    Parameters
+    ----------
+    x1 : array_like
+        The gap error state :math:`x_1` (m), any shape.
+
     Examples
     --------
     >>> from mjls.acc import relative_distance
@@ -243,6 +253,11 @@ def relative_distance(x1: Any) -> np.ndarray:
 
 def collided(x1: Any) -> np.ndarray:
     """True where the vehicles touch or overlap: ``gap <= 0``, i.e. ``x1 >= 5``.
+
+    Parameters
+    ----------
+    x1 : array_like
+        The gap error state :math:`x_1` (m), any shape.
 
     Examples
     --------
@@ -436,6 +451,11 @@ SCENARIOS: dict[int, Scenario] = {
 
 def get_scenario(number: int) -> Scenario:
     """Scenario 1, 2 or 3 of the paper's Section 5.
+
+    Parameters
+    ----------
+    number : int
+        1, 2 or 3.
 
     Raises
     ------
