@@ -22,9 +22,10 @@ import tracemalloc
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse.linalg
 
 import mjls
-from mjls import _lyapunov
+from mjls import _lyapunov, moments
 
 
 def random_stable(n: int, N: int, seed: int = 0) -> mjls.MarkovJumpSystem:
@@ -143,8 +144,9 @@ def stiff(repeat: int) -> None:
 
     The stiff ``A`` has eigenvalues from -1 to -3e5; the mild one from -1 to -10.  One mode
     moves by the interval maps of ``simulate``; two identical modes go through the
-    exponential of the moment system (N n^2 = 1058 unknowns), whose cost grows with the
-    stiffness.
+    exponential of the moment system (N n^2 = 1058 unknowns): dense when stiff (beyond
+    ``moments.STIFF_NORM``), ``expm_multiply`` otherwise.  Last, ``expm_multiply`` against
+    the dense exponential on one step, for the choice of ``STIFF_NORM``.
     """
     print("moment_response, n = 23, t = 0..5 (6 points); columns: stiff min/median s | "
           "mild min/median s")
@@ -161,11 +163,18 @@ def stiff(repeat: int) -> None:
                                      process_noise=G)
 
     for N in (1, 2):
-        if N == 2:
-            repeat = 1          # the stiff case takes minutes
         a, b = compare(lambda N=N: mjls.moment_response(loop(3e5, N), t, np.ones(n)),
                        lambda N=N: mjls.moment_response(loop(10.0, N), t, np.ones(n)), repeat)
         print(line(f"moment_response N={N}", a, b))
+    print("one step of the two-mode moment system; columns: expm_multiply min/median s | "
+          "dense expm min/median s")
+    for top in (1e2, 1e3, 1e4):
+        M = moments._augmented_matrix(loop(top, 2), None, True)
+        z = np.ones(M.shape[0])
+        norm = abs(M).sum(axis=0).max()
+        a, b = compare(lambda M=M, z=z: scipy.sparse.linalg.expm_multiply(M, z),
+                       lambda M=M, z=z: scipy.linalg.expm(M.toarray()) @ z, repeat)
+        print(line(f"||M h||_1 = {norm:.3g}", a, b))
 
 
 def main() -> None:

@@ -354,6 +354,14 @@ class MomentResponse:
         return f"<pre>{html.escape(repr(self))}</pre>"
 
 
+#: ``||M h||_1`` of the moment system over the longest step beyond which
+#: :func:`moment_response` takes a dense exponential up to DENSE_FALLBACK_LIMIT unknowns
+#: (``benchmarks/bench_moments.py --stiff``; two modes, N n^2 = 512 and 1058, two shared
+#: cores: ``expm_multiply`` took 0.7 ms per unit of norm, 13 s at 2e4, the dense
+#: exponential 3-11 s at any norm).
+STIFF_NORM = 1e4
+
+
 def moment_response(
     cl: MarkovJumpSystem,
     timepts: Any,
@@ -482,6 +490,10 @@ def _moments_continuous(cl, t, pi0, m0, X0, dist):
     Z = np.empty((T, dim))
     Z[0] = z0
     sparse = cl.nmodes * n * n > DENSE_LIMIT
+    if sparse and N * n * n <= DENSE_FALLBACK_LIMIT and t.size > 1:
+        # expm_multiply's cost grows with ||M h||_1, a dense exponential's with its log
+        norm = abs(_augmented_matrix(cl, None, True)).sum(axis=0).max() * np.diff(t).max()
+        sparse = norm <= STIFF_NORM
     if dist is None or isinstance(dist, np.ndarray):
         cache: dict[tuple[float, int], np.ndarray] = {}
         M_zero = None if dist is not None else _augmented_matrix(cl, None, sparse)

@@ -397,3 +397,23 @@ class TestOneModeMaps:
             cov = (G @ G.T) * np.expm1(s * tk) / s
             np.testing.assert_allclose(res.cov[:, :, k], cov, rtol=rtol,
                                        atol=rtol * abs(cov).max())
+
+    @pytest.mark.slow
+    def test_two_identical_stiff_modes_equal_the_one_mode_maps(self):
+        # N n^2 = 512 with ||M h||_1 about 6e5: the dense exponential of the moment system;
+        # one mode: the interval maps.  Both square about 2^19 times per unit step.
+        n = 16
+        rng = np.random.default_rng(7)
+        A = -np.diag(np.logspace(0, np.log10(3e5), n)) + 0.3 * np.triu(
+            rng.standard_normal((n, n)), 1)
+        G = rng.standard_normal((n, 2))
+        t = np.linspace(0.0, 5.0, 6)
+        one = mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), [[0.0]], process_noise=G)
+        two = mjls.MarkovJumpSystem([A, A], np.zeros((n, 1)), np.eye(n),
+                                    [[-1.0, 1.0], [1.0, -1.0]], process_noise=G)
+        r1, r2 = (mjls.moment_response(s, t, np.ones(n)) for s in (one, two))
+        scale = abs(r1.second_moment).max(axis=(0, 1))
+        rtol = 5 * 2.0**(20 - 52)
+        assert np.all(abs(r2.second_moment - r1.second_moment).max(axis=(0, 1))
+                      <= rtol * scale)
+        np.testing.assert_allclose(r2.mean, r1.mean, rtol=rtol, atol=rtol)
