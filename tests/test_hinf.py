@@ -125,6 +125,7 @@ def test_scalar_closed_form():
 
 
 # -- several modes: the sandwich ----------------------------------------------------------------
+@pytest.mark.slow
 @settings(max_examples=10)
 @given(seed=SEEDS, dt=DTS)
 def test_upper_and_lower_values_sandwich_the_norm(seed, dt):

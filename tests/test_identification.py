@@ -250,6 +250,7 @@ def relative_error(fit) -> float:
     return float(np.sqrt(np.mean((off_diagonal(fit.generator) / off_diagonal(Q_LOW) - 1) ** 2)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("observation", ["continuous", "sampled"])
 def test_error_shrinks_as_one_over_sqrt_duration(observation):
     # For Q_LOW both rates have E[N_ij] = 4T/9 jumps, so the squared relative error is about

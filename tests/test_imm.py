@@ -130,6 +130,7 @@ class TestInterface:
         with pytest.raises(ValueError, match=match):
             call()
 
+    @pytest.mark.slow
     def test_imm_controller_in_the_monte_carlo_loop(self):
         # the IMM controller keeps the ACC loop near the desired gap: the mean distance
         # error after 6 s is within 4 standard errors of zero

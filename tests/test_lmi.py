@@ -294,6 +294,7 @@ class TestSSC:
         assert res.solver == "SCS"
         assert_verified_synthesis(sys, res)
 
+    @pytest.mark.slow
     @settings(max_examples=20)
     @given(seed=SEEDS, N=st.integers(1, 3), n=st.integers(1, 4), m=st.integers(1, 2))
     def test_state_feedback_stabilisable_systems_are_stabilised(self, seed, N, n, m):
