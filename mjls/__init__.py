@@ -22,8 +22,9 @@ from .detector import (
     detector_pgc_synthesis,
     detector_ssc_synthesis,
 )
+from .design import DesignResult, SolverFacts
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
-from .exceptions import InfeasibleError
+from .exceptions import InfeasibleError, SolverError
 from .h2 import h2_norm
 from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
@@ -75,6 +76,7 @@ __all__ = [
     "Controller",
     "CovarianceBounds",
     "CriticalProbability",
+    "DesignResult",
     "Detector",
     "DetectorGain",
     "DetectorSynthesisResult",
@@ -97,6 +99,8 @@ __all__ = [
     "PerceptionLog",
     "RiccatiMonteCarlo",
     "SimulationResult",
+    "SolverError",
+    "SolverFacts",
     "StabilityResult",
     "StaticGain",
     "SynthesisResult",

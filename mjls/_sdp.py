@@ -4,23 +4,39 @@ One place for: which cvxpy solver runs (:data:`DEFAULT_SOLVER`, then
 :data:`FALLBACK_SOLVER`), how a solve is run and how its status is judged, the named
 tolerances of the floating-point verification, and the checks that turn a solver's answer
 into a certificate (:class:`Checks`, :func:`definite_slack`).  Nothing here knows about
-Markov jump systems.  Used by :mod:`mjls.lmi` and :mod:`mjls.intermittent`.
+Markov jump systems.  Used by :mod:`mjls.design`, :mod:`mjls.lmi`, :mod:`mjls.hinf` and
+:mod:`mjls.intermittent`.
 
 **Solver choice.**  ``solver=None`` means :data:`DEFAULT_SOLVER` (Clarabel, an
 interior-point solver), or :data:`FALLBACK_SOLVER` (SCS) when Clarabel is not installed.
 A named solver must be an installed cvxpy solver that accepts semidefinite constraints;
 anything else is a ``ValueError`` naming ``solver``.
 
-**Status policy.**  Only the status ``"optimal"`` is accepted.  ``"optimal_inaccurate"``,
-``"infeasible"``, ``"unbounded"`` (and their inaccurate forms) and a solver crash all raise
-:class:`mjls.InfeasibleError` carrying the status.
+**Status policy** (:func:`judge`, used by every design).  Only the status ``"optimal"``
+is accepted.  ``"infeasible"`` and ``"unbounded"`` are the solver's certificate that no
+solution exists and raise :class:`mjls.InfeasibleError`; every other status
+(``"optimal_inaccurate"``, the inaccurate forms of infeasible and unbounded, a limit
+reached) and a solver crash raise :class:`mjls.SolverError`, which names the solver, its
+status and what to try.  So does an "optimal" answer that fails the floating-point
+verification (:meth:`Checks.raise_if_failed` with a solver): the solver claimed a point
+that is not one, which proves nothing about the problem.  The analysis functions that
+predate this policy (:func:`solve` and :func:`require_optimal`, used by ``hinf``,
+``lmi.analysis``, ``lmi.sweeps`` and ``intermittent``) still report every failure as an
+``InfeasibleError``, as their callers expect.
+
+**Bad options.**  ``solver_options`` must be a dict with string keys
+(:func:`check_solver_options`); a key the chosen solver does not know is a ``ValueError``
+naming ``solver_options``, not the solver's own ``TypeError``.
 
 **No silent retry.**  A numerically failed solve is *not* retried with the fallback
 solver: an interior-point failure is rarely cured by a first-order method of lower
 accuracy, whose answer would then fail the floating-point verification anyway, and a retry
 would make a result depend on which of two solvers happened to answer.  The error message
 of a numerical failure says how to try another solver (``solver='SCS'``); whatever solver
-answers, its result goes through the same verification.
+answers, its result goes through the same verification.  Two named exceptions, each used
+where its docstring says why: :func:`solve_tight` (the same solver, tight tolerances
+first) and :func:`is_candidate` (an inaccurate point accepted as a *candidate* that an
+exact analysis then proves or rejects).
 
 **Verification.**  A solver's "optimal" is not a proof.  Every certificate is re-checked in
 floating point: a matrix that must be definite passes when its extreme eigenvalue clears
@@ -37,7 +53,7 @@ import warnings
 import numpy as np
 
 from ._linalg import sym
-from .exceptions import InfeasibleError
+from .exceptions import InfeasibleError, SolverError
 
 #: Solver used when ``solver=None``; ``FALLBACK_SOLVER`` if it is not installed.
 DEFAULT_SOLVER = "CLARABEL"
@@ -143,15 +159,23 @@ class Checks:
         relative = residual / scale if scale > 0 else 0.0
         self.require(label, EQ_RTOL - relative)
 
-    def raise_if_failed(self, what: str, status: str) -> None:
-        if self.failures:
-            worst = min(self.failures, key=lambda item: item[1])
-            listed = "; ".join(f"{label} (margin {s:.3g})" for label, s in self.failures[:4])
-            more = f" and {len(self.failures) - 4} more" if len(self.failures) > 4 else ""
-            raise InfeasibleError(
-                f"{what} failed floating-point verification: {listed}{more}",
-                status=status, margin=worst[1],
-            )
+    def raise_if_failed(self, what: str, status: str, solver: str | None = None) -> None:
+        """Raise if a check failed: :class:`mjls.SolverError` when ``solver`` is given.
+
+        With ``solver`` the checked point is a solver's "optimal" answer, and its failure is
+        a numerical one (module docstring); without it (the analysis functions) an
+        :class:`mjls.InfeasibleError`.
+        """
+        if not self.failures:
+            return
+        worst = min(self.failures, key=lambda item: item[1])
+        listed = "; ".join(f"{label} (margin {s:.3g})" for label, s in self.failures[:4])
+        more = f" and {len(self.failures) - 4} more" if len(self.failures) > 4 else ""
+        message = f"{what} failed floating-point verification: {listed}{more}"
+        if solver is None:
+            raise InfeasibleError(message, status=status, margin=worst[1])
+        raise SolverError(message + failure_hint("verification", solver), solver=solver,
+                          status=status, margin=worst[1])
 
 
 def definite_slack(M: np.ndarray, negative: bool) -> tuple[float, float]:
@@ -161,32 +185,118 @@ def definite_slack(M: np.ndarray, negative: bool) -> tuple[float, float]:
     return float(slack), EIG_RTOL * max(norm2(M), np.finfo(float).tiny)
 
 
-def solve(problem, solver: str, solver_options: dict | None, what: str, cp) -> tuple[str, float]:
-    """Solve; return (status, wall time).  A solver crash becomes InfeasibleError."""
+def check_solver_options(solver_options) -> dict:
+    """``solver_options`` as a dict of keyword arguments (``{}`` for None), or ValueError."""
+    if solver_options is None:
+        return {}
+    if not isinstance(solver_options, dict) or not all(isinstance(k, str)
+                                                       for k in solver_options):
+        raise ValueError(
+            "solver_options must be None or a dict of keyword arguments for "
+            f"cvxpy.Problem.solve (str keys), got {solver_options!r}"
+        )
+    return dict(solver_options)
+
+
+def run(problem, solver: str, solver_options: dict | None, what: str,
+        cp) -> tuple[str, float]:
+    """Solve once; return (status, wall time).  A crash is a :class:`mjls.SolverError`."""
+    options = check_solver_options(solver_options)
     # cvxpy's default warm start hands the previous solution to the solver; for re-solved
     # parametrised problems that makes the answer depend on the order of the solves (and
     # was slower here), so it is off unless solver_options asks for it.
-    options = {"warm_start": False, **(solver_options or {})}
+    options = {"warm_start": False, **options}
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():
-            # an inaccurate status is raised as InfeasibleError by the caller
+            # an inaccurate status is judged by the caller's policy
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             problem.solve(solver=solver, **options)
     except cp.error.SolverError as exc:
-        raise InfeasibleError(f"{what}: the solver {solver} failed: {exc}"
-                              f"{failure_hint('solver_error', solver)}",
-                              status="solver_error") from None
+        raise SolverError(f"{what}: the solver {solver} failed: {exc}"
+                          f"{failure_hint('solver_error', solver)}",
+                          solver=solver, status="solver_error") from None
+    except TypeError as exc:
+        # the solver's own complaint about a keyword it does not know
+        if set(options) - {"warm_start"}:
+            raise ValueError(f"solver_options has a key that solver {solver} does not "
+                             f"accept: {exc}") from None
+        raise
     return str(problem.status), time.perf_counter() - start
 
 
+def solve(problem, solver: str, solver_options: dict | None, what: str,
+          cp) -> tuple[str, float]:
+    """:func:`run` for the analysis functions: a crash is an :class:`mjls.InfeasibleError`."""
+    try:
+        return run(problem, solver, solver_options, what, cp)
+    except SolverError as exc:
+        raise InfeasibleError(exc.reason, status=exc.status) from None
+
+
+def judge(status: str, what: str, solver: str) -> None:
+    """The status policy of the designs (module docstring): return only on ``"optimal"``."""
+    if status == "optimal":
+        return
+    message = (f"{what}: solver {solver} did not return an optimal solution (status "
+               f"{status!r}){failure_hint(status, solver)}")
+    if status in PROVEN_STATUSES:
+        raise InfeasibleError(message, status=status)
+    raise SolverError(message, solver=solver, status=status)
+
+
 def require_optimal(status: str, what: str, solver: str) -> None:
-    """Raise :class:`mjls.InfeasibleError` unless ``status`` is ``"optimal"``."""
+    """:func:`judge` for the analysis functions: every failure an InfeasibleError."""
     if status != "optimal":
         raise InfeasibleError(
             f"{what}: solver {solver} did not return an optimal solution (status "
             f"{status!r}){failure_hint(status, solver)}", status=status
         )
+
+
+#: Clarabel tolerances that :func:`solve_tight` tries first.
+TIGHT_CLARABEL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def solve_tight(problem, solver: str, solver_options: dict | None, what: str,
+                cp) -> tuple[str, float]:
+    """Clarabel with :data:`TIGHT_CLARABEL`, then once with its defaults if that fails.
+
+    The one sanctioned retry, for the H2 and H-infinity designs: their optimum is flat in
+    the gains, so gains accurate to about 1e-5 need an objective accurate to about 1e-10,
+    beyond Clarabel's default tolerance; tolerances that tight sometimes end short of
+    "optimal" where the defaults succeed.  It is the same solver on the same problem (not
+    a solver of another kind), and the answer goes through the same verification.  With
+    another solver or explicit ``solver_options`` it is a single :func:`run`.  Returns the
+    status and the total time; the caller judges the status.
+    """
+    elapsed = 0.0
+    if solver == "CLARABEL" and solver_options is None:
+        try:
+            status, elapsed = run(problem, solver, TIGHT_CLARABEL, what, cp)
+        except SolverError:
+            status = "solver_error"
+        if status == "optimal":
+            return status, elapsed
+    status, more = run(problem, solver, solver_options, what, cp)
+    return status, elapsed + more
+
+
+#: Statuses whose point may serve as a candidate that an exact test then decides.
+CANDIDATE_STATUSES = ("optimal", "optimal_inaccurate")
+
+
+def is_candidate(status: str, *variables) -> bool:
+    """Whether a solve left a point worth handing to an exact test.
+
+    Only for a point whose use is proven independently of the solver's numbers (the
+    H-infinity designs' most strictly feasible point, whose gains the exact analysis of
+    the closed loop verifies): on the thin feasible set just above an optimum an interior-
+    point method often ends "optimal_inaccurate" with a valid point, and rejecting it
+    would turn a provable answer into an error.  Never a substitute for :func:`judge` on
+    the solve whose value is reported.
+    """
+    return status in CANDIDATE_STATUSES and all(v.value is not None for v in variables)
 
 
 def failure_hint(status: str, solver: str) -> str:
@@ -195,7 +305,9 @@ def failure_hint(status: str, solver: str) -> str:
         return ""
     other = FALLBACK_SOLVER if solver != FALLBACK_SOLVER else DEFAULT_SOLVER
     return (f"; this is a numerical failure, not a proof of infeasibility: another "
-            f"solver (solver={other!r}) may succeed, and its answer is verified the same way")
+            f"solver (solver={other!r}) may succeed, as may data scaled so that states, "
+            f"inputs and outputs have comparable magnitudes; any answer is verified the "
+            f"same way")
 
 
 def values(variables) -> np.ndarray | None:

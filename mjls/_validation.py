@@ -320,3 +320,51 @@ def disturbance_function(disturbance: Any, t: np.ndarray, l: int):
     if not np.all(np.isfinite(arr)):
         raise ValueError("disturbance must have finite entries")
     return arr
+
+
+#: The stacks of a system that may serve as the input of a norm or a design criterion.
+INPUT_STACKS = ("input", "disturbance", "process_noise")
+
+
+def input_stack(sys: Any, value: Any, default: str) -> np.ndarray:
+    """The (N, n, l) input matrices of a criterion: a stack of ``sys`` by name, or matrices.
+
+    ``value`` None means the stack named ``default``; a name must be one of
+    :data:`INPUT_STACKS`; matrices are (n, l), one for all modes or one per mode.  An input
+    without columns is a ``ValueError`` naming ``input``.
+    """
+    name = default if value is None else value
+    if isinstance(name, str):
+        if name not in INPUT_STACKS:
+            raise ValueError(
+                f"input must be one of {INPUT_STACKS}, matrices, or None, got {name!r}")
+        stack = {"input": sys.stacked.B, "disturbance": sys.stacked.disturbance,
+                 "process_noise": sys.stacked.process_noise}[name]
+    else:
+        stack = as_mode_stack(value, "input", sys.nmodes, (sys.nstates, None))
+    if stack.shape[2] == 0:
+        raise ValueError(f"input must have at least one column; {name!r} of this system has none"
+                         if isinstance(name, str) else "input must have at least one column")
+    return np.asarray(stack, dtype=float)
+
+
+def output_stack(sys: Any, value: Any) -> np.ndarray:
+    """The (N, r, n) output matrices of a criterion: ``C_i`` (None), the state, or matrices."""
+    if value is None:
+        stack = sys.stacked.C
+    elif isinstance(value, str):
+        if value != "state":
+            raise ValueError(f"output must be 'state', matrices, or None, got {value!r}")
+        stack = np.repeat(np.eye(sys.nstates)[None], sys.nmodes, axis=0)
+    else:
+        stack = as_mode_stack(value, "output", sys.nmodes, (None, sys.nstates))
+    if stack.shape[1] == 0:
+        raise ValueError("output must have at least one row")
+    return np.asarray(stack, dtype=float)
+
+
+def feedthrough_stack(value: Any, N: int, r: int, l: int) -> np.ndarray:
+    """The (N, r, l) feedthrough of a criterion from its input to its output (None: zero)."""
+    if value is None:
+        return np.zeros((N, r, l))
+    return np.asarray(as_mode_stack(value, "feedthrough", N, (r, l)), dtype=float)

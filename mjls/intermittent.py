@@ -62,6 +62,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from . import _report
 from ._linalg import psd_factor, sym
 from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve, values
 from ._validation import (
@@ -71,7 +72,6 @@ from ._validation import (
     check_int,
     check_positive,
 )
-from .lmi import _report
 from .model import MarkovJumpSystem
 from .moments import ms_stability, steady_state_moment
 

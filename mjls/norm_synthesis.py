@@ -59,35 +59,32 @@ For state feedback the H2 optimum is the coupled Riccati solution, so
 (``input``); the measurement noise that reaches the state through :math:`B_i K_i D_i`
 depends on the gain and is not part of it.
 
-**Solver.**  With Clarabel and no ``solver_options`` the first SDP is solved with
-tolerances ``TIGHT_CLARABEL`` (1e-10) and, if that does not end "optimal", again with
-Clarabel's defaults.
+**Solver.**  The SDPs are solved under the named retry of :func:`mjls._sdp.solve_tight`
+(Clarabel with tolerances 1e-10 first, then its defaults).
 
 **Verification.**  Every strict inequality is imposed with ``margin``.  After the solve
 the gains are recovered, the loop is closed and analysed *independently of the solver's
 numbers*: the exact mean-square test (:func:`mjls.ms_stability`), then
 :func:`mjls.hinf_norm` (its certified upper value) or the exact :func:`mjls.h2_norm`.  The
 gains are returned only if the achieved norm is at most the promised level (the square
-root of the SDP optimum) to ``rtol``; otherwise :class:`mjls.InfeasibleError` is raised.
+root of the SDP optimum) to ``rtol``; otherwise :class:`mjls.SolverError` is raised (a
+solver's optimum whose gains do not keep its promise is a numerical failure).
 """
 
 from __future__ import annotations
 
-import html
-import math
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from ._linalg import readonly, sym
-from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve
-from ._validation import as_mode_stack, check_positive
-from .exceptions import InfeasibleError
-from .h2 import h2_norm
-from .hinf import HinfCertificate, _input_stack, _output_stack, hinf_norm
+from ._sdp import require_cvxpy, resolve_solver
+from ._validation import check_positive
+from .design.congruence import CongruenceNorm
+from .design.criteria import BoundedReal, Gramian
+from .design.pipeline import Design, design
+from .design.problem import DesignProblem, GainSharing
+from .design.result import DesignResult, frozen_gains
+from .hinf import HinfCertificate
 from .model import MarkovJumpSystem, check_system
-from .moments import ms_stability
 
 __all__ = ["NormSynthesis", "h2_synthesis", "hinf_synthesis"]
 
@@ -107,12 +104,13 @@ NORM_RTOL = 1e-5
 #: ``(1 + backoff)`` times the optimum, where the LMI has a well-conditioned interior.
 HINF_SYNTH_BACKOFF = 1e-3
 
-_FEEDBACK = ("state", "output")
 
+@dataclass(frozen=True, kw_only=True, repr=False, eq=False)
+class NormSynthesis(DesignResult):
+    r"""Verified gains from :func:`hinf_synthesis`, :func:`h2_synthesis` or their detector forms.
 
-@dataclass(frozen=True, repr=False)
-class NormSynthesis:
-    r"""Verified mode-dependent gains from :func:`hinf_synthesis` or :func:`h2_synthesis`.
+    A :class:`mjls.DesignResult` (``criterion`` ``'H2'`` or ``'Hinf'``, ``method``
+    ``'lmi-congruence'``, ``certificate`` the Lyapunov stack ``P``) with the LMI's numbers.
 
     Attributes
     ----------
@@ -121,7 +119,7 @@ class NormSynthesis:
     feedback : str
         ``'state'`` (gains for :math:`u = K_i x`) or ``'output'`` (:math:`u = K_i y`,
         so ``sys.feedback(result.gains)`` closes the loop).
-    gains : list of ndarray
+    gains : tuple of ndarray
         :math:`K_i`, (m, n) for state and (m, p) for output feedback.
     level : float
         The promised norm: the square root of the SDP optimum (H2), or the optimum times
@@ -133,7 +131,7 @@ class NormSynthesis:
         upper value of :func:`mjls.hinf_norm`, or the exact :func:`mjls.h2_norm`).
     analysis : HinfCertificate or None
         The H-infinity certificate of the achieved loop (None for H2).
-    P : list of ndarray
+    P : tuple of ndarray
         :math:`P_i = Y_i^{-1}` from the synthesis.
     abscissa : float
         Exact mean-square abscissa of the loop (< 0).
@@ -146,10 +144,8 @@ class NormSynthesis:
         feedback (sufficient condition).
     margin, rtol : float
         Strictness margin and verification tolerance used.
-    status, solver : str
-        Solver status (``'optimal'``) and name.
-    solve_time : float
-        Seconds in ``problem.solve``.
+    solver : SolverFacts
+        Solver name, status (``'optimal'``), time and problem size.
     verified : bool
         Always True: unverified gains are never returned.
     outputs : tuple of str or None
@@ -166,296 +162,68 @@ class NormSynthesis:
     (True, True)
     """
 
-    criterion: str
-    feedback: str
-    gains: list
-    level: float
     optimum: float
-    norm: float
     analysis: HinfCertificate | None
-    P: list
-    abscissa: float
-    closed_loop: MarkovJumpSystem
+    P: tuple
     exact: bool
     margin: float
     rtol: float
-    status: str
-    solver: str
-    solve_time: float
-    verified: bool = True
-    outputs: tuple | None = None
 
     def _title(self) -> str:
         kind = "state" if self.feedback == "state" else "static output"
         if self.outputs is not None:
             kind = "detector-based static output"
-        return (f"{self.criterion} {kind}-feedback synthesis: verified, solver {self.solver} "
-                f"status {self.status}, {self.solve_time:.3g} s")
+        return (f"{self.criterion} {kind}-feedback synthesis: verified; "
+                f"{self.solver.describe()}")
 
-    def _label(self, i: int, html_form: bool = False) -> str:
-        """``K[i]`` (or ``K<sub>i</sub>``), with the detector output's name if any."""
-        name = f"K<sub>{i}</sub>" if html_form else f"K[{i}]"
-        if self.outputs is None:
-            return name
-        label = f"{self.outputs[i]!r}"
-        return f"{name} ({html.escape(label) if html_form else label})"
-
-    def _rows(self) -> list[tuple[str, str]]:
-        return [("promised level", f"{self.level:.6g}"),
-                ("achieved norm (by analysis)", f"{self.norm:.6g}"),
-                ("exact MS abscissa", f"{self.abscissa:.4g}"),
-                ("condition", "exact (state feedback)" if self.exact
-                 else "sufficient (structural constraint C Y = Yhat C)")]
-
-    def __repr__(self) -> str:
+    def _rows(self):
         sign = "u = K_i x" if self.feedback == "state" else "u = K_i y"
         if self.outputs is not None:
             sign = "u = K_l y, l the detector output"
-        lines = [self._title(), f"  gains ({sign}):"]
-        with np.printoptions(precision=4, suppress=True):
-            for i, K in enumerate(self.gains):
-                lines.append(f"    {self._label(i)} = "
-                             + str(K).replace("\n", "\n           "))
-        return "\n".join(lines + [f"  {k}: {v}" for k, v in self._rows()])
-
-    def _repr_html_(self) -> str:
-        gains = "".join(f"<tr><td>{self._label(i, html_form=True)}</td>"
-                        f"<td>{html.escape(np.array2string(K, precision=4))}</td></tr>"
-                        for i, K in enumerate(self.gains))
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>"
-                       for k, v in self._rows())
-        return (f"<div><p><b>{html.escape(self._title())}</b></p>"
-                f"<table>{gains}{rows}</table></div>")
+        rows = [(name, value, sign if g == 0 else "")
+                for g, (name, value, _) in enumerate(self._gain_rows())]
+        condition = ("exact (state feedback)" if self.exact
+                     else "sufficient (structural constraint C Y = Yhat C)")
+        return [*rows,
+                ("level", f"{self.level:.6g}", "promised level"),
+                ("norm", f"{self.norm:.6g}", "achieved norm, by analysis"),
+                ("abscissa", f"{self.abscissa:.4g}", "exact mean-square test"),
+                ("exact", str(self.exact), condition)]
 
 
-# -- problem data ------------------------------------------------------------------------------
-class _Data:
-    """Validated stacks of one synthesis problem."""
-
-    def __init__(self, sys, feedback, input, output, control_weight, default_input):
-        if feedback not in _FEEDBACK:
-            raise ValueError(f"feedback must be one of {_FEEDBACK}, got {feedback!r}")
-        self.sys, self.feedback = sys, feedback
-        self.discrete = sys.isdtime()
-        self.N, self.n, self.m = sys.nmodes, sys.nstates, sys.ninputs
-        if self.m == 0:
-            raise ValueError("sys must have at least one control input (B has no columns)")
-        self.A = np.asarray(sys.stacked.A, dtype=float)
-        self.B = np.asarray(sys.stacked.B, dtype=float)
-        self.Cfb = (np.repeat(np.eye(self.n)[None], self.N, axis=0) if feedback == "state"
-                    else np.asarray(sys.stacked.C, dtype=float))
-        self.W = _input_stack(sys, input, default_input)
-        self.Cz = _output_stack(sys, "state" if output is None else output)
-        self.Du = (np.repeat(np.eye(self.m)[None], self.N, axis=0) if control_weight is None
-                   else np.asarray(as_mode_stack(control_weight, "control_weight", self.N,
-                                                 (None, self.m)), dtype=float))
-        self.Q = sys.generator
-
-    def loop(self, K: np.ndarray, hinf: bool) -> MarkovJumpSystem:
-        KC = K @ self.Cfb
-        Ccl = np.concatenate([self.Cz, self.Du @ KC], axis=1)
-        E = self.W if hinf else np.zeros((self.N, self.n, 0))
-        return MarkovJumpSystem(self.A + self.B @ KC, E, Ccl, self.Q,
-                                process_noise=None if hinf else self.W, dt=self.sys.dt)
+def norm_result(problem: DesignProblem, formulation: CongruenceNorm, done: Design,
+                outputs: tuple | None = None) -> NormSynthesis:
+    """The :class:`NormSynthesis` of a norm design that passed the pipeline."""
+    criterion = problem.criterion
+    P = frozen_gains(formulation.certificate())
+    return NormSynthesis(
+        gains=frozen_gains(done.gains), closed_loop=done.closed_loop,
+        criterion=criterion.name, feedback=problem.feedback, method=formulation.name,
+        norm=done.check.norm, level=done.level, abscissa=done.check.abscissa,
+        certificate=P, solver=done.solver, outputs=outputs, optimum=done.optimum,
+        analysis=done.check.analysis, P=P, exact=problem.feedback == "state",
+        margin=criterion.margin, rtol=criterion.rtol)
 
 
-def _variables(cp, d: _Data):
-    """Y_i, the product U_i = K_i C_i Y_i, and the gain recovery."""
-    N, n, m = d.N, d.n, d.m
-    Y = [cp.Variable((n, n), symmetric=True, name=f"Y{i}") for i in range(N)]
-    cons = [Yi >> 0 for Yi in Y]
-    if d.feedback == "state":
-        W = [cp.Variable((m, n), name=f"W{i}") for i in range(N)]
-
-        def gains():
-            return np.stack([np.linalg.solve(sym(Y[i].value).T, W[i].value.T).T
-                             for i in range(N)])
-        return Y, W, cons, gains
-    parts = [_output_structure(cp, d.Cfb[i], Y[i], m, f"G{i}") for i in range(N)]
-    cons += [c for part in parts for c in part[0]]
-
-    def gains():
-        return np.stack([part[2]() for part in parts])
-    return Y, [part[1] for part in parts], cons, gains
-
-
-def _output_structure(cp, C: np.ndarray, Y, m: int, name: str):
-    """Constraints, U = K C Y and the gain recovery of ``u = K y`` for one Lyapunov variable.
-
-    C Y = Yhat C for some Yhat  <=>  Y maps null(C) into itself, i.e. V_r^T Y V_0 = 0 with
-    C = U_r S V_r^T (SVD, rank r) and V_0 a basis of null(C).  Then K C Y = G V_r^T with
-    G = K U_r S (V_r^T Y V_r), a free variable; the recovered K is the minimum-norm one
-    (no gain on output directions that C does not reach).
-    """
-    Uc, sv, Vt = np.linalg.svd(C)
-    r = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))
-    Ur, sv, Vr, V0 = Uc[:, :r], sv[:r], Vt[:r].T, Vt[r:].T
-    cons = [Vr.T @ Y @ V0 == 0] if r and V0.shape[1] else []
-    G = cp.Variable((m, r), name=name) if r else None
-
-    def gain():
-        if G is None:
-            return np.zeros((m, C.shape[0]))
-        core = Vr.T @ sym(Y.value) @ Vr
-        return np.linalg.solve(core.T, G.value.T).T / sv @ Ur.T
-    return cons, (G @ Vr.T if G is not None else np.zeros((m, C.shape[1]))), gain
-
-
-def _blocks(cp, d: _Data, Y, U, i: int, t, hinf: bool):
-    """The synthesis LMI of mode i (module docstring): [[corner, S^T], [S, diag]]."""
-    n, l = d.n, d.W.shape[2]
-    G = d.A[i] @ Y[i] + d.B[i] @ U[i]
-
-    def row(x_part, w_part):
-        return [x_part] + ([w_part] if hinf else [])
-
-    rz, ru = d.Cz.shape[1], d.Du.shape[1]
-    stacks = [row(d.Cz[i] @ Y[i], np.zeros((rz, l))), row(d.Du[i] @ U[i], np.zeros((ru, l)))]
-    diag = [-np.eye(rz), -np.eye(ru)]
-    if d.discrete:
-        for j in (j for j in range(d.N) if d.Q[i, j] > 0):
-            root = math.sqrt(d.Q[i, j])
-            stacks.append(row(root * G, root * d.W[i]))
-            diag.append(-Y[j])
-        corner = [row(-Y[i], np.zeros((n, l)))]
-        if hinf:
-            corner.append([np.zeros((l, n)), -t * np.eye(l)])
-    else:
-        for j in (j for j in range(d.N) if j != i and d.Q[i, j] > 0):
-            stacks.append(row(math.sqrt(d.Q[i, j]) * Y[i], np.zeros((n, l))))
-            diag.append(-Y[j])
-        corner = [row(G + G.T + d.Q[i, i] * Y[i], d.W[i])]
-        if hinf:
-            corner.append([d.W[i].T, -t * np.eye(l)])
-    dims = [M.shape[0] for M in diag]
-    rows = [list(r) + [cp.transpose(s[a]) if isinstance(s[a], cp.Expression) else s[a].T
-                       for s in stacks] for a, r in enumerate(corner)]
-    rows += [list(s) + [diag[b] if c == b else np.zeros((dims[b], dims[c]))
-                        for c in range(len(stacks))] for b, s in enumerate(stacks)]
-    return cp.bmat(rows)
-
-
-def _h2_objective(cp, d: _Data, Y):
-    """Sum_i pi_i tr(W_i^T E_i(Y^-1) W_i) (discrete) or tr(W_i^T Y_i^-1 W_i), by epigraph."""
-    pi = d.sys.stationary_distribution()
-    g = d.W.shape[2]
-    terms, cons = [], []
-    pairs = ([(i, j, pi[i] * d.Q[i, j]) for i in range(d.N) for j in range(d.N)
-              if d.Q[i, j] > 0] if d.discrete else [(i, i, pi[i]) for i in range(d.N)])
-    for i, j, weight in pairs:
-        if weight <= 0:
-            continue
-        Z = cp.Variable((g, g), symmetric=True)
-        cons.append(cp.bmat([[Z, d.W[i].T], [d.W[i], Y[j]]]) >> 0)
-        terms.append(weight * cp.trace(Z))
-    return cp.sum(cp.hstack(terms)) if terms else cp.Constant(0.0), cons
-
-
-#: Clarabel tolerances tried first when no ``solver_options`` are given: the H2 optimum is
-#: flat in the gains, so gains accurate to about 1e-5 need an objective accurate to ~1e-10.
-TIGHT_CLARABEL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
-
-
-def _solve_tight(problem, solver, solver_options, what, cp):
-    """Solve with tight Clarabel tolerances; if that is not 'optimal', with the defaults."""
-    elapsed = 0.0
-    if solver == "CLARABEL" and solver_options is None:
-        try:
-            status, elapsed = solve(problem, solver, TIGHT_CLARABEL, what, cp)
-        except InfeasibleError:
-            status = "solver_error"
-        if status == "optimal":
-            return status, elapsed
-    status, more = solve(problem, solver, solver_options, what, cp)
-    return status, elapsed + more
-
-
-def _solve_lmis(cp, d: _Data, Y, U, cons, hinf: bool, solver, margin, backoff,
-                solver_options, what):
-    """Solve the H2 / H-infinity LMIs in Y_i, U_i; return status, time, optimum, level.
-
-    For H-infinity the variables are left at the most strictly feasible point at the
-    level ``(1 + backoff)`` times the optimum.
-    """
-    if hinf:
-        t = cp.Variable(name="gamma_squared")
-        objective = t
-    else:
-        t = None
-        objective, more = _h2_objective(cp, d, Y)
-        cons = cons + more
-    lmis = [_blocks(cp, d, Y, U, i, t, hinf) for i in range(d.N)]
-    problem = cp.Problem(cp.Minimize(objective),
-                         cons + [M << -margin * np.eye(M.shape[0]) for M in lmis])
-    status, elapsed = _solve_tight(problem, solver, solver_options, what, cp)
-    require_optimal(status, what, solver)
-    optimum = math.sqrt(max(float(objective.value), 0.0))
-    level = optimum
-    if hinf:
-        # The infimum over gains need not be attained (high gain); at a level just above it
-        # the most strictly feasible point has well-conditioned variables.
-        level = optimum * (1 + backoff)
-        s = cp.Variable(name="slack")
-        centre = cp.Problem(cp.Maximize(s), cons + [s <= 1] + [Yi >> s * np.eye(d.n) for Yi in Y]
-                            + [M << -s * np.eye(M.shape[0])
-                               for M in lmis] + [t == level ** 2])
-        centre_status, more = _solve_tight(centre, solver, solver_options, what, cp)
-        elapsed += more
-        # The centre point is only a candidate: the analysis below is its proof, so an
-        # inaccurate end on this thin feasible set is accepted if the values exist.
-        if centre_status not in ("optimal", "optimal_inaccurate") or s.value is None:
-            require_optimal(centre_status, what, solver)
-    return status, elapsed, optimum, level
-
-
-def _verify(cl: MarkovJumpSystem, hinf: bool, level: float, rtol: float, solver,
-            solver_options, what: str, status: str):
-    """Exact MS test and the achieved norm by analysis; raise unless it is <= level.
-
-    Returns the abscissa, the H-infinity certificate (None for H2) and the achieved norm.
-    :func:`mjls.hinf_norm` runs the exact mean-square test itself (no P when unstable), so
-    it is not repeated here.
-    """
-    analysis = hinf_norm(cl, solver=solver, solver_options=solver_options) if hinf else None
-    if hinf:
-        stable, abscissa = analysis.P is not None, analysis.abscissa
-    else:
-        verdict = ms_stability(cl)
-        stable, abscissa = verdict.stable, verdict.abscissa
-    if not stable:
-        raise InfeasibleError(f"{what}: the recovered gains do not stabilise the loop in mean "
-                              f"square (abscissa {abscissa:.3g})", status=status)
-    achieved = analysis.norm if hinf else h2_norm(cl)
-    if not achieved <= level * (1 + rtol):
-        raise InfeasibleError(f"{what}: achieved norm {achieved:.6g} (by analysis) exceeds the "
-                              f"promised level {level:.6g}", status=status,
-                              margin=level * (1 + rtol) - achieved)
-    return abscissa, analysis, float(achieved)
-
-
-def _synthesise(d: _Data, hinf: bool, solver, margin, rtol, backoff, solver_options,
-                caller):
+def norm_design(problem: DesignProblem, solver: str | None, solver_options: dict | None,
+                caller: str, outputs: tuple | None = None) -> NormSynthesis:
+    """Run the pipeline on a norm problem (solved under :func:`mjls._sdp.solve_tight`)."""
     cp = require_cvxpy(caller)
     solver = resolve_solver(cp, solver)
-    Y, U, cons, gains = _variables(cp, d)
-    what = f"{'H-infinity' if hinf else 'H2'} {d.feedback}-feedback synthesis"
-    status, elapsed, optimum, level = _solve_lmis(cp, d, Y, U, cons, hinf, solver, margin,
-                                                  backoff, solver_options, what)
-    try:
-        K = gains()
-    except (np.linalg.LinAlgError, TypeError):
-        raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
-    cl = d.loop(K, hinf)
-    abscissa, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
-                                          status)
-    Yv = sym(np.stack([Yi.value for Yi in Y]))
-    return NormSynthesis(
-        criterion="Hinf" if hinf else "H2", feedback=d.feedback,
-        gains=[readonly(Ki) for Ki in K], level=level, optimum=optimum, norm=achieved,
-        analysis=analysis,
-        P=[readonly(np.linalg.inv(Yi)) for Yi in Yv], abscissa=abscissa,
-        closed_loop=cl, exact=d.feedback == "state", margin=margin, rtol=rtol,
-        status=status, solver=solver, solve_time=elapsed)
+    name = "H-infinity" if isinstance(problem.criterion, BoundedReal) else "H2"
+    what = (f"detector-based {name} synthesis" if outputs is not None
+            else f"{name} {problem.feedback}-feedback synthesis")
+    formulation = CongruenceNorm(problem)
+    done = design(problem, formulation, cp, solver, solver_options, what, tight=True)
+    return norm_result(problem, formulation, done, outputs)
+
+
+def _mode_problem(sys: Any, criterion, feedback: Any, input: Any, output: Any,
+                  control_weight: Any, default_input: str) -> DesignProblem:
+    sys = check_system(sys, "sys")
+    return DesignProblem.of(sys, criterion, GainSharing.mode_dependent(sys), feedback, input,
+                            "state" if output is None else output, control_weight,
+                            default_input)
 
 
 _COMMON_PARAMETERS = """
@@ -486,9 +254,11 @@ _COMMON_PARAMETERS = """
 
 _COMMON_RAISES = """
     mjls.InfeasibleError
-        If the LMIs are infeasible, the solver's status is not optimal, or the recovered
-        gains fail the analysis (not mean-square stabilising, or achieved norm above the
-        promised level).
+        If the solver proves the LMIs infeasible.
+    mjls.SolverError
+        If the solve fails numerically, or the recovered gains fail the analysis (not
+        mean-square stabilising, or achieved norm above the promised level): a solver's
+        optimum that does not keep its promise.
     ValueError
         On bad arguments.
     ImportError
@@ -549,11 +319,11 @@ def hinf_synthesis(
     ...       f"achieved {res.norm:.4f} <= level {res.level:.4f}")
     K = -1.00, optimum 0.7071, achieved 0.7071 <= level 0.7078
     """
-    d = _Data(check_system(sys, "sys"), feedback, input, output, control_weight,
-              "disturbance")
-    return _synthesise(d, True, solver, check_positive(margin, "margin"),
-                       check_positive(rtol, "rtol"), check_positive(backoff, "backoff"),
-                       solver_options, "hinf_synthesis")
+    criterion = BoundedReal(check_positive(margin, "margin"), check_positive(rtol, "rtol"),
+                            check_positive(backoff, "backoff"))
+    problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
+                            "disturbance")
+    return norm_design(problem, solver, solver_options, "hinf_synthesis")
 
 
 def h2_synthesis(
@@ -601,10 +371,10 @@ def h2_synthesis(
     >>> bool(np.allclose(res.gains, lq.gains, atol=1e-4))
     True
     """
-    d = _Data(check_system(sys, "sys"), feedback, input, output, control_weight,
-              "process_noise")
-    return _synthesise(d, False, solver, check_positive(margin, "margin"),
-                       check_positive(rtol, "rtol"), 0.0, solver_options, "h2_synthesis")
+    criterion = Gramian(check_positive(margin, "margin"), check_positive(rtol, "rtol"))
+    problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
+                            "process_noise")
+    return norm_design(problem, solver, solver_options, "h2_synthesis")
 
 
 hinf_synthesis.__doc__ = hinf_synthesis.__doc__ % (_COMMON_PARAMETERS, _COMMON_RAISES)

@@ -22,7 +22,7 @@ PRIVATE_ARRAYS = {"_A", "_B", "_C", "_D", "_G", "_E"}
 
 FOUNDATION = {"mjls.exceptions", "mjls._validation", "mjls._linalg", "mjls._chain",
               "mjls._markov", "mjls._sdp", "mjls.plotting", "mjls._vanloan",
-              "mjls._threads"}
+              "mjls._threads", "mjls._report"}
 
 #: Longest module (lines) without the reason stated in its docstring (which then names its
 #: size, "over 600 lines" or "about 800 lines", and says why), and longest function (lines
@@ -121,3 +121,97 @@ def _code_lines(node: ast.AST, source: list[str]) -> int:
     return sum(1 for k in range(node.lineno, node.end_lineno + 1)
                if k not in doc and source[k - 1].strip()
                and not source[k - 1].strip().startswith("#"))
+
+
+# -- the private boundary -----------------------------------------------------------------------
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _is_module(parts: list[str], root: pathlib.Path) -> bool:
+    where = root.parent.joinpath(*parts)
+    return where.with_suffix(".py").exists() or (where / "__init__.py").exists()
+
+
+def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[str]:
+    """Imports of another module's private names (the rule of the architecture page).
+
+    A name is private when it starts with one underscore.  A private *module* belongs to
+    the package that contains it: the shared top-level modules (``mjls._sdp``,
+    ``mjls._lyapunov``, ``mjls._validation``, ...) to all of mjls, ``mjls.lmi._common`` to
+    ``mjls.lmi``; inside its package it is imported like any other module, and its public
+    names with it.  A private *name* (a function, class or constant, ``_input_stack``,
+    ``_Problem``) belongs to its module alone and is never imported, not even by a sibling
+    module of the same package.  So refused: ``from ..hinf import _input_stack``,
+    ``from ._problem import _Problem``, ``from .._lyapunov import _matrix``, and a private
+    module from outside its package (``from ..lmi._common import PGC_MARGIN`` in
+    ``mjls.detector``).
+    """
+    module = ".".join((path.relative_to(root.parent).with_suffix("").parts))
+    module = module.removesuffix(".__init__")
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    hits = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            base = package[: len(package) - node.level + 1]
+            source = ".".join([*base, node.module] if node.module else base)
+        else:
+            source = node.module or ""
+        if not source.startswith("mjls"):
+            continue
+        for alias in node.names:
+            parts = [*source.split("."), alias.name]
+            owner = next((k for k, part in enumerate(parts) if _private(part)), None)
+            if owner is None:
+                continue
+            private_name = _private(alias.name) and not _is_module(parts, root)
+            home = parts[:owner]
+            within = home == ["mjls"] or package[: len(home)] == home
+            if private_name or not within:
+                hits.append(f"line {node.lineno}: from {source} import {alias.name}")
+    return hits
+
+
+#: Private imports in modules whose rework is pending elsewhere; each names why it stays.
+PRIVATE_IMPORTS_ALLOWED = {
+    # The Riccati solver's pieces share its problem object and helpers across the files of
+    # one algorithm; the package is being reworked for the Riccati-based designs.
+    "riccati/_newton.py": ("from mjls.riccati._problem import _T",
+                           "from mjls.riccati._problem import _matrix_free",
+                           "from mjls.riccati._problem import _Problem"),
+    "riccati/_solver.py": ("from mjls.riccati._newton import _newton_verified",
+                           "from mjls.riccati._problem import _T",
+                           "from mjls.riccati._problem import _check_discount",
+                           "from mjls.riccati._problem import _check_weights",
+                           "from mjls.riccati._problem import _frozen",
+                           "from mjls.riccati._problem import _Problem",
+                           "from mjls.riccati._startup import _startup"),
+    "riccati/_startup.py": ("from mjls.riccati._problem import _EPS",
+                            "from mjls.riccati._problem import _T",
+                            "from mjls.riccati._problem import _matrix_free",
+                            "from mjls.riccati._problem import _Problem"),
+    # The bounded real lemma builds the dense second-moment operator; the H-infinity
+    # module is being replaced by the Riccati-based level test.
+    "hinf.py": ("from mjls._lyapunov import _matrix",),
+    # The count check of the model's constructor, shared with the moment functions.
+    "moments.py": ("from mjls.model import _count",),
+    # The check that a system and a detector agree, owned by the detector loop.
+    "detector/norms.py": ("from mjls.detector.loop import _check_pair",),
+    "detector/synthesis.py": ("from mjls.detector.loop import _check_pair",),
+}
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=_ids)
+def test_no_private_names_across_modules(path):
+    hits = [h for h in _private_imports(path)
+            if h.split(": ", 1)[1] not in PRIVATE_IMPORTS_ALLOWED.get(_ids(path), ())]
+    assert not hits, f"{_ids(path)} imports private names of other modules: {hits}"
+
+
+def test_the_allow_list_has_no_stale_entries():
+    for name, allowed in PRIVATE_IMPORTS_ALLOWED.items():
+        found = {h.split(": ", 1)[1] for h in _private_imports(PACKAGE / name)}
+        assert set(allowed) <= found, f"{name}: allowed but no longer imported: " \
+            f"{sorted(set(allowed) - found)}"

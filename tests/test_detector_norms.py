@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mjls
-from mjls import norm_synthesis
-from mjls.detector import norms
+from mjls.design import criteria
+from mjls.design.problem import DesignProblem
 
 pytestmark = requires("cvxpy")
 
@@ -106,7 +106,7 @@ def test_random_problems_verified_or_infeasible(design, reference, hinf, seed, e
     det = mjls.Detector.symmetric(2, error, refresh_rate=1.0)
     try:
         res = design(sys, det)
-    except mjls.InfeasibleError:
+    except (mjls.InfeasibleError, mjls.SolverError):
         return
     assert len(res.gains) == 2 and res.abscissa < 0
     assert res.norm <= res.level * (1 + res.rtol)
@@ -147,19 +147,19 @@ def test_unseen_output_and_blind_output_get_no_gain(design, reference, hinf):
 
 def test_failed_stability_check_raises(monkeypatch):
     sys = plant()
-    real = norms.detector_feedback
+    real = DesignProblem.loop_matrices
 
-    def zero_gains(sys, detector, gains):
-        return real(sys, detector, np.zeros_like(np.asarray(gains)))
-    monkeypatch.setattr(norms, "detector_feedback", zero_gains)
-    with pytest.raises(mjls.InfeasibleError, match="do not stabilise"):
+    def zero_gains(self, gains):
+        return real(self, np.zeros_like(np.asarray(gains)))
+    monkeypatch.setattr(DesignProblem, "loop_matrices", zero_gains)
+    with pytest.raises(mjls.SolverError, match="do not stabilise"):
         mjls.detector_h2_synthesis(sys, mjls.Detector.perfect(2))
 
 
 def test_failed_norm_check_raises(monkeypatch):
-    real = norm_synthesis.h2_norm
-    monkeypatch.setattr(norm_synthesis, "h2_norm", lambda cl: 2 * real(cl) + 1)
-    with pytest.raises(mjls.InfeasibleError, match="exceeds the promised level"):
+    real = criteria.h2_norm
+    monkeypatch.setattr(criteria, "h2_norm", lambda cl: 2 * real(cl) + 1)
+    with pytest.raises(mjls.SolverError, match="exceeds the promised level"):
         mjls.detector_h2_synthesis(plant(), mjls.Detector.perfect(2))
 
 

@@ -257,7 +257,7 @@ class TestPGC:
         sys, _ = stabilisable_system(seed, N, n, m)
         try:
             res = mjls.pgc_synthesis(sys, gamma1, 0.01, 1.0)
-        except mjls.InfeasibleError:
+        except (mjls.InfeasibleError, mjls.SolverError):
             return
         assert_verified_synthesis(sys, res)
         assert res.decay_rate <= gamma1
@@ -279,7 +279,7 @@ class TestSSC:
     def test_high_misdetection_acc(self):
         sys = acc(Q_HIGH)
         res = mjls.ssc_synthesis(sys)
-        assert res.method == "SSC" and res.gamma4 is None
+        assert res.criterion == "stabilising" and res.gamma4 is None
         assert_verified_synthesis(sys, res)
         assert res.abscissa == pytest.approx(
             mjls.ms_stability(sys.feedback(res.gains)).abscissa)
@@ -290,10 +290,10 @@ class TestSSC:
         sys = acc(Q_HIGH)
         try:
             res = mjls.ssc_synthesis(sys, solver="SCS")
-        except mjls.InfeasibleError as err:
+        except (mjls.InfeasibleError, mjls.SolverError) as err:
             assert err.status is not None
             return
-        assert res.solver == "SCS"
+        assert res.solver.name == "SCS"
         assert_verified_synthesis(sys, res)
 
     @settings(max_examples=20)
@@ -317,14 +317,14 @@ class TestSSC:
                                     loop.generator, noise=0.3 * np.eye(p))
         try:
             res = mjls.ssc_synthesis(sys)
-        except mjls.InfeasibleError as err:
+        except (mjls.InfeasibleError, mjls.SolverError) as err:
             assert err.status is not None
             return
         assert_verified_synthesis(sys, res)
 
     def test_failed_verification_raises_even_when_the_solver_says_optimal(self):
         # a margin far below the verification tolerance cannot pass the strictness check
-        with pytest.raises(mjls.InfeasibleError) as info:
+        with pytest.raises(mjls.SolverError) as info:
             mjls.ssc_synthesis(acc(), margin=1e-12)
         assert info.value.status == "optimal"
         assert info.value.margin < 0
@@ -394,7 +394,7 @@ class TestSweep:
         for row, res in zip(sweep.table, sweep.results, strict=True):
             try:
                 alone = mjls.pgc_synthesis(acc(), row["gamma1"], 0.1, 1.0)
-            except mjls.InfeasibleError as err:
+            except (mjls.InfeasibleError, mjls.SolverError) as err:
                 assert res is None and not row["feasible"] and row["status"] == err.status
                 continue
             assert row["feasible"]
@@ -474,7 +474,7 @@ class TestSolverChoice:
 
 class TestStatusPolicy:
     def test_inaccurate_is_a_failure_and_is_not_retried(self, monkeypatch):
-        import mjls.lmi.synthesis
+        import mjls.design.pipeline
 
         calls = []
 
@@ -482,8 +482,8 @@ class TestStatusPolicy:
             calls.append(solver)
             return "optimal_inaccurate", 0.0
 
-        monkeypatch.setattr(mjls.lmi.synthesis, "solve", inaccurate)
-        with pytest.raises(mjls.InfeasibleError) as info:
+        monkeypatch.setattr(mjls.design.pipeline, "run", inaccurate)
+        with pytest.raises(mjls.SolverError) as info:
             mjls.ssc_synthesis(acc())
         assert info.value.status == "optimal_inaccurate"
         assert calls == ["CLARABEL"]   # one solve: no silent retry with SCS

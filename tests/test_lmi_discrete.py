@@ -182,10 +182,10 @@ class TestSynthesisDiscrete:
         assert mjls.ms_stability(sys.feedback(K)).stable
         try:
             res = mjls.ssc_synthesis(sys)
-        except mjls.InfeasibleError as err:
+        except (mjls.InfeasibleError, mjls.SolverError) as err:
             assert err.status is not None
             return
-        assert res.dt is True and res.method == "SSC"
+        assert res.dt is True and res.criterion == "stabilising"
         assert_verified_synthesis(sys, res, mjls.ms_stability)
 
     @settings(max_examples=15)
@@ -195,7 +195,7 @@ class TestSynthesisDiscrete:
         sys, _ = stabilisable_system(seed, N, n, m)
         try:
             res = mjls.pgc_synthesis(sys, gamma1, 0.01, 1.0)
-        except mjls.InfeasibleError as err:
+        except (mjls.InfeasibleError, mjls.SolverError) as err:
             assert err.status is not None
             return
         assert_verified_synthesis(sys, res, mjls.ms_stability)

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mjls
-from mjls import norm_synthesis
+from mjls.design import criteria
 
 pytestmark = requires("cvxpy")
 
@@ -59,7 +59,7 @@ def test_h2_state_feedback_reproduces_lqr(seed, dt):
     try:
         lq = mjls.lqr(sys, np.eye(3), np.eye(2))
     except mjls.InfeasibleError:
-        with pytest.raises(mjls.InfeasibleError):
+        with pytest.raises((mjls.InfeasibleError, mjls.SolverError)):
             mjls.h2_synthesis(sys)
         return
     res = mjls.h2_synthesis(sys)
@@ -92,7 +92,7 @@ def test_synthesis_is_verified_by_independent_analysis(seed, dt, feedback, crite
     design = mjls.hinf_synthesis if criterion == "hinf" else mjls.h2_synthesis
     try:
         res = design(sys, feedback=feedback)
-    except mjls.InfeasibleError:
+    except (mjls.InfeasibleError, mjls.SolverError):
         return
     cl = closed_loop(sys, res.gains, feedback, criterion == "hinf")
     assert mjls.ms_stability(cl).stable
@@ -140,22 +140,23 @@ def test_acc_output_feedback_puts_no_gain_on_the_blind_channel():
 
 
 def test_unverified_gains_are_never_returned(monkeypatch):
-    """If the analysis disagrees with the promise, InfeasibleError, not gains."""
+    """If the analysis disagrees with the promise, SolverError, not gains."""
     sys = mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]], disturbance=1.0)
 
     def pessimist(cl, **kwargs):
         cert = mjls.hinf_norm(cl, **kwargs)
         return cert.__class__(**{**cert.__dict__, "norm": 10 * cert.norm})
 
-    monkeypatch.setattr(norm_synthesis, "hinf_norm", pessimist)
-    with pytest.raises(mjls.InfeasibleError, match="exceeds the promised level"):
+    monkeypatch.setattr(criteria, "hinf_norm", pessimist)
+    with pytest.raises(mjls.SolverError, match="exceeds the promised level"):
         mjls.hinf_synthesis(sys)
 
 
 def test_unstabilisable_system_raises():
     sys = mjls.MarkovJumpSystem(1.0, 0.0, 1.0, [[0.0]], disturbance=1.0, process_noise=1.0)
     for design in (mjls.hinf_synthesis, mjls.h2_synthesis):
-        with pytest.raises(mjls.InfeasibleError):
+        # the solver may prove it (InfeasibleError) or fail on it (SolverError): never gains
+        with pytest.raises((mjls.InfeasibleError, mjls.SolverError)):
             design(sys)
 
 

@@ -249,7 +249,7 @@ def test_average_cost_is_the_squared_h2_norm_of_the_weighted_output(discrete):
     res = mjls.lqr(sys, Q, R, Nw)
     out = [scipy.linalg.cholesky(np.block([[Q[i], Nw[i]], [Nw[i].T, R[i]]]))
            @ np.vstack([np.eye(n), res.gains[i]]) for i in range(N)]
-    h2 = mjls.h2_norm(res.closed_loop(), output=out)
+    h2 = mjls.h2_norm(res.closed_loop, output=out)
     pi = sys.stationary_distribution()
     P = np.stack(res.P)
     if discrete:
@@ -297,7 +297,7 @@ class TestClosedLoop:
         K_ref, _, _ = control.lqr(ACC_A, ACC_B, Qx, Ru)
         for Ki in res.gains:
             np.testing.assert_allclose(Ki, -K_ref, rtol=1e-9)
-        cl = res.closed_loop()
+        cl = res.closed_loop
         np.testing.assert_allclose(cl.A[0], ACC_A - ACC_B @ K_ref, rtol=1e-9)
         np.testing.assert_array_equal(cl.disturbance[1], [[0.0], [-1.0]])
         assert cl.process_noise[0].shape == (2, 0)   # no measurement noise on the true state
@@ -307,7 +307,7 @@ class TestClosedLoop:
         rng = np.random.default_rng(41)
         sys = stabilisable_system(rng, 3, 2, 2, False, G=[np.eye(3), np.eye(3)])
         res = mjls.lqr(sys, np.eye(3), np.eye(2))
-        a, b = sys.feedback(res.gains), res.closed_loop()
+        a, b = sys.feedback(res.gains), res.closed_loop
         for i in range(2):
             np.testing.assert_allclose(a.A[i], b.A[i])
             np.testing.assert_allclose(a.process_noise[i][:, -3:], b.process_noise[i])
@@ -315,7 +315,7 @@ class TestClosedLoop:
     def test_closed_loop_checks_sizes(self):
         res = mjls.lqr(mjls.MarkovJumpSystem(ACC_A, ACC_B, np.eye(2), ACC_Q_LOW), np.eye(2), 1)
         with pytest.raises(ValueError, match="2 modes, 2 states and 1 inputs"):
-            res.closed_loop(mjls.MarkovJumpSystem(1.0, 1.0, 1.0, [[0.0]]))
+            res.close(mjls.MarkovJumpSystem(1.0, 1.0, 1.0, [[0.0]]))
 
 
 # -- not stabilisable, bad input ------------------------------------------------------------------
@@ -420,7 +420,7 @@ class TestH2Norm:
             rng = np.random.default_rng(51)
             G = [rng.standard_normal((2, 2)) for _ in range(2)]
             sys = stabilisable_system(rng, 2, 1, 2, True, G=G)
-            cl = mjls.lqr(sys, np.eye(2), 1.0).closed_loop()
+            cl = mjls.lqr(sys, np.eye(2), 1.0).closed_loop
             horizon = 60
         out = [np.array([[1.0, 0.5]]), np.array([[0.0, 2.0]])]
         h2 = mjls.h2_norm(cl, output=out)

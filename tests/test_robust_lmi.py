@@ -141,7 +141,7 @@ def design(sys, gamma1=None):
     try:
         res = (mjls.ssc_synthesis(sys) if gamma1 is None
                else mjls.pgc_synthesis(sys, gamma1, 0.01, 1.0))
-    except mjls.InfeasibleError as err:
+    except (mjls.InfeasibleError, mjls.SolverError) as err:
         assert err.status is not None and str(err)
         return None
     verify_synthesis(sys, res)

@@ -19,7 +19,9 @@ the structural constraint :math:`C_i Y_a = \hat Y_\ell C_i` of
 bounded real lemma or the H2 Gramian LMI of every joint state, written in
 :math:`(Y_a, U_a)` on the joint generator (continuous time) or transition matrix (discrete
 time), is then linear.  An output met by a single joint state (a perfect detector) takes
-the equivalent elimination of :mod:`mjls.norm_synthesis` instead of :math:`Z_\ell`.
+the equivalent elimination of :func:`mjls.design.congruence.output_structure` instead of
+:math:`Z_\ell`; the formulation is that of :mod:`mjls.design.congruence` on the joint
+chain, run by the design pipeline.
 The sharing makes the condition **sufficient, not necessary**.  With a perfect detector
 it is exactly the problem of :func:`mjls.hinf_synthesis` / :func:`mjls.h2_synthesis` with
 ``feedback="output"``; with one output (:meth:`Detector.mode_independent`) it designs one
@@ -33,15 +35,12 @@ returned only if that norm is at most the promised level times ``1 + rtol``.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
-import numpy as np
-
-from .._linalg import readonly, sym
-from .._sdp import require_cvxpy, resolve_solver
-from .._validation import as_mode_stack, check_positive
-from ..exceptions import InfeasibleError
-from ..hinf import _input_stack, _output_stack
+from .._validation import check_positive
+from ..design.criteria import BoundedReal, Gramian
+from ..design.problem import DesignProblem, GainSharing
 from ..model import MarkovJumpSystem
 from ..norm_synthesis import (
     HINF_SYNTH_BACKOFF,
@@ -49,117 +48,21 @@ from ..norm_synthesis import (
     NORM_MARGIN,
     NORM_RTOL,
     NormSynthesis,
-    _Data,
-    _output_structure,
-    _solve_lmis,
-    _verify,
+    norm_design,
 )
-from .detectors import Detector, JointChain
+from .detectors import Detector
 from .loop import _check_pair, detector_feedback
 
-#: Relative rank threshold of the output bases :math:`V_\ell`.
-RANK_RTOL = 1e-12
 
-
-def _joint_data(sys: MarkovJumpSystem, chain: JointChain, input: Any, output: Any,
-                control_weight: Any, default_input: str) -> _Data:
-    """The problem data of the joint chain: the mode's matrices at every joint state."""
-    i = chain.modes
-    W = _input_stack(sys, input, default_input)[i]
-    Cz = _output_stack(sys, output)[i]
-    Du = (None if control_weight is None else
-          np.asarray(as_mode_stack(control_weight, "control_weight", sys.nmodes,
-                                   (None, sys.ninputs)), dtype=float)[i])
-    arrays = sys.stacked
-    joint = MarkovJumpSystem(arrays.A[i], arrays.B[i], arrays.C[i], chain.generator,
-                             dt=sys.dt)
-    return _Data(joint, "output", W, Cz, Du, default_input)
-
-
-def _shared_variables(cp, d: _Data, chain: JointChain, M: int):
-    """Y_a per joint state, U_a = G_l V_l^T C_i with the structural constraint; gains.
-
-    An output met by one joint state only takes the elimination of
-    :mod:`mjls.norm_synthesis` (the same problem, better conditioned).
-    """
-    n, m, p = d.n, d.m, d.Cfb.shape[1]
-    Y = [cp.Variable((n, n), symmetric=True, name=f"Y{a}") for a in range(d.N)]
-    cons = [Ya >> 0 for Ya in Y]
-    U: list = [None] * d.N
-    recover = []
-    for k in range(M):
-        members = np.flatnonzero(chain.outputs == k)
-        if len(members) == 0:  # an output that never occurs: its gain is never applied
-            recover.append(lambda: np.zeros((m, p)))
-            continue
-        if len(members) == 1:
-            more, U[members[0]], gain = _output_structure(cp, d.Cfb[members[0]],
-                                                          Y[members[0]], m, f"G{k}")
-            cons += more
-            recover.append(gain)
-            continue
-        ranges = np.concatenate([d.Cfb[a] for a in members], axis=1)
-        Uc, sv, _ = np.linalg.svd(ranges)
-        r = int(np.sum(sv > RANK_RTOL * max(sv.max(initial=0.0), 1e-300)))
-        if r == 0:  # every C_i of the output is zero: no measurement, no gain
-            for a in members:
-                U[a] = np.zeros((m, n))
-            recover.append(lambda: np.zeros((m, p)))
-            continue
-        V = Uc[:, :r]
-        Z, G = cp.Variable((r, r), name=f"Z{k}"), cp.Variable((m, r), name=f"G{k}")
-        for a in members:
-            cons.append(d.Cfb[a] @ Y[a] == V @ Z @ (V.T @ d.Cfb[a]))
-            U[a] = G @ (V.T @ d.Cfb[a])
-        recover.append(lambda Z=Z, G=G, V=V: np.linalg.solve(Z.value.T, G.value.T).T @ V.T)
-
-    def gains() -> np.ndarray:
-        return np.stack([gain() for gain in recover])
-    return Y, U, cons, gains
-
-
-def _performance_loop(sys: MarkovJumpSystem, detector: Detector, d: _Data, K: np.ndarray,
-                      hinf: bool) -> MarkovJumpSystem:
-    """:func:`detector_feedback` of the gains, with the criterion's input and output."""
-    cl = detector_feedback(sys, detector, K)
-    KC = np.stack(cl.gains) @ d.Cfb
-    Ccl = np.concatenate([d.Cz, d.Du @ KC], axis=1)
-    E = d.W if hinf else np.zeros((d.N, d.n, 0))
-    return MarkovJumpSystem(cl.stacked.A, E, Ccl, cl.generator,
-                            process_noise=None if hinf else d.W, dt=sys.dt,
-                            mode_names=cl.mode_names, states=sys.state_labels)
-
-
-def _design(sys: Any, detector: Any, hinf: bool, input: Any, output: Any,
-            control_weight: Any, solver: str | None, margin: float, rtol: float,
-            backoff: float, solver_options: dict | None, caller: str) -> NormSynthesis:
-    cp = require_cvxpy(caller)
+def _design(sys: Any, detector: Any, criterion, input: Any, output: Any,
+            control_weight: Any, solver: str | None, solver_options: dict | None,
+            caller: str, default_input: str) -> NormSynthesis:
     sys, detector = _check_pair(sys, detector)
-    if sys.ninputs == 0:
-        raise ValueError("sys must have at least one control input (B has no columns)")
-    solver = resolve_solver(cp, solver)
-    chain = detector.joint(sys.generator)
-    d = _joint_data(sys, chain, input, output, control_weight,
-                    "disturbance" if hinf else "process_noise")
-    Y, U, cons, gains = _shared_variables(cp, d, chain, detector.noutputs)
-    what = f"detector-based {'H-infinity' if hinf else 'H2'} synthesis"
-    status, elapsed, optimum, level = _solve_lmis(cp, d, Y, U, cons, hinf, solver, margin,
-                                                  backoff, solver_options, what)
-    try:
-        K = gains()
-    except (np.linalg.LinAlgError, TypeError, AttributeError):
-        raise InfeasibleError(f"{what}: singular variables, no gains", status=status) from None
-    cl = _performance_loop(sys, detector, d, K, hinf)
-    abscissa, analysis, achieved = _verify(cl, hinf, level, rtol, solver, solver_options, what,
-                                           status)
-    Yv = sym(np.stack([Ya.value for Ya in Y]))
-    return NormSynthesis(
-        criterion="Hinf" if hinf else "H2", feedback="output",
-        gains=[readonly(Kl) for Kl in K], level=level, optimum=optimum, norm=achieved,
-        analysis=analysis, P=[readonly(np.linalg.inv(Ya)) for Ya in Yv],
-        abscissa=abscissa, closed_loop=cl, exact=False, margin=margin, rtol=rtol,
-        status=status, solver=solver, solve_time=elapsed,
-        outputs=tuple(detector.output_names))
+    sharing = GainSharing.by_output(sys, detector, partial(detector_feedback, sys, detector))
+    problem = DesignProblem.of(sys, criterion, sharing, "output", input, output,
+                               control_weight, default_input)
+    return norm_design(problem, solver, solver_options, caller,
+                       outputs=tuple(detector.output_names))
 
 
 _PARAMETERS = """
@@ -198,8 +101,10 @@ _RETURNS = """
 
 _RAISES = """
     mjls.InfeasibleError
-        If the LMIs are infeasible (which does not prove that no such gains exist), the
-        solver's status is not optimal, or the recovered gains fail the analysis (not
+        If the solver proves the LMIs infeasible (which does not prove that no such gains
+        exist).
+    mjls.SolverError
+        If the solve fails numerically, or the recovered gains fail the analysis (not
         mean-square stabilising on the joint chain, or achieved norm above the promised
         level).
     ValueError
@@ -247,10 +152,10 @@ def detector_hinf_synthesis(
     >>> len(res.gains), bool(res.norm <= res.level * (1 + res.rtol))
     (1, True)
     """
-    return _design(sys, detector, True, input, output, control_weight, solver,
-                   check_positive(margin, "margin"), check_positive(rtol, "rtol"),
-                   check_positive(backoff, "backoff"), solver_options,
-                   "detector_hinf_synthesis")
+    criterion = BoundedReal(check_positive(margin, "margin"), check_positive(rtol, "rtol"),
+                            check_positive(backoff, "backoff"))
+    return _design(sys, detector, criterion, input, output, control_weight, solver,
+                   solver_options, "detector_hinf_synthesis", "disturbance")
 
 
 def detector_h2_synthesis(
@@ -290,9 +195,9 @@ def detector_h2_synthesis(
     >>> len(res.gains), bool(res.abscissa < 0), bool(res.norm <= res.level * (1 + res.rtol))
     (2, True, True)
     """
-    return _design(sys, detector, False, input, output, control_weight, solver,
-                   check_positive(margin, "margin"), check_positive(rtol, "rtol"), 0.0,
-                   solver_options, "detector_h2_synthesis")
+    criterion = Gramian(check_positive(margin, "margin"), check_positive(rtol, "rtol"))
+    return _design(sys, detector, criterion, input, output, control_weight, solver,
+                   solver_options, "detector_h2_synthesis", "process_noise")
 
 
 detector_hinf_synthesis.__doc__ = detector_hinf_synthesis.__doc__ % (_PARAMETERS, _RETURNS,

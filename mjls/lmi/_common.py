@@ -1,8 +1,8 @@
 r"""Pieces shared by the analysis, synthesis and sweep modules of :mod:`mjls.lmi`.
 
-The coupled Lyapunov expression of a loop in either time domain, the validation of the
-vertex generators every LMI function takes, the decay rate of :math:`E[V]` and the
-floating-point check of a certificate.
+The validation of the vertex generators every LMI function takes, the exact stationary
+moment reported next to a bound, and the time-domain formulas in the form the analysis
+functions call them (their one home is :mod:`mjls.design.domain`).
 
 For :math:`V(x, i) = x^T P_i x` the expected one-step (or infinitesimal) change is
 :math:`x^T \mathcal{Q}_i x + \operatorname{tr}(W_i^T \Pi_i W_i)` with
@@ -20,12 +20,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
-from .._linalg import sym
 from .._lyapunov import solve_stationary
-from .._sdp import EIG_RTOL, Checks, norm2
+from .._sdp import Checks
 from .._validation import check_generator
+from ..design.domain import CONTINUOUS, DISCRETE
 from ..model import MarkovJumpSystem
 
 #: Default ``margin`` of :func:`ubs_analysis`: :math:`\mathcal{Q}_i \le -I` with
@@ -89,52 +88,25 @@ def conservatism(bound: float, exact: float) -> float:
     return 1.0 if bound == 0 else np.inf
 
 
-def expected_next(P: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
-    """The weight Pi_i of the noise term: P_i (continuous) or E_i(P) (discrete)."""
-    return np.einsum("ij,jab->iab", Q, P) if discrete else P
+def _domain(discrete: bool):
+    return DISCRETE if discrete else CONTINUOUS
 
 
 def coupled_lyapunov(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
                      discrete: bool) -> tuple[np.ndarray, np.ndarray]:
     """Stack of Qcal_i (module docstring) and the size of the terms that form each."""
-    norms_P = np.array([norm2(Pi) for Pi in P])
-    if discrete:
-        E = np.einsum("ij,jab->iab", Q, P)
-        Qcal = sym(np.swapaxes(Acl, 1, 2) @ E @ Acl - P)
-        scale = np.array([norm2(Acl[i]) ** 2 * (Q[i] @ norms_P) + norms_P[i]
-                          for i in range(len(P))])
-        return Qcal, scale
-    AP = np.swapaxes(Acl, 1, 2) @ P
-    Qcal = sym(AP + np.swapaxes(AP, 1, 2) + np.einsum("ij,jab->iab", Q, P))
-    scale = np.array([2 * norm2(AP[i]) + np.abs(Q[i]) @ norms_P for i in range(len(P))])
-    return Qcal, scale
-
-
-def decay_rate(Qcal: np.ndarray, P: np.ndarray) -> float:
-    """Largest rho with Qcal_i <= -rho P_i for every i.
-
-    Continuous time: d/dt E[V] <= -rho E[V] + c1; discrete time:
-    E[V_{k+1}] <= (1 - rho) E[V_k] + c1.
-    """
-    return float(min(scipy.linalg.eigh(-Qcal[i], P[i], eigvals_only=True)[0]
-                     for i in range(len(P))))
+    return _domain(discrete).lyapunov(Acl, P, Q)
 
 
 def check_certificate(checks: Checks, Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
                       label: str, discrete: bool) -> tuple[np.ndarray, float]:
     """Record P_i > 0 and Qcal_i < 0; return Qcal and the decay rate (nan if P is not > 0)."""
-    positive = all([checks.definite(f"P[{i}] > 0", Pi) for i, Pi in enumerate(P)])
-    Qcal, scale = coupled_lyapunov(Acl, P, Q, discrete)
-    for i in range(len(P)):
-        slack = -np.linalg.eigvalsh(Qcal[i])[-1]
-        checks.require(f"Qcal[{i}] < 0{label}", slack, EIG_RTOL * scale[i])
-    return Qcal, (decay_rate(Qcal, P) if positive else np.nan)
+    return _domain(discrete).check_certificate(checks, Acl, P, Q, label)
 
 
 def noise_term(W: np.ndarray, P: np.ndarray, Q: np.ndarray, discrete: bool) -> float:
     """c1 = max_i tr(W_i^T Pi_i W_i)."""
-    Pi = expected_next(P, Q, discrete)
-    return float(np.max(np.einsum("iak,iab,ibk->i", W, Pi, W)))
+    return _domain(discrete).noise_term(W, P, Q)
 
 
 def stationary_mean_square(cl: MarkovJumpSystem) -> float:

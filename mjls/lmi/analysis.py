@@ -55,13 +55,13 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from .. import _report
 from .._linalg import readonly, sym
 from .._sdp import Checks, failure_hint, require_cvxpy, resolve_solver, solve
 from .._validation import as_vector, check_mode, check_positive
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
-from . import _report
 from ._common import (
     ANALYSIS_MARGIN,
     check_certificate,

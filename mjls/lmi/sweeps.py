@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import _report
 from .._sdp import require_cvxpy, resolve_solver, solve
 from .._validation import check_positive
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem, check_system
-from . import _report
 from ._common import PGC_MARGIN, check_vertices
 from ._synthesis_lmi import SynthesisLMI
 from .synthesis import verify_synthesis
@@ -281,7 +281,7 @@ def _sweep_point(cp, lmi: SynthesisLMI, design: tuple[float, float, float], solv
         try:
             status, elapsed = solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
             result = verify_synthesis(lmi, status, solver, elapsed, design)
-        except InfeasibleError as exc:
+        except (InfeasibleError, SolverError) as exc:
             status, message = exc.status or status, str(exc)
     nan = math.nan
     row.update(

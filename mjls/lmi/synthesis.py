@@ -61,11 +61,15 @@ its tolerance.  The scale is fixed (:math:`S_i \ge I`, or the PGC bounds on :mat
 and every strict inequality :math:`X < 0` is imposed as
 :math:`X \le -\text{margin}\cdot s\, I` with :math:`s` the lower bound on :math:`S_i`.
 
-**Verification.**  After every solve the result is re-checked in floating point (the
+**Verification.**  Both are entry points of the design pipeline (:mod:`mjls.design`):
+the congruence formulation with one gain per mode (the perfect detector of the
+detector-based designs).  After every solve the result is re-checked in floating point (the
 eigenvalues of :math:`S_i, Y_i`, the LMI blocks, the residual of :math:`C_i S_i = Y_i C_i`,
 the design bounds, Proposition 1 on the *recovered* gains and the exact mean-square test
-of :func:`mjls.ms_stability` at every generator).  Any failure raises
-:class:`mjls.InfeasibleError`; gains are never returned unverified.
+of :func:`mjls.ms_stability` at every generator).  A proven infeasibility (solver status
+``'infeasible'``) raises :class:`mjls.InfeasibleError`; any numerical failure, including
+an "optimal" answer that fails these checks, :class:`mjls.SolverError`.  Gains are never
+returned unverified.
 
 **Robust synthesis.**  ``generators=`` imposes the LMIs at several generators (transition
 matrices in discrete time) with common :math:`S, Y, F`.  For fixed :math:`(S, F, Y)` the
@@ -79,44 +83,41 @@ inequality behind each block is affine in the rates (continuous:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .._linalg import readonly, sym
-from .._sdp import FEAS_RTOL, Checks, require_cvxpy, resolve_solver, solve
+from .. import _report
+from .._linalg import readonly
+from .._sdp import require_cvxpy, resolve_solver
 from .._validation import check_positive
+from ..design.criteria import GuaranteedCost, LyapunovCheck
+from ..design.pipeline import Design, design, finish
+from ..design.result import DesignResult, SolverFacts, frozen_gains
 from ..model import MarkovJumpSystem, check_system
-from ..moments import ms_stability
-from . import _report
-from ._common import (
-    PGC_MARGIN,
-    SSC_MARGIN,
-    check_certificate,
-    check_vertices,
-    conservatism,
-)
-from ._synthesis_lmi import SynthesisLMI, check_blocks, check_variables
+from ._common import PGC_MARGIN, SSC_MARGIN, check_vertices, conservatism
+from ._synthesis_lmi import SynthesisLMI
 from .analysis import UBSCertificate, make_certificate
 
 __all__ = ["SynthesisResult", "pgc_synthesis", "ssc_synthesis"]
 
 
-@dataclass(frozen=True, repr=False)
-class SynthesisResult(_report.Summary):
+@dataclass(frozen=True, kw_only=True, repr=False, eq=False)
+class SynthesisResult(DesignResult):
     r"""Verified gains from Proposition 2 (SSC) or Proposition 3 (PGC).
+
+    A :class:`mjls.DesignResult` (``criterion`` ``'stabilising'`` or ``'PGC'``, ``method``
+    ``'lmi-congruence'``, ``feedback`` ``'output'``) with the numbers of the propositions.
 
     Attributes
     ----------
-    method : str
-        ``'SSC'`` or ``'PGC'``.
-    gains : list of ndarray
+    gains : tuple of ndarray
         :math:`K_i = F_i Y_i^{-1}`, each (m, p), for ``u = K_i y``
         (``sys.feedback(result.gains)`` closes the loop).
-    S, Y, F : list of ndarray
+    S, Y, F : tuple of ndarray
         The LMI variables.
-    P : list of ndarray
+    P : tuple of ndarray
         :math:`P_i = S_i^{-1}`, the Lyapunov matrices of the certificate.
     gamma1, gamma2, gamma3 : float or None
         PGC design values :math:`\bar\gamma_{1,2,3}`, the arguments of
@@ -151,10 +152,9 @@ class SynthesisResult(_report.Summary):
         ``sys.feedback(gains)``.
     margin : float
         Strictness margin used.
-    status, solver : str
-        Solver status (``'optimal'``) and name.
-    solve_time : float
-        Wall-clock seconds of ``problem.solve`` (compilation included).
+    solver : SolverFacts
+        Solver name, status (``'optimal'``), time and problem size; ``status`` and
+        ``solve_time`` read them.
     verified : bool
         Always True (unverified gains are never returned).
     dt : float or True
@@ -165,17 +165,15 @@ class SynthesisResult(_report.Summary):
     >>> import mjls
     >>> sys = mjls.MarkovJumpSystem(1.0, 1.0, 1.0, [[-1, 1], [1, -1]], noise=0.1)
     >>> res = mjls.ssc_synthesis(sys)
-    >>> res.method, res.abscissa < 0, res.proven_bound >= res.exact
-    ('SSC', True, True)
+    >>> res.criterion, res.abscissa < 0, res.proven_bound >= res.exact
+    ('stabilising', True, True)
     >>> cl = sys.feedback(res.gains)    # u = K_i y
     """
 
-    method: str
-    gains: list
-    S: list
-    Y: list
-    F: list
-    P: list
+    S: tuple
+    Y: tuple
+    F: tuple
+    P: tuple
     gamma1: float | None
     gamma2: float | None
     gamma3: float | None
@@ -186,30 +184,25 @@ class SynthesisResult(_report.Summary):
     conservatism: float
     decay_rate: float
     certificate: UBSCertificate
-    abscissa: float
     vertex_abscissae: tuple
     generators: tuple
-    closed_loop: MarkovJumpSystem
     margin: float
-    status: str
-    solver: str
-    solve_time: float
-    verified: bool = field(default=True)
     dt: float = 0.0
 
     def _title(self) -> str:
-        prop = "Proposition 2" if self.method == "SSC" else "Proposition 3"
+        pgc = self.criterion == "PGC"
+        prop = "Proposition 3" if pgc else "Proposition 2"
         domain = "discrete" if self.dt else "continuous"
         robust = f", robust over {len(self.generators)} generators" \
             if len(self.generators) > 1 else ""
-        return (f"SynthesisResult: {self.method} ({prop}, {domain} time){robust}, verified; "
-                f"{self.solver} {self.status}, {self.solve_time:.3g} s")
+        return (f"SynthesisResult: {'PGC' if pgc else 'SSC'} ({prop}, {domain} time){robust}, "
+                f"verified; {self.solver.describe()}")
 
     def _rows(self) -> list[_report.Row]:
         names = self.closed_loop.mode_names
         rows = [(f"gains[{i}]", _report.matrix(K), f"K_i of mode {names[i]!r}, u = K_i y")
                 for i, K in enumerate(self.gains)]
-        if self.method == "PGC":
+        if self.criterion == "PGC":
             per = ", per step" if self.dt else ""
             rows += [
                 ("gamma1", _report.num(self.gamma1), f"design decay rate of E[V]{per}"),
@@ -217,7 +210,7 @@ class SynthesisResult(_report.Summary):
                  "design bounds gamma2 I <= P_i <= gamma3 I"),
                 ("gamma4", _report.num(self.gamma4), "max_i ||B_i F_i D_i||_F, minimised"),
             ]
-        note = ("paper eq. 41" if self.method == "PGC" and not self.dt
+        note = ("paper eq. 41" if self.criterion == "PGC" and not self.dt
                 else "eq. 16 of P = S^-1")
         rows += [
             ("bound", _report.num(self.bound), note),
@@ -231,87 +224,60 @@ class SynthesisResult(_report.Summary):
         return rows
 
 
-def _check_design(gamma1: Any, gamma2: Any, gamma3: Any,
-                  discrete: bool) -> tuple[float, float, float]:
-    g1 = check_positive(gamma1, "gamma1")
-    g2 = check_positive(gamma2, "gamma2")
-    g3 = check_positive(gamma3, "gamma3")
-    if discrete and g1 >= 1:
-        raise ValueError(
-            "gamma1 must lie in (0, 1) for a discrete-time system (the guaranteed decay of "
-            f"E[V] per step, E V_(k+1) <= (1 - gamma1) E V_k + c1), got gamma1 = {g1:g}"
-        )
-    if g3 < g2:
-        raise ValueError(
-            "gamma3 must be >= gamma2 (they bound the eigenvalues of P_i, "
-            f"alpha1 = gamma3/gamma2 >= 1), got gamma2 = {g2:g}, gamma3 = {g3:g}"
-        )
-    return g1, g2, g3
+def lyapunov_figures(problem, design_: Design, F: np.ndarray, what: str,
+                     ) -> tuple[UBSCertificate, float, float | None, float, float]:
+    r"""The Proposition 1 certificate of a verified Lyapunov design and its figures.
 
-
-def _check_loop_at_vertices(checks: Checks, cl: MarkovJumpSystem, P: np.ndarray,
-                            vertices: np.ndarray, design) -> tuple[list, list, tuple]:
-    """Proposition 1 and the exact test on the recovered loop at every generator.
-
-    Returns the decay rates, the exact verdicts and (Qcal, rate) at ``sys.generator``.
+    Returns the certificate, the decay rate :math:`\rho` (PGC: at most
+    :math:`\bar\gamma_1`), :math:`\gamma_4` (None for SSC), the paper's eq. 41 in
+    continuous-time PGC (else eq. 16 of the certificate), and the proven bound
+    :math:`c_1 / (\rho \min \lambda_{\min}(P))`.
     """
-    rhos, verdicts, first = [], [], None
-    for v, Q in enumerate(vertices):
-        at = f" at generator {v}" if len(vertices) > 1 else ""
-        Qcal, rho = check_certificate(checks, cl.stacked.A, P, Q, at, cl.isdtime())
-        first = (Qcal, rho) if first is None else first
-        rhos.append(rho)
-        if design is not None:
-            checks.require(f"decay rate >= gamma1{at}", rho - design[0] * (1 - FEAS_RTOL))
-        verdict = ms_stability(cl.with_generator(Q))
-        checks.require(f"exact mean-square test{at} (abscissa < 0)", -verdict.abscissa)
-        verdicts.append(verdict)
-    return rhos, verdicts, first
+    check: LyapunovCheck = design_.check
+    facts, criterion = design_.solver, problem.criterion
+    certificate = make_certificate(
+        design_.closed_loop, check.P, objective="synthesis", margin=criterion.margin,
+        status=facts.status, solver=facts.name, solve_time=facts.solve_time,
+        what=f"{what}: Proposition 1 check", verdict=check.verdicts[0], checked=check.first)
+    pgc = isinstance(criterion, GuaranteedCost)
+    rho = min(*check.rates, criterion.gamma1) if pgc else min(check.rates)
+    gamma4 = criterion.gamma4(problem, F) if pgc else None
+    bound = criterion.paper_bound(gamma4) if pgc and not problem.domain.discrete \
+        else certificate.bound
+    return certificate, rho, gamma4, bound, certificate.c1 / (rho * certificate.gamma2)
+
+
+def _result(lmi: SynthesisLMI, design_: Design, what: str) -> SynthesisResult:
+    problem = lmi.design_problem
+    S, Y, F, _ = lmi.formulation.values()
+    certificate, rho, gamma4, bound, proven = lyapunov_figures(problem, design_, F, what)
+    criterion = problem.criterion
+    pgc = isinstance(criterion, GuaranteedCost)
+    g1, g2, g3 = criterion.design if pgc else (None, None, None)
+    verdicts = design_.check.verdicts
+    return SynthesisResult(
+        gains=frozen_gains(design_.gains), closed_loop=design_.closed_loop,
+        criterion=criterion.name, feedback="output", method=lmi.formulation.name,
+        abscissa=verdicts[0].abscissa, certificate=certificate, solver=design_.solver,
+        S=frozen_gains(S), Y=frozen_gains(Y), F=frozen_gains(F), P=certificate.P,
+        gamma1=g1, gamma2=g2, gamma3=g3, gamma4=gamma4, bound=bound, proven_bound=proven,
+        exact=certificate.exact, conservatism=conservatism(proven, certificate.exact),
+        decay_rate=rho, vertex_abscissae=tuple(v.abscissa for v in verdicts),
+        generators=tuple(readonly(Q) for Q in lmi.vertices), margin=lmi.margin,
+        dt=lmi.sys.dt,
+    )
 
 
 def verify_synthesis(lmi: SynthesisLMI, status: str, solver: str, solve_time: float,
                      design: tuple[float, float, float] | None) -> SynthesisResult:
-    """Recover the gains, re-check everything in floating point, build the result."""
-    method = "PGC" if lmi.kind == "pgc" else "SSC"
-    what = f"{method} synthesis"
-    S, Y, F = lmi.solution(status, solver, what)
-    sys, vertices, N = lmi.sys, lmi.vertices, lmi.sys.nmodes
-    checks = Checks()
-    check_variables(checks, sys, S, Y, design)
-    check_blocks(checks, sys, vertices, S, F, design)
-    checks.raise_if_failed(what, status)
+    """The pipeline after a solve of ``lmi.problem`` (:func:`mjls.design.pipeline.finish`).
 
-    gains = np.stack([np.linalg.solve(Y[i].T, F[i].T).T for i in range(N)])
-    cl = sys.feedback(gains)
-    P = sym(np.linalg.inv(S))
-    rhos, verdicts, first = _check_loop_at_vertices(checks, cl, P, vertices, design)
-    checks.raise_if_failed(what, status)
-    certificate = make_certificate(cl, P, objective="synthesis", margin=lmi.margin,
-                                   status=status, solver=solver, solve_time=solve_time,
-                                   what=f"{what}: Proposition 1 check", verdict=verdicts[0],
-                                   checked=first)
-    rho = min(rhos) if design is None else min(*rhos, design[0])
-    g1 = g2 = g3 = gamma4 = None
-    bound = certificate.bound
-    if design is not None:
-        g1, g2, g3 = design
-        arrays = sys.stacked
-        gamma4 = float(max((np.linalg.norm(arrays.B[i] @ F[i] @ arrays.noise[i])
-                            for i in range(N)), default=0.0))
-        if sys.isctime():
-            bound = (g3 / g2) * g3**3 * gamma4 / g1
-    proven = certificate.c1 / (rho * certificate.gamma2)
-    return SynthesisResult(
-        method=method, gains=[readonly(K) for K in gains], S=[readonly(M) for M in S],
-        Y=[readonly(M) for M in Y], F=[readonly(M) for M in F],
-        P=certificate.P, gamma1=g1, gamma2=g2, gamma3=g3, gamma4=gamma4, bound=bound,
-        proven_bound=proven, exact=certificate.exact,
-        conservatism=conservatism(proven, certificate.exact), decay_rate=rho,
-        certificate=certificate, abscissa=verdicts[0].abscissa,
-        vertex_abscissae=tuple(v.abscissa for v in verdicts),
-        generators=tuple(readonly(Q) for Q in vertices), closed_loop=cl,
-        margin=lmi.margin, status=status, solver=solver, solve_time=solve_time, dt=sys.dt,
-    )
+    ``design`` is the PGC design the problem was solved at (None for SSC).
+    """
+    what = f"{'SSC' if design is None else 'PGC'} synthesis"
+    facts = SolverFacts.of(lmi.problem, solver, status, solve_time)
+    done = finish(lmi.design_problem, lmi.formulation, lmi.problem, facts, what)
+    return _result(lmi, done, what)
 
 
 def ssc_synthesis(
@@ -360,8 +326,10 @@ def ssc_synthesis(
     Raises
     ------
     mjls.InfeasibleError
-        If the LMIs are infeasible, the solver's status is not optimal, or the solution
-        fails verification.
+        If the solver proves the LMIs infeasible.
+    mjls.SolverError
+        If the solve fails numerically (a status other than optimal or infeasible) or
+        its answer fails verification.
     ValueError
         On bad arguments.
     ImportError
@@ -396,8 +364,9 @@ def ssc_synthesis(
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
-    status, elapsed = solve(lmi.problem, solver, solver_options, "SSC synthesis", cp)
-    return verify_synthesis(lmi, status, solver, elapsed, None)
+    done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
+                  "SSC synthesis", compiled=lmi.problem)
+    return _result(lmi, done, "SSC synthesis")
 
 
 def pgc_synthesis(
@@ -455,8 +424,9 @@ def pgc_synthesis(
     Raises
     ------
     mjls.InfeasibleError
-        If problem 39 is infeasible for these design values, the solver's status is not
-        optimal, or the solution fails verification.
+        If the solver proves problem 39 infeasible for these design values.
+    mjls.SolverError
+        If the solve fails numerically or its answer fails verification.
     ValueError
         On bad arguments (including ``gamma3 < gamma2``, and ``gamma1 >= 1`` in discrete
         time).
@@ -488,11 +458,12 @@ def pgc_synthesis(
     """
     cp = require_cvxpy("pgc_synthesis")
     sys = check_system(sys, "sys")
-    design = _check_design(gamma1, gamma2, gamma3, sys.isdtime())
     margin = check_positive(margin, "margin")
+    criterion = GuaranteedCost.checked(gamma1, gamma2, gamma3, margin, sys.isdtime())
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     lmi = SynthesisLMI(cp, sys, vertices, "pgc", margin)
-    lmi.set_design(*design)
-    status, elapsed = solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
-    return verify_synthesis(lmi, status, solver, elapsed, design)
+    lmi.set_design(*criterion.design)
+    done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
+                  "PGC synthesis", compiled=lmi.problem)
+    return _result(lmi, done, "PGC synthesis")

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import html
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .. import _report
 from .._linalg import sym
 from .._validation import as_vector, check_distribution, check_int, check_positive
+from ..design.result import DesignResult
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
@@ -32,9 +33,12 @@ DISCRETE_METHOD = "auto"
 VALUE_ITERATION_STEPS = 300
 
 
-@dataclass(frozen=True, eq=False)
-class LQRResult:
+@dataclass(frozen=True, kw_only=True, repr=False, eq=False)
+class LQRResult(DesignResult):
     """Mode-dependent optimal state feedback and the coupled Riccati solution.
+
+    A :class:`mjls.DesignResult` (``criterion`` ``'LQR'``, ``feedback`` ``'state'``,
+    ``certificate`` the Riccati solution ``P``, no ``solver``) with the Riccati numbers.
 
     Attributes
     ----------
@@ -64,6 +68,10 @@ class LQRResult:
         ``'newton'`` (start-up sweeps then Newton-Kleinman) or, in discrete time,
         ``'value iteration'`` (the coupled Riccati map iterated from 0; then
         ``startup_iterations`` counts its steps and ``iterations`` is 0).
+    closed_loop : MarkovJumpSystem
+        The state-feedback loop ``A_i + B_i K_i`` of :attr:`system` (:meth:`close`).
+    abscissa : float
+        ``stability.abscissa``.
 
     Examples
     --------
@@ -81,7 +89,6 @@ class LQRResult:
     LQRResult: 2 modes, gains of shape (1, 1), discount 1
     """
 
-    gains: tuple[np.ndarray, ...]
     P: tuple[np.ndarray, ...]
     residual: float
     iterations: int
@@ -91,18 +98,18 @@ class LQRResult:
     system: MarkovJumpSystem = field(repr=False)
     method: str = "newton"
 
-    def __repr__(self) -> str:
-        verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
+    def _title(self) -> str:
         return (f"LQRResult: {len(self.gains)} modes, gains of shape {self.gains[0].shape}, "
-                f"discount {self.discount:.4g}\n"
-                f"  residual {self.residual:.2e} by {self.method}: "
-                f"{self.startup_iterations} start-up steps, {self.iterations} Newton steps\n"
-                f"  loop {verdict}: abscissa {self.stability.abscissa:.4g}")
+                f"discount {self.discount:.4g}")
 
-    def _repr_html_(self) -> str:
-        return f"<pre>{html.escape(repr(self))}</pre>"
+    def _rows(self) -> list[_report.Row]:
+        verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
+        return [("residual", f"{self.residual:.2e}", f"by {self.method}"),
+                ("startup_iterations", str(self.startup_iterations), "start-up steps"),
+                ("iterations", str(self.iterations), "Newton steps"),
+                ("abscissa", _report.num(self.abscissa), f"loop {verdict}")]
 
-    def closed_loop(self, sys: MarkovJumpSystem | None = None) -> MarkovJumpSystem:
+    def close(self, sys: MarkovJumpSystem | None = None) -> MarkovJumpSystem:
         """The state-feedback loop ``A_i + B_i K_i`` as a :class:`MarkovJumpSystem`.
 
         :meth:`MarkovJumpSystem.feedback` closes ``u = K_i y``; it gives this loop directly
@@ -114,7 +121,8 @@ class LQRResult:
         Parameters
         ----------
         sys : MarkovJumpSystem, optional
-            The system to close the loop on (default: the one the gains were computed for).
+            The system to close the loop on (default: the one the gains were computed for,
+            whose loop is :attr:`closed_loop`).
 
         Returns
         -------
@@ -126,11 +134,13 @@ class LQRResult:
         >>> sys = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]], np.diag([0, 1]),
         ...                             [[-4, 4], [0.5, -0.5]])
         >>> res = mjls.lqr(sys, np.eye(2), 1.0)
-        >>> cl = res.closed_loop()
-        >>> np.allclose(cl.A[1], sys.A[1] + sys.B[1] @ res.gains[1])
-        True
+        >>> other = sys.with_generator([[-1, 1], [1, -1]])
+        >>> cl = res.close(other)
+        >>> np.allclose(cl.A[1], sys.A[1] + sys.B[1] @ res.gains[1]), cl.generator[0, 1]
+        (True, 1.0)
         """
-        sys = self.system if sys is None else sys
+        if sys is None:
+            return self.closed_loop
         check_system(sys, "sys")
         N, n, m = len(self.gains), *self.gains[0].shape[::-1]
         if (sys.nmodes, sys.nstates, sys.ninputs) != (N, n, m):
@@ -138,14 +148,7 @@ class LQRResult:
                 f"sys must have {N} modes, {n} states and {m} inputs like the system the "
                 f"gains were computed for, got {sys.nmodes}, {sys.nstates} and {sys.ninputs}"
             )
-        state_output = MarkovJumpSystem(
-            sys.stacked.A, sys.stacked.B, np.eye(n), sys.generator,
-            process_noise=sys.stacked.process_noise,
-            disturbance=sys.stacked.disturbance, dt=sys.dt, mode_names=sys.mode_names,
-            states=sys.state_labels, inputs=sys.input_labels, outputs=sys.state_labels,
-            disturbances=sys.disturbance_labels, name=sys.name,
-        )
-        return state_output.feedback(self.gains)
+        return close_state_feedback(sys, self.gains)
 
     def cost(self, initial_state: Any, initial_mode: Any = None) -> float:
         """Optimal cost ``E[x0^T P_{r0} x0]`` of the noise-free problem.
@@ -174,6 +177,19 @@ class LQRResult:
         mu = (self.system.stationary_distribution() if initial_mode is None
               else check_distribution(initial_mode, N, "initial_mode"))
         return float(sum(w * x0 @ Pi @ x0 for w, Pi in zip(mu, self.P, strict=True)))
+
+
+def close_state_feedback(sys: MarkovJumpSystem, gains) -> MarkovJumpSystem:
+    """``u = K_i x`` on ``sys``, keeping its noise and disturbance; outputs the state."""
+    n = sys.nstates
+    state_output = MarkovJumpSystem(
+        sys.stacked.A, sys.stacked.B, np.eye(n), sys.generator,
+        process_noise=sys.stacked.process_noise,
+        disturbance=sys.stacked.disturbance, dt=sys.dt, mode_names=sys.mode_names,
+        states=sys.state_labels, inputs=sys.input_labels, outputs=sys.state_labels,
+        disturbances=sys.disturbance_labels, name=sys.name,
+    )
+    return state_output.feedback(gains)
 
 
 def lqr(
@@ -219,7 +235,7 @@ def lqr(
     -------
     LQRResult
         ``.gains`` (u = K_i x), ``.P``, ``.residual``, ``.iterations``,
-        ``.startup_iterations``, ``.stability`` and ``.closed_loop()``.  If every ``C_i`` of
+        ``.startup_iterations``, ``.stability`` and ``.closed_loop``.  If every ``C_i`` of
         ``sys`` is the identity, ``sys.feedback(result.gains)`` is the same loop.
 
     Raises
@@ -245,7 +261,7 @@ def lqr(
     With process noise ``G_i`` the same gains minimise the long-run average cost, which is
     ``sum_i pi_i tr(G_i^T P_i G_i)`` in continuous time and
     ``sum_i pi_i tr(G_i^T E_i(P) G_i)`` in discrete time (``discount = 1``): the squared
-    :func:`mjls.h2_norm` of ``result.closed_loop()`` with output
+    :func:`mjls.h2_norm` of ``result.closed_loop`` with output
     ``L_i [I; K_i]``, ``L_i^T L_i = [[Q_i, N_i], [N_i^T, R_i]]``.
 
     Examples
@@ -286,10 +302,12 @@ def lqr(
             f"(log spectral radius / abscissa {verdict.abscissa:.3g})",
             margin=-verdict.abscissa,
         )
+    gains = _frozen(K)
     return LQRResult(
-        gains=_frozen(K), P=_frozen(P), residual=residual, iterations=newton,
-        startup_iterations=sweeps, stability=verdict, discount=beta, system=sys,
-        method=method,
+        gains=gains, closed_loop=close_state_feedback(sys, gains), criterion="LQR",
+        feedback="state", abscissa=verdict.abscissa, certificate=_frozen(P), P=_frozen(P),
+        residual=residual, iterations=newton, startup_iterations=sweeps, stability=verdict,
+        discount=beta, system=sys, method=method,
     )
 
 

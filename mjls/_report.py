@@ -1,4 +1,4 @@
-"""Short text and HTML summaries of the result objects of the LMI and Kalman layers.
+"""Short text and HTML summaries of result objects: one mechanism for every result class.
 
 A summary lists rows ``name = value  note`` whose names are the attribute (or keyword)
 names a user can read back or pass in; numbers have 4 significant digits and matrices are
