@@ -11,6 +11,7 @@ functions that need them.
 
 from __future__ import annotations
 
+from .design import DesignResult, SolverFacts
 from .detector import (
     Detector,
     DetectorGain,
@@ -22,7 +23,6 @@ from .detector import (
     detector_pgc_synthesis,
     detector_ssc_synthesis,
 )
-from .design import DesignResult, SolverFacts
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError, SolverError
 from .h2 import h2_norm

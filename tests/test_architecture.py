@@ -147,7 +147,7 @@ def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[s
     module from outside its package (``from ..lmi._common import PGC_MARGIN`` in
     ``mjls.detector``).
     """
-    module = ".".join((path.relative_to(root.parent).with_suffix("").parts))
+    module = ".".join(path.relative_to(root.parent).with_suffix("").parts)
     module = module.removesuffix(".__init__")
     package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
     hits = []
