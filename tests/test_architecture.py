@@ -215,3 +215,25 @@ def test_the_allow_list_has_no_stale_entries():
         found = {h.split(": ", 1)[1] for h in _private_imports(PACKAGE / name)}
         assert set(allowed) <= found, f"{name}: allowed but no longer imported: " \
             f"{sorted(set(allowed) - found)}"
+
+
+def test_the_private_rule_itself(tmp_path):
+    root = tmp_path / "mjls"
+    for name, text in {
+        "__init__.py": "",
+        "_shared.py": "def helper(): pass\ndef _hidden(): pass\n",
+        "public.py": "def _secret(): pass\n",
+        "pkg/__init__.py": "from . import _inner\n",
+        "pkg/_inner.py": "X = 1\n",
+        "pkg/user.py": "from ._inner import X\nfrom .._shared import helper\n",
+        "other/__init__.py": "",
+        "other/bad.py": ("from ..pkg._inner import X\nfrom ..public import _secret\n"
+                         "from .._shared import _hidden\nfrom mjls import _shared\n"),
+    }.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(text)
+    assert _private_imports(root / "pkg/user.py", root) == []
+    assert _private_imports(root / "pkg/__init__.py", root) == []
+    assert [h.split(": ", 1)[1] for h in _private_imports(root / "other/bad.py", root)] == [
+        "from mjls.pkg._inner import X", "from mjls.public import _secret",
+        "from mjls._shared import _hidden"]

@@ -55,7 +55,7 @@ import numpy as np
 import scipy.optimize
 
 from ..detector import Detector, DetectorGain, detector_feedback, detector_pgc_synthesis
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..imm import IMMStateFeedback
 from ..lmi import pgc_synthesis
 from ..model import MarkovJumpSystem
@@ -206,6 +206,8 @@ def _lmi_verdict(sys: MarkovJumpSystem, det: Detector) -> str:
         detector_pgc_synthesis(sys, det, *PGC_GAMMAS)
     except InfeasibleError:
         return "infeasible"
+    except SolverError:
+        return "not solved"
     return "feasible"
 
 

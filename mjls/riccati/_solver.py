@@ -136,7 +136,7 @@ class LQRResult(DesignResult):
         >>> res = mjls.lqr(sys, np.eye(2), 1.0)
         >>> other = sys.with_generator([[-1, 1], [1, -1]])
         >>> cl = res.close(other)
-        >>> np.allclose(cl.A[1], sys.A[1] + sys.B[1] @ res.gains[1]), cl.generator[0, 1]
+        >>> np.allclose(cl.A[1], sys.A[1] + sys.B[1] @ res.gains[1]), float(cl.generator[0, 1])
         (True, 1.0)
         """
         if sys is None:
