@@ -311,7 +311,7 @@ class CongruenceNorm:
         d, Y, U = self.problem, self.Y, self.U
         n, l = d.nstates, d.W.shape[2]
         G = d.A[a] @ Y[a] + d.B[a] @ U[a]
-        Q = d.sharing.generator
+        rates = d.sharing.generator
 
         def row(x_part, w_part):
             return [x_part] + ([w_part] if t is not None else [])
@@ -320,8 +320,8 @@ class CongruenceNorm:
         stacks = [row(d.Cz[a] @ Y[a], np.zeros((rz, l))),
                   row(d.Du[a] @ U[a], np.zeros((ru, l)))]
         diag = [-np.eye(rz), -np.eye(ru)]
-        for b in d.domain.reached(Q, a):
-            root = math.sqrt(Q[a, b])
+        for b in d.domain.reached(rates, a):
+            root = math.sqrt(rates[a, b])
             stacks.append(row(root * G, root * d.W[a]) if d.domain.discrete
                           else row(root * Y[a], np.zeros((n, l))))
             diag.append(-Y[b])
@@ -330,7 +330,7 @@ class CongruenceNorm:
             if t is not None:
                 corner.append([np.zeros((l, n)), -t * np.eye(l)])
         else:
-            corner = [row(G + G.T + Q[a, a] * Y[a], d.W[a])]
+            corner = [row(G + G.T + rates[a, a] * Y[a], d.W[a])]
             if t is not None:
                 corner.append([d.W[a].T, -t * np.eye(l)])
         dims = [M.shape[0] for M in diag]
@@ -343,10 +343,11 @@ class CongruenceNorm:
     def _h2_objective(self, cp):
         """Sum_a pi_a tr(W_a^T E_a(Y^-1) W_a) (discrete) or tr(W_a^T Y_a^-1 W_a), by epigraph."""
         d, Y = self.problem, self.Y
-        pi, Q, K = d.stationary(), d.sharing.generator, len(self.Y)
+        pi, rates, K = d.stationary(), d.sharing.generator, len(self.Y)
         g = d.W.shape[2]
         terms, cons = [], []
-        pairs = ([(a, b, pi[a] * Q[a, b]) for a in range(K) for b in range(K) if Q[a, b] > 0]
+        pairs = ([(a, b, pi[a] * rates[a, b]) for a in range(K) for b in range(K)
+                  if rates[a, b] > 0]
                  if d.domain.discrete else [(a, a, pi[a]) for a in range(K)])
         for a, b, weight in pairs:
             if weight <= 0:

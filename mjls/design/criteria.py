@@ -49,14 +49,14 @@ def _lyapunov_verify(problem, cl: MarkovJumpSystem, P: np.ndarray, what: str, fa
     """P = S^-1 certifies the recovered loop at every generator; the exact MS test agrees."""
     checks, generators = Checks(), problem.sharing.generators
     rates, verdicts, first = [], [], None
-    for v, Q in enumerate(generators):
+    for v, generator in enumerate(generators):
         at = f" at generator {v}" if len(generators) > 1 else ""
-        Qcal, rho = problem.domain.check_certificate(checks, cl.stacked.A, P, Q, at)
+        Qcal, rho = problem.domain.check_certificate(checks, cl.stacked.A, P, generator, at)
         first = (Qcal, rho) if first is None else first
         rates.append(rho)
         if rate is not None:
             checks.require(f"decay rate >= gamma1{at}", rho - rate * (1 - FEAS_RTOL))
-        verdict = ms_stability(cl if v == 0 else cl.with_generator(Q))
+        verdict = ms_stability(cl if v == 0 else cl.with_generator(generator))
         checks.require(f"exact mean-square test{at} (abscissa < 0)", -verdict.abscissa)
         verdicts.append(verdict)
     checks.raise_if_failed(what, facts.status, facts.name)

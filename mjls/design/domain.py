@@ -40,50 +40,52 @@ class TimeDomain:
     def name(self) -> str:
         return "discrete" if self.discrete else "continuous"
 
-    def coupling(self, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    def coupling(self, P: np.ndarray, rates: np.ndarray) -> np.ndarray:
         r"""The stack :math:`\mathcal{E}_i(P) = \sum_j q_{ij} P_j` (rates or probabilities)."""
-        return np.einsum("ij,jab->iab", Q, P)
+        return np.einsum("ij,jab->iab", rates, P)
 
-    def noise_weight(self, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    def noise_weight(self, P: np.ndarray, rates: np.ndarray) -> np.ndarray:
         r"""The weight :math:`\Pi_i` of the noise term (module docstring)."""
-        return self.coupling(P, Q) if self.discrete else P
+        return self.coupling(P, rates) if self.discrete else P
 
     def lyapunov(self, Acl: np.ndarray, P: np.ndarray,
-                 Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                 rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""The stack :math:`\mathcal{Q}_i` and the size of the terms that form each."""
         norms_P = np.array([norm2(Pi) for Pi in P])
-        E = self.coupling(P, Q)
+        E = self.coupling(P, rates)
         if self.discrete:
             Qcal = sym(np.swapaxes(Acl, 1, 2) @ E @ Acl - P)
-            scale = np.array([norm2(Acl[i]) ** 2 * (Q[i] @ norms_P) + norms_P[i]
+            scale = np.array([norm2(Acl[i]) ** 2 * (rates[i] @ norms_P) + norms_P[i]
                               for i in range(len(P))])
             return Qcal, scale
         AP = np.swapaxes(Acl, 1, 2) @ P
         Qcal = sym(AP + np.swapaxes(AP, 1, 2) + E)
-        scale = np.array([2 * norm2(AP[i]) + np.abs(Q[i]) @ norms_P for i in range(len(P))])
+        scale = np.array([2 * norm2(AP[i]) + np.abs(rates[i]) @ norms_P
+                          for i in range(len(P))])
         return Qcal, scale
 
-    def noise_term(self, W: np.ndarray, P: np.ndarray, Q: np.ndarray) -> float:
+    def noise_term(self, W: np.ndarray, P: np.ndarray, rates: np.ndarray) -> float:
         r""":math:`c_1 = \max_i \operatorname{tr}(W_i^T \Pi_i W_i)`."""
-        Pi = self.noise_weight(P, Q)
+        Pi = self.noise_weight(P, rates)
         return float(np.max(np.einsum("iak,iab,ibk->i", W, Pi, W)))
 
     def check_certificate(self, checks: Checks, Acl: np.ndarray, P: np.ndarray,
-                          Q: np.ndarray, label: str) -> tuple[np.ndarray, float]:
+                          rates: np.ndarray, label: str) -> tuple[np.ndarray, float]:
         r"""Record :math:`P_i > 0` and :math:`\mathcal{Q}_i < 0`; return Qcal and the rate.
 
         The rate is :func:`decay_rate` (nan if P is not positive definite).
         """
         positive = all([checks.definite(f"P[{i}] > 0", Pi) for i, Pi in enumerate(P)])
-        Qcal, scale = self.lyapunov(Acl, P, Q)
+        Qcal, scale = self.lyapunov(Acl, P, rates)
         for i in range(len(P)):
             slack = -np.linalg.eigvalsh(Qcal[i])[-1]
             checks.require(f"Qcal[{i}] < 0{label}", slack, EIG_RTOL * scale[i])
         return Qcal, (decay_rate(Qcal, P) if positive else np.nan)
 
-    def reached(self, Q: np.ndarray, i: int) -> list[int]:
+    def reached(self, rates: np.ndarray, i: int) -> list[int]:
         """The modes in the Schur block of mode i: q_ij > 0, j != i in continuous time."""
-        return [j for j in range(Q.shape[0]) if Q[i, j] > 0 and (self.discrete or j != i)]
+        return [j for j in range(rates.shape[0])
+                if rates[i, j] > 0 and (self.discrete or j != i)]
 
     @staticmethod
     def stable(abscissa: float) -> bool:

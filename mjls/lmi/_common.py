@@ -69,14 +69,14 @@ def check_vertices(sys: MarkovJumpSystem, generators: Any) -> np.ndarray:
         raise ValueError("generators must contain at least one generator, got none")
     N = sys.nmodes
     for k, item in enumerate(items):
-        Q = check_generator(item, f"generators[{k}]", discrete=sys.isdtime())
-        if Q.shape != (N, N):
+        generator = check_generator(item, f"generators[{k}]", discrete=sys.isdtime())
+        if generator.shape != (N, N):
             raise ValueError(
                 f"generators[{k}] must have shape ({N}, {N}) like sys.generator, "
-                f"got shape {Q.shape}"
+                f"got shape {generator.shape}"
             )
-        if not any(np.array_equal(Q, V) for V in vertices):
-            vertices.append(Q)
+        if not any(np.array_equal(generator, V) for V in vertices):
+            vertices.append(generator)
     return np.stack(vertices)
 
 
@@ -92,21 +92,21 @@ def _domain(discrete: bool):
     return DISCRETE if discrete else CONTINUOUS
 
 
-def coupled_lyapunov(Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
+def coupled_lyapunov(Acl: np.ndarray, P: np.ndarray, rates: np.ndarray,
                      discrete: bool) -> tuple[np.ndarray, np.ndarray]:
     """Stack of Qcal_i (module docstring) and the size of the terms that form each."""
-    return _domain(discrete).lyapunov(Acl, P, Q)
+    return _domain(discrete).lyapunov(Acl, P, rates)
 
 
-def check_certificate(checks: Checks, Acl: np.ndarray, P: np.ndarray, Q: np.ndarray,
+def check_certificate(checks: Checks, Acl: np.ndarray, P: np.ndarray, rates: np.ndarray,
                       label: str, discrete: bool) -> tuple[np.ndarray, float]:
     """Record P_i > 0 and Qcal_i < 0; return Qcal and the decay rate (nan if P is not > 0)."""
-    return _domain(discrete).check_certificate(checks, Acl, P, Q, label)
+    return _domain(discrete).check_certificate(checks, Acl, P, rates, label)
 
 
-def noise_term(W: np.ndarray, P: np.ndarray, Q: np.ndarray, discrete: bool) -> float:
+def noise_term(W: np.ndarray, P: np.ndarray, rates: np.ndarray, discrete: bool) -> float:
     """c1 = max_i tr(W_i^T Pi_i W_i)."""
-    return _domain(discrete).noise_term(W, P, Q)
+    return _domain(discrete).noise_term(W, P, rates)
 
 
 def stationary_mean_square(cl: MarkovJumpSystem) -> float:
