@@ -67,6 +67,7 @@ from .norm_synthesis import NormSynthesis, h2_synthesis, hinf_synthesis
 from .plotting import plot_bands, plot_modes
 from .riccati import LQRResult, lqr
 from .simulation import Controller, SimulationResult, StaticGain, simulate
+from .tuning import GainStructure, TuneResult, check_sampled, tune
 
 __version__ = "0.2.0"
 
@@ -78,6 +79,7 @@ __all__ = [
     "Detector",
     "DetectorGain",
     "DetectorSynthesisResult",
+    "GainStructure",
     "GeneratorBox",
     "GeneratorFit",
     "H2Certificate",
@@ -100,8 +102,10 @@ __all__ = [
     "StabilityResult",
     "StaticGain",
     "SynthesisResult",
+    "TuneResult",
     "UBSCertificate",
     "WorstCaseDisturbance",
+    "check_sampled",
     "critical_arrival_probability",
     "detector_feedback",
     "detector_h2_synthesis",
@@ -132,5 +136,6 @@ __all__ = [
     "simulate_jumps",
     "ssc_synthesis",
     "steady_state_moment",
+    "tune",
     "ubs_analysis",
 ]

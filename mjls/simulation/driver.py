@@ -20,8 +20,8 @@ from .._validation import (
     disturbance_function,
 )
 from ..model import MarkovJumpSystem, check_system
-from .controller import Controller
-from .engine import Plan, run_chunk, side_by_side
+from .controller import Controller, StaticGain
+from .engine import NonFiniteInputs, Plan, run_chunk, side_by_side
 from .flow import Flow
 from .result import SimulationResult
 from .streams import PATHS_PER_STREAM
@@ -182,14 +182,41 @@ def simulate(
     plan = _plan(sys, t, initial_state, initial_mode, disturbance, controller, measurement,
                  events, bool(return_paths))
     chunks = _chunks(n_paths, chunk_size, executor is not None)
-    if executor is None:       # chunk by chunk: merged as they come (bounded memory)
-        return _merge((run_chunk(plan, root, blocks, c) for c, blocks in enumerate(chunks)),
-                      plan, n_paths, sys)
-    outs = _run_on(executor, plan, root, chunks)
     try:
-        return _merge(outs, plan, n_paths, sys)
-    finally:
-        outs.close()           # on any error: cancel the chunks not yet started
+        if executor is None:   # chunk by chunk: merged as they come (bounded memory)
+            return _merge((run_chunk(plan, root, blocks, c) for c, blocks in enumerate(chunks)),
+                          plan, n_paths, sys)
+        outs = _run_on(executor, plan, root, chunks)
+        try:
+            return _merge(outs, plan, n_paths, sys)
+        finally:
+            outs.close()       # on any error: cancel the chunks not yet started
+    except NonFiniteInputs as err:
+        raise NonFiniteInputs(_diverged(sys, controller, measurement) or str(err)) from err
+
+
+def _diverged(sys: MarkovJumpSystem, controller: Any, measurement: str) -> str | None:
+    """Why a static-gain loop ran to infinite inputs: its sampled loop, if MS unstable.
+
+    The exact test (:func:`mjls.ms_stability`) of the loop sampled at the controller's
+    period with the mode held over each period (:func:`mjls.discretize`) costs far less
+    than the simulation, so the message can state the cause instead of the symptom.
+    """
+    from ..estimation import discretize
+    from ..moments import ms_stability
+
+    if not isinstance(controller, StaticGain):
+        return None
+    h = controller.sample_period
+    plant = discretize(sys, h, measurement=measurement) if sys.isctime() else sys
+    gains = np.broadcast_to(controller.gains, (sys.nmodes, *controller.gains.shape[1:]))
+    verdict = ms_stability(plant.feedback(gains))
+    if verdict.stable:
+        return None
+    return (f"the controller returned NaN or infinite inputs: the loop of these gains sampled "
+            f"at sample_period {h:g} (zero-order hold) is not mean-square stable, exact "
+            f"spectral radius of its second-moment operator {verdict.radius:.6g} >= 1 "
+            "(mjls.check_sampled tests a design at its period)")
 
 
 def _plan(sys: MarkovJumpSystem, t: np.ndarray, initial_state: Any, initial_mode: Any,

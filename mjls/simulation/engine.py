@@ -104,6 +104,10 @@ def check_event(hit: Any, name: str, c: int) -> np.ndarray:
     return arr
 
 
+class NonFiniteInputs(ValueError):
+    """The controller returned NaN or infinite inputs (the driver adds the likely cause)."""
+
+
 def check_input(u: Any, c: int, m: int) -> np.ndarray:
     arr = np.asarray(u)
     if arr.dtype.kind not in "fiu" or arr.shape != (c, m):
@@ -112,7 +116,7 @@ def check_input(u: Any, c: int, m: int) -> np.ndarray:
             f"{arr.dtype} array of shape {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        raise ValueError("the controller returned NaN or infinite inputs")
+        raise NonFiniteInputs("the controller returned NaN or infinite inputs")
     return arr
 
 
