@@ -37,7 +37,7 @@ proves.
 
 **Starts.**  ``initial`` if given; else, on the design plant, the mode-observed LQ gains of
 :func:`mjls.lqr` mapped onto the measurements by least squares (:math:`K_i C_i \approx
-K^{\mathrm{LQ}}_i`), the gains of :func:`mjls.h2_synthesis` when its SDP succeeds, and
+K^{\mathrm{LQ}}_i`), also with the control weight scaled by :data:`LQR_SCALES`, the gains of :func:`mjls.h2_synthesis` when its SDP succeeds, and
 the zero gain; each projected onto the structure (:meth:`GainStructure.from_gains`).  The
 stabilising ones are ranked by cost, the best is run, and ``restarts`` seeded random
 perturbations of it are run as well.
@@ -79,6 +79,11 @@ RESTART_SCALE = 0.3
 #: Default iteration limit of one BFGS run, and its gradient tolerance (on the log cost).
 MAXITER = 400
 GTOL = 1e-8
+
+#: Factors on the control weight of the LQ starts: slower LQ gains lose less when the
+#: measurements miss part of the state, so one of them often stabilises where the LQ
+#: optimum mapped onto the measurements does not.
+LQR_SCALES = (1.0, 10.0, 100.0, 1000.0)
 
 #: Default number of :func:`mjls.hinf_norm` calls of the H-infinity polish.
 HINF_EVALUATIONS = 60
@@ -153,13 +158,16 @@ def _candidates(problem: TuneProblem) -> list[tuple[str, np.ndarray | None, str]
     out: list[tuple[str, np.ndarray | None, str]] = []
     T = lambda M: np.swapaxes(M, 1, 2)  # noqa: E731
     Qw, Rw = T(problem.Cz) @ problem.Cz, T(problem.Du) @ problem.Du
-    try:
-        Kx = np.stack(lqr(plant, Qw, Rw).gains)
-        K = Kx if problem.feedback == "state" else Kx @ np.linalg.pinv(plant.stacked.C)
-        name = "lqr" if problem.feedback == "state" else "lqr through the measurements"
-        out.append((name, K, ""))
-    except (InfeasibleError, ValueError, np.linalg.LinAlgError, RuntimeError) as err:
-        out.append(("lqr", None, str(err).split("\n")[0]))
+    name = "lqr" if problem.feedback == "state" else "lqr through the measurements"
+    for scale in LQR_SCALES:
+        label = name if scale == 1 else f"{name}, control weight x{scale:g}"
+        try:
+            Kx = np.stack(lqr(plant, Qw, scale * Rw).gains)
+        except (InfeasibleError, ValueError, np.linalg.LinAlgError, RuntimeError) as err:
+            out.append((label, None, _first_words(err)))
+            continue
+        out.append((label, Kx if problem.feedback == "state"
+                    else Kx @ np.linalg.pinv(plant.stacked.C), ""))
     W = plant.stacked.process_noise
     if W.shape[2] and problem.feedback == "output" or problem.feedback == "state":
         try:
@@ -168,9 +176,14 @@ def _candidates(problem: TuneProblem) -> list[tuple[str, np.ndarray | None, str]
             out.append(("h2_synthesis", np.stack(res.gains), ""))
         except (InfeasibleError, ImportError, ValueError, np.linalg.LinAlgError,
                 ArithmeticError) as err:
-            out.append(("h2_synthesis", None, str(err).split("\n")[0]))
+            out.append(("h2_synthesis", None, _first_words(err)))
     out.append(("zero gain", np.zeros((plant.nmodes, *problem.gain_shape)), ""))
     return out
+
+
+def _first_words(err: Exception, limit: int = 90) -> str:
+    text = str(err).split("\n")[0]
+    return text if len(text) <= limit else text[:limit].rsplit(" ", 1)[0] + " ..."
 
 
 def _starts(problem: TuneProblem, structure: GainStructure, objective: _Objective,
