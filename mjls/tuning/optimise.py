@@ -37,10 +37,11 @@ proves.
 
 **Starts.**  ``initial`` if given; else, on the design plant, the mode-observed LQ gains of
 :func:`mjls.lqr` mapped onto the measurements by least squares (:math:`K_i C_i \approx
-K^{\mathrm{LQ}}_i`), also with the control weight scaled by :data:`LQR_SCALES`, the gains of :func:`mjls.h2_synthesis` when its SDP succeeds, and
-the zero gain; each projected onto the structure (:meth:`GainStructure.from_gains`).  The
-stabilising ones are ranked by cost, the best is run, and ``restarts`` seeded random
-perturbations of it are run as well.
+K^{\mathrm{LQ}}_i`), also with the control weight scaled by :data:`LQR_SCALES`, the
+gains of :func:`mjls.h2_synthesis` when its SDP succeeds, and the zero gain; each
+projected onto the structure (:meth:`GainStructure.from_gains`).  The stabilising ones
+are ranked by cost, the best is run, and ``restarts`` seeded random perturbations of it
+are run as well.
 """
 
 from __future__ import annotations
@@ -169,10 +170,10 @@ def _candidates(problem: TuneProblem) -> list[tuple[str, np.ndarray | None, str]
         out.append((label, Kx if problem.feedback == "state"
                     else Kx @ np.linalg.pinv(plant.stacked.C), ""))
     W = plant.stacked.process_noise
-    if W.shape[2] and problem.feedback == "output" or problem.feedback == "state":
+    if W.shape[2]:             # its criterion needs a noise input besides the measurements
         try:
-            res = h2_synthesis(plant, feedback=problem.feedback, input=W if W.shape[2] else
-                               "disturbance", output=problem.Cz, control_weight=problem.Du)
+            res = h2_synthesis(plant, feedback=problem.feedback, input=W, output=problem.Cz,
+                               control_weight=problem.Du)
             out.append(("h2_synthesis", np.stack(res.gains), ""))
         except (InfeasibleError, ImportError, ValueError, np.linalg.LinAlgError,
                 ArithmeticError) as err:

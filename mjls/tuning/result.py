@@ -76,12 +76,15 @@ class TuneResult(Summary):
 
     Examples
     --------
+    The scalar LQ problem :math:`\dot x = x/2 + u + w`, cost :math:`x^2 + u^2`: the optimal
+    cost is the Riccati solution :math:`P = (1 + \sqrt 5)/2`.
+
     >>> import mjls
     >>> sys = mjls.MarkovJumpSystem([[0.5]], [[1.0]], [[1.0]], [[-1, 1], [1, -1]],
     ...                             process_noise=1.0)
     >>> res = mjls.tune(sys, feedback="state")
-    >>> res.verified, res.abscissa < 0, round(res.norm, 4)
-    (True, True, 1.7071)
+    >>> res.verified, res.abscissa < 0, round(res.norm ** 2, 6)
+    (True, True, 1.618034)
     """
 
     gains: tuple

@@ -75,10 +75,10 @@ def check_sampled(
     True
     >>> mjls.check_sampled(sys, [[-5.0]], 0.1).radius < 1
     True
-    >>> mjls.check_sampled(sys, [[-30.0]], 0.1)
+    >>> mjls.check_sampled(sys, [[-30.0]], 0.1)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    mjls.exceptions.InfeasibleError: the loop sampled at sample_period 0.1 (zero-order hold) is not mean-square stable: exact spectral radius 4 of its second-moment operator (>= 1)
+    mjls.exceptions.InfeasibleError: the loop sampled at ... exact spectral radius 4 of ...
     """
     sys = check_system(sys, "sys", time="continuous")
     h = check_positive(sample_period, "sample_period")
