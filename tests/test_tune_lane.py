@@ -110,7 +110,7 @@ def test_simulate_names_the_unstable_sampled_loop(sys, ct_design):
     t = np.arange(0, 1000) * RATE
     radius = mjls.ms_stability(mjls.discretize(sys, RATE).feedback(ct_design.gains)).radius
     assert radius > 1
-    with pytest.raises(ValueError, match="sampled at sample_period 0.05") as err:
+    with pytest.raises(ValueError, match=r"sampled at sample_period 0\.05") as err:
         mjls.simulate(sys, t, [0.1, 0, 0, 0], 1, rng=0,
                       controller=mjls.StaticGain(ct_design.gains, RATE))
     assert f"{radius:.6g}" in str(err.value)
