@@ -29,7 +29,7 @@ def lane_keeping(speed=20.0):
     A = [[0, 1, 0, 0], [0, a22, -a22 * speed, a24], [0, 0, 0, 1],
          [0, a42, -a42 * speed, a44]]
     B = [[0], [2 * Cf / m], [0], [2 * Cf * lf / Iz]]
-    curvature = [[0], [a24 - speed], [0], [a44]]
+    curvature = 0.05 * np.array([[0], [a24 - speed], [0], [a44]])
     seen = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
     lost = np.diag([0.0, 0.0, 1.0]) @ seen
     return mjls.MarkovJumpSystem(
