@@ -61,7 +61,7 @@ import numpy as np
 import scipy.linalg
 
 from .._linalg import sym
-from .._lyapunov import certificate_sign, operator_matrix
+from .._lyapunov import certificate_sign, operator_matrix, single_thread
 from ..model import MarkovJumpSystem
 
 
@@ -159,6 +159,11 @@ class LoopCost:
         """Exact cost (and gradient) of the gains ``K`` (N, m, p); ``inf`` if not stable."""
         if not np.all(np.isfinite(K)):
             return UNSTABLE
+        # One BLAS thread, as the dense solves of mjls._lyapunov (faster on shared cores).
+        with single_thread(self.nmodes * self.A.shape[1] ** 2):
+            return self._evaluate(K, gradient, decay)
+
+    def _evaluate(self, K: np.ndarray, gradient: bool, decay: float | None) -> Evaluation:
         Acl = self.closed(K)
         with np.errstate(all="ignore"):
             M = operator_matrix(MarkovJumpSystem(
