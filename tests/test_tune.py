@@ -260,3 +260,29 @@ def test_result_reprs_and_history_plot():
     assert "<table>" in res._repr_html_()
     ax = res.plot_history()
     assert ax.get_yscale() == "log" and len(ax.lines[0].get_xdata()) == res.history.size
+
+
+def test_decentralised_gains_on_a_product_chain_keep_their_blocks():
+    # Two vehicles, each a scalar loop with its own two-mode flag; the joint chain is the
+    # product (mode = (flag 0, flag 1)), each input may use only its own measurement.
+    q0, q1 = np.array([[-1.0, 1.0], [2.0, -2.0]]), np.array([[-0.5, 0.5], [1.0, -1.0]])
+    Q = np.kron(q0, np.eye(2)) + np.kron(np.eye(2), q1)
+    factors = np.array([[0, 0], [0, 1], [1, 0], [1, 1]])
+    A = np.array([[0.3, 0.2], [0.0, 0.3]])
+    C = [np.diag([0.2 + f0, 0.2 + f1]) for f0, f1 in factors]
+    sys = mjls.MarkovJumpSystem(A, np.eye(2), C, Q, noise=0.1 * np.eye(2),
+                                process_noise=np.eye(2))
+    structure = mjls.GainStructure.decentralised(factors, [([0], [0]), ([1], [1])])
+    res = mjls.tune(sys, structure=structure, initial=-2 * np.eye(2), rng=0)
+    K = np.stack(res.gains)
+    assert np.all(K[:, 0, 1] == 0) and np.all(K[:, 1, 0] == 0)
+    # Vehicle 0's gain follows its own flag only, vehicle 1's its own.
+    np.testing.assert_array_equal(K[0, 0, 0], K[1, 0, 0])
+    np.testing.assert_array_equal(K[0, 1, 1], K[2, 1, 1])
+    assert res.norm < res.history[0] and mjls.ms_stability(res.closed_loop).stable
+
+
+def test_restarts_are_seeded():
+    sys = _random_problem(np.random.default_rng(21), False)
+    a, b = (mjls.tune(sys, rng=5, restarts=2) for _ in range(2))
+    np.testing.assert_array_equal(a.theta, b.theta)

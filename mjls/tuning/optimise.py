@@ -413,5 +413,5 @@ def tune(
         criterion="Hinf" if criterion == "hinf" else "H2", feedback=feedback,
         norm=max(norms), abscissa=abscissa, certificate=cert, outputs=outputs,
         structure=structure, theta=theta, history=history, start=name,
-        starts=tuple((n, math.sqrt(c) if criterion == "h2" else c) for n, _, c in starts),
+        starts=tuple((n, math.sqrt(c)) for n, _, c in starts),
         norms=norms, sample_period=problem.sample_period, decay=decay, iterations=iterations)

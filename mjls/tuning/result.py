@@ -59,12 +59,14 @@ class TuneResult(Summary):
     theta : ndarray
         The tuned parameters (``gains == structure.stack(theta)``).
     history : ndarray
-        The criterion (H2 norm, then the H-infinity value for ``'Hinf'``) after each
-        iteration of the best run, starting at its start.
+        The H2 norm after each BFGS iteration of the best run, starting at its start; for
+        ``'Hinf'`` the certified H-infinity value after each Nelder-Mead iteration of the
+        polish, starting at the H2 design.
     start : str
         Name of the start the best run came from.
     starts : tuple of (str, float)
-        Every start tried and its criterion (``inf``: not stabilising).
+        Every start tried and its H2 norm (of the surrogate for ``'Hinf'``; ``inf``: not
+        stabilising, or the design failed, its reason in the name).
     norms : tuple of float
         The achieved criterion at each generator (one entry without ``generators``).
     sample_period : float or None
