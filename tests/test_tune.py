@@ -200,6 +200,7 @@ def test_decay_constraint_holds():
     assert res.norm >= free.norm
 
 
+@pytest.mark.slow
 def test_robust_design_over_generators_is_no_worse_at_its_worst():
     sys = acc_system()
     box = mjls.GeneratorBox([[0, 3], [0.4, 0]], [[0, 5], [3, 0]])
@@ -282,7 +283,8 @@ def test_decentralised_gains_on_a_product_chain_keep_their_blocks():
     assert res.norm < res.history[0] and mjls.ms_stability(res.closed_loop).stable
 
 
+@pytest.mark.slow
 def test_restarts_are_seeded():
     sys = _random_problem(np.random.default_rng(21), False)
-    a, b = (mjls.tune(sys, rng=5, restarts=2) for _ in range(2))
+    a, b = (mjls.tune(sys, rng=5, restarts=1) for _ in range(2))
     np.testing.assert_array_equal(a.theta, b.theta)

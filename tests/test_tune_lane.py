@@ -114,3 +114,12 @@ def test_simulate_names_the_unstable_sampled_loop(sys, ct_design):
         mjls.simulate(sys, t, [0.1, 0, 0, 0], 1, rng=0,
                       controller=mjls.StaticGain(ct_design.gains, RATE))
     assert f"{radius:.6g}" in str(err.value)
+
+
+@pytest.mark.slow
+def test_sampled_detector_design_passes_check_sampled(sys):
+    det = mjls.Detector.symmetric(2, 0.1)
+    res = mjls.tune(sys, detector=det, sample_period=RATE, rng=0, restarts=0, **WEIGHTS)
+    verdict = mjls.check_sampled(sys, res.gains, RATE, detector=det)
+    assert verdict.radius == pytest.approx(np.exp(res.abscissa), rel=1e-9)
+    assert verdict.radius < 1
