@@ -133,9 +133,11 @@ def simulate(
     ------
     ValueError
         On arguments of the wrong type, shape or value, naming the argument, and if a
-        controller returns inputs of the wrong shape or non-finite values, or an event
-        predicate returns the wrong shape; if the expected number of jumps exceeds
-        ``max_jumps`` (the message gives the number).
+        controller returns inputs of the wrong shape or non-finite values (for a
+        :class:`StaticGain` whose loop sampled at its period is not mean-square stable,
+        the message says so and gives the exact spectral radius), or an event predicate
+        returns the wrong shape; if the expected number of jumps exceeds ``max_jumps``
+        (the message gives the number).
 
     Examples
     --------
