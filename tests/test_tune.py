@@ -288,3 +288,20 @@ def test_restarts_are_seeded():
     sys = _random_problem(np.random.default_rng(21), False)
     a, b = (mjls.tune(sys, rng=5, restarts=1) for _ in range(2))
     np.testing.assert_array_equal(a.theta, b.theta)
+
+
+@pytest.mark.slow
+def test_sampled_cost_agrees_with_monte_carlo_of_the_sampled_data_loop():
+    acc = acc_system()
+    sys = mjls.MarkovJumpSystem(acc.stacked.A, acc.stacked.B, acc.stacked.C, acc.generator,
+                                noise=acc.stacked.noise, process_noise=acc.stacked.disturbance)
+    h = 0.1
+    res = mjls.tune(sys, sample_period=h, rng=0, restarts=0)
+    t = np.arange(301) * h
+    runs = mjls.simulate(sys, t, np.zeros(2), 1, n_paths=4000, rng=7,
+                         controller=mjls.StaticGain(res.gains, h))
+    late = t >= 15
+    x, u = runs.states[:, :, late], runs.inputs[:, :, late]
+    # E|x_k|^2 + E|u_k|^2 at the samples, u_k = K (C x_k + noise of the sample).
+    estimate = np.mean(np.sum(x**2, axis=1) + np.sum(u**2, axis=1))
+    assert estimate == pytest.approx(res.norm**2, rel=0.02)
