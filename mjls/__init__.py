@@ -24,6 +24,15 @@ from .detector import (
 )
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError
+from .filtering import (
+    FilterDesign,
+    FilterFeedback,
+    FilterMatrices,
+    MarkovFilter,
+    h2_filter,
+    hinf_filter,
+    markov_kalman_filter,
+)
 from .h2 import h2_norm
 from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
@@ -78,6 +87,9 @@ __all__ = [
     "Detector",
     "DetectorGain",
     "DetectorSynthesisResult",
+    "FilterDesign",
+    "FilterFeedback",
+    "FilterMatrices",
     "GeneratorBox",
     "GeneratorFit",
     "H2Certificate",
@@ -87,6 +99,7 @@ __all__ = [
     "InfeasibleError",
     "JointChain",
     "LQRResult",
+    "MarkovFilter",
     "MarkovJumpSystem",
     "ModeArrays",
     "ModeKalmanFilter",
@@ -115,13 +128,16 @@ __all__ = [
     "generator_box",
     "gilbert_elliott_covariance",
     "h2_certificate",
+    "h2_filter",
     "h2_norm",
     "h2_synthesis",
+    "hinf_filter",
     "hinf_norm",
     "hinf_synthesis",
     "informative_channels",
     "load_log",
     "lqr",
+    "markov_kalman_filter",
     "moment_response",
     "ms_stability",
     "pgc_sweep",
