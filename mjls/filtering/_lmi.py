@@ -78,7 +78,7 @@ def constraints(cp: Any, prob: Problem, v: Variables, t: Any, s: Any, h2: bool) 
         XB = bmat([[first @ E + BD], [second @ E + BD]])
         Ccl = bmat([[L - v.Df[l] @ C, -v.Cf[l]]])
         Dcl = F - v.Df[l] @ D
-        Z2n, Zqn, Zrn = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, q)), np.zeros((r, 2 * n))
+        Zqn, Zrn = np.zeros((2 * n, q)), np.zeros((r, 2 * n))
         if discrete:
             Ga = bmat([[v.G1[a], v.Z[l]], [v.G2[a], v.Z[l]]])
             mid = Ga + Ga.T - _coupled(G, a, v.P)

@@ -15,7 +15,7 @@ from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability
 from . import _lmi
-from ._problem import FilterMatrices, Problem, error_loop, problem
+from ._problem import Problem, error_loop, problem
 from .result import FilterDesign
 
 __all__ = ["FILTER_BACKOFF", "FILTER_RTOL", "h2_filter", "hinf_filter"]

@@ -166,6 +166,11 @@ class FilterFeedback(Controller):
     sample_period : float
         Sample period ``h`` (continuous-time designs are run by exact ZOH).
 
+    Attributes
+    ----------
+    estimate : ndarray, shape (n_paths, r) or None
+        ``z_hat`` of every path at the last sample.
+
     Raises
     ------
     ValueError
@@ -206,6 +211,7 @@ class FilterFeedback(Controller):
             design.detector, np.zeros((design.detector.noutputs, 1, plant.noutputs)),
             self.sample_period)
         self._xu: np.ndarray | None = None
+        self.estimate: np.ndarray | None = None
 
     def check_system(self, sys: MarkovJumpSystem) -> None:
         """The plant must have the design plant's modes, time base and dimensions."""
@@ -238,6 +244,7 @@ class FilterFeedback(Controller):
         zhat = self.filter.step(y - yu, flags) + np.einsum(
             "kij,kj->ki", self.design.estimate[mode], self._xu)
         u = zhat @ self.gain.T
+        self.estimate = zhat
         self._xu = (np.einsum("kij,kj->ki", self._phi[mode], self._xu)
                     + np.einsum("kij,kj->ki", self._gam[mode], u))
         return u
