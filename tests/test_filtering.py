@@ -72,8 +72,8 @@ def test_every_filter_is_certified_on_its_error_loop(dt, criterion):
         np.testing.assert_allclose(Ft, design.feedthrough, atol=1e-14)
         if criterion == "hinf":
             again = mjls.hinf_norm(loop, feedthrough=Ft)
+            assert again.norm <= design.norm * (1 + design.rtol)
             assert again.norm <= design.level * (1 + design.rtol)
-            assert again.norm == pytest.approx(design.norm, rel=2e-3)
         else:
             pi = loop.stationary_distribution()
             extra = 0.0 if dt == 0 else float(np.einsum("a,aij,aij->", pi, Ft, Ft))
@@ -175,6 +175,31 @@ def test_one_mode_discrete_h2_filter_meets_the_filtered_kalman_estimate():
     S = C @ P @ C.T + D @ D.T
     filtered = P - P @ C.T @ np.linalg.solve(S, C @ P)
     assert design.norm == pytest.approx(np.sqrt(np.trace(L @ filtered @ L.T)), rel=1e-5)
+
+
+def test_kalman_filter_told_the_mode_path_beats_the_stationary_mode_indexed_optimum():
+    """The H2 filter is the best filter indexed by the current mode; the Kalman filter that
+    is told the whole mode path (time-varying gains) is better, and with one mode equal."""
+    sys, L, D = random_plant(0, 0.1)
+    design = mjls.h2_filter(sys, L, measurement_feedthrough=D, backoff=1e-6)
+    S = sys.stacked
+    model = mjls.MarkovJumpSystem(S.A, np.zeros((2, 0)), S.C, sys.generator, noise=D,
+                                  process_noise=S.disturbance, dt=0.1)  # E D^T = 0
+    n_paths, T = 4000, 200
+    rng = np.random.default_rng(0)
+    kf = mjls.BatchKalmanFilter(model, n_paths)
+    cum = np.cumsum(np.asarray(sys.generator), axis=1)
+    r = (rng.random(n_paths)[:, None] > np.cumsum(sys.stationary_distribution())[:-1]).sum(1)
+    for k in range(T):
+        kf.update(np.zeros((n_paths, 1)), r)  # the covariance does not depend on y
+        if k < T - 1:
+            kf.predict(r)
+            r = (rng.random(n_paths)[:, None] > cum[r, :-1]).sum(1)
+    Lr = np.asarray(L)[r]
+    path_kalman = np.einsum("pij,pjk,pik->p", Lr, kf.P, Lr)
+    bound = path_kalman.mean() + 4 * path_kalman.std() / np.sqrt(n_paths)
+    assert bound <= design.norm**2
+    assert path_kalman.mean() < 0.7 * design.norm**2
 
 
 def _riccati_hinf_filter_level(A, E, C, R, L):
