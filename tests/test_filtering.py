@@ -35,7 +35,7 @@ def random_plant(seed, dt=0, N=2, n=2, p=1, q=2):
     return sys, L, D
 
 
-def loop_by_hand(sys, L, D, filt, detector=None):
+def loop_by_hand(sys, L, D, filt, detector=None, F=None):
     """The error loop of the filter stacks, its joint states from the detector's chain."""
     det = detector or mjls.Detector.perfect(sys.nmodes, dt=sys.dt)
     chain = det.joint(sys.generator)
@@ -45,7 +45,7 @@ def loop_by_hand(sys, L, D, filt, detector=None):
         Af, Bf, Cf, Df = (M[l] for M in filt)
         Ai, Ei, Ci = sys.A[i], sys.disturbance[i], sys.C[i]
         Di, Li = np.asarray(D[i]), np.asarray(L[i])
-        Fi = np.zeros((Li.shape[0], Ei.shape[1]))
+        Fi = np.zeros((Li.shape[0], Ei.shape[1])) if F is None else np.asarray(F[i])
         A.append(np.block([[Ai, np.zeros_like(Ai)], [Bf @ Ci, Af]]))
         B.append(np.vstack([Ei, Bf @ Di]))
         C.append(np.hstack([Li - Df @ Ci, -Cf]))
@@ -94,6 +94,27 @@ def test_hinf_design_is_certified_and_reports():
     text = repr(design)
     assert "certified norm" in text and "filter.A[1]" in text
     assert "<table>" in design._repr_html_()
+
+
+@pytest.mark.slow
+def test_estimate_feedthrough_reaches_the_error_loop():
+    """z = L x + F w in discrete time (H-infinity and H2) and continuous time (H-infinity)."""
+    for dt in (0.1, 0):
+        sys, L, D = random_plant(10, dt)
+        F = [np.array([[0.5, 0.0]]), np.array([[0.0, 0.2]])]
+        for design_fn in (mjls.hinf_filter, mjls.h2_filter) if dt else (mjls.hinf_filter,):
+            design = design_fn(sys, L, measurement_feedthrough=D, estimate_feedthrough=F)
+            loop, Ft = loop_by_hand(sys, L, D, design.filter, F=F)
+            np.testing.assert_allclose(Ft, design.feedthrough, atol=1e-14)
+            assert np.abs(Ft).max() > 1e-3
+            if design_fn is mjls.hinf_filter:
+                assert mjls.hinf_norm(loop, feedthrough=Ft).norm <= design.norm * (1 + 1e-3)
+            else:
+                pi = loop.stationary_distribution()
+                exact = np.sqrt(mjls.h2_norm(loop) ** 2
+                                + np.einsum("a,aij,aij->", pi, Ft, Ft))
+                assert exact == pytest.approx(design.norm, rel=1e-9)
+            assert design.norm <= design.level * (1 + design.rtol)
 
 
 @pytest.mark.slow

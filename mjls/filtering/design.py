@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .._sdp import require_cvxpy, require_optimal, resolve_solver, solve
+from .._sdp import norm2, require_cvxpy, require_optimal, resolve_solver, solve
 from .._validation import check_positive
 from ..exceptions import InfeasibleError
 from ..h2 import h2_norm
@@ -18,11 +18,17 @@ from . import _lmi
 from ._problem import Problem, error_loop, problem
 from .result import FilterDesign
 
-__all__ = ["FILTER_BACKOFF", "FILTER_RTOL", "h2_filter", "hinf_filter"]
+__all__ = ["FILTER_BACKOFF", "FILTER_RTOL", "LEVEL_FLOOR", "h2_filter", "hinf_filter"]
 
 #: Default ``rtol``: the certified norm of the error loop may exceed the LMI level by this
 #: fraction (the H-infinity certificate's own bracket tolerance is the same).
 FILTER_RTOL = 1e-3
+
+#: Smallest level, relative to ``max_i |L_i| |E_i| + |F_i|``, at which a filter is centred:
+#: a signal that can be estimated exactly has LMI optimum 0, and an interior-point solver
+#: resolves gamma^2 to about 1e-8 of the scale squared, so levels below 1e-3 of the scale
+#: are not distinguished from it (the certified norm of such a filter is still exact).
+LEVEL_FLOOR = 1e-3
 
 #: Default ``backoff``: the filter is taken at a centred, strictly feasible point of the LMIs
 #: at the optimal level times ``sqrt(1 + backoff)``; the backoff is multiplied by 10 (up to
@@ -66,7 +72,11 @@ def _design(sys, estimate, detector, estimate_feedthrough, measurement_feedthrou
     what = f"{'H2' if h2 else 'H-infinity'} filter LMIs"
     v, bound, centre, s, optimum, status, elapsed = _solve(cp, prob, h2, solver,
                                                            solver_options, what)
-    floor = 1e-12 * max(1.0, float(np.abs(prob.F).max(initial=0.0)) ** 2)
+    # a signal that can be estimated without error has optimum 0, which no strictly
+    # feasible point attains: the level is kept above LEVEL_FLOOR times the problem's scale
+    scale = max(norm2(L) * norm2(E) + norm2(F) for L, E, F in zip(prob.L, prob.E, prob.F,
+                                                                  strict=True))
+    floor = (LEVEL_FLOOR * scale) ** 2
     eta, reason = backoff, ""
     while eta <= 0.1 * (1 + 1e-9):
         bound.value = max(optimum, floor) * (1 + eta)

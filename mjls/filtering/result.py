@@ -54,7 +54,7 @@ class FilterDesign(Summary):
         The joint chain of (mode, output) the error loop lives on.
     solver, status : str
     solve_time : float
-        Seconds in the SDP solves (certification included for H-infinity).
+        Seconds in the design SDP solves (the certificate has its own ``solve_time``).
     plant : MarkovJumpSystem
         The plant the filter was designed for.
     estimate : ndarray, shape (N, r, n)
