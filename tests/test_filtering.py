@@ -196,6 +196,15 @@ def test_one_mode_discrete_h2_filter_meets_the_filtered_kalman_estimate():
     S = C @ P @ C.T + D @ D.T
     filtered = P - P @ C.T @ np.linalg.solve(S, C @ P)
     assert design.norm == pytest.approx(np.sqrt(np.trace(L @ filtered @ L.T)), rel=1e-5)
+    # with one mode, the mode-aware Kalman filter converges to the same filter
+    model = mjls.MarkovJumpSystem(A, np.zeros((2, 0)), C, [[1.0]], noise=D, process_noise=E,
+                                  dt=1)
+    kf = mjls.BatchKalmanFilter(model, 1)
+    for _ in range(200):
+        kf.update(np.zeros((1, 1)), np.zeros(1, dtype=int))
+        steady = kf.P[0]
+        kf.predict(np.zeros(1, dtype=int))
+    assert design.norm == pytest.approx(np.sqrt(np.trace(L @ steady @ L.T)), rel=1e-5)
 
 
 def test_kalman_filter_told_the_mode_path_beats_the_stationary_mode_indexed_optimum():
@@ -221,6 +230,22 @@ def test_kalman_filter_told_the_mode_path_beats_the_stationary_mode_indexed_opti
     bound = path_kalman.mean() + 4 * path_kalman.std() / np.sqrt(n_paths)
     assert bound <= design.norm**2
     assert path_kalman.mean() < 0.7 * design.norm**2
+
+
+@pytest.mark.slow
+def test_each_criterion_beats_the_other_design_on_its_own_norm():
+    """The H-infinity design has the smaller H-infinity norm, the H2 design the smaller
+    H2 norm (mode observed, discrete time: a feedthrough has a finite H2 cost)."""
+    sys, L, D = random_plant(11, 0.1)
+    hinf = mjls.hinf_filter(sys, L, measurement_feedthrough=D)
+    h2 = mjls.h2_filter(sys, L, measurement_feedthrough=D, backoff=1e-6)
+    h2_of_hinf = np.sqrt(mjls.h2_norm(hinf.error_loop) ** 2 + np.einsum(
+        "a,aij,aij->", hinf.error_loop.stationary_distribution(), hinf.feedthrough,
+        hinf.feedthrough))
+    assert hinf.optimum <= mjls.hinf_norm(h2.error_loop,
+                                          feedthrough=h2.feedthrough).norm * (1 + 1e-6)
+    assert h2.norm <= h2_of_hinf * (1 + 1e-6)
+    assert h2.norm < 0.99 * h2_of_hinf  # the criteria differ
 
 
 def _riccati_hinf_filter_level(A, E, C, R, L):
@@ -309,14 +334,22 @@ def test_markov_filter_runs_the_zoh_discretisation_of_a_continuous_filter():
     np.testing.assert_allclose(paths[1], 2 * zhat, atol=1e-12)
 
 
-def test_filter_feedback_removes_its_own_input_exactly():
-    """Mode observed, discrete time: the estimation error does not depend on the gain."""
+@pytest.mark.parametrize("observed", [True, False])
+def test_filter_feedback_removes_its_own_input_exactly(observed):
+    """Discrete time: the estimation error does not depend on the gain, with the mode
+    observed (A, B, C switch) or through a detector (only the disturbance gains switch)."""
     rng = np.random.default_rng(1)
     sys0, _, D = random_plant(7, 0.1)
-    B = [np.array([[1.0], [0.5]]), np.array([[0.0], [1.0]])]
-    sys = mjls.MarkovJumpSystem(sys0.stacked.A, B, sys0.stacked.C, sys0.generator,
+    if observed:
+        A, B, C = sys0.stacked.A, [np.array([[1.0], [0.5]]), np.array([[0.0], [1.0]])], \
+            sys0.stacked.C
+        det = None
+    else:
+        A, B, C = sys0.stacked.A[0], np.array([[1.0], [0.5]]), sys0.stacked.C[0]
+        det = mjls.Detector.symmetric(2, 0.3, dt=0.1)
+    sys = mjls.MarkovJumpSystem(A, B, C, sys0.generator,
                                 disturbance=sys0.stacked.disturbance, dt=0.1)
-    design = mjls.hinf_filter(sys, np.eye(2), measurement_feedthrough=D)
+    design = mjls.hinf_filter(sys, np.eye(2), measurement_feedthrough=D, detector=det)
     T, paths = 30, 3
     w = rng.normal(size=(paths, T, 2))
     modes = rng.integers(0, 2, size=(paths, T))
