@@ -3,7 +3,8 @@
 Control under imperfect (AI-based) perception: a Markov chain switches the measurement
 equation (misdetection) and a Wiener process corrupts it (noise).  mjls gives the model
 class, exact mean-square analysis, the LMI certificates and syntheses of the source paper,
-a seeded Monte Carlo engine and the adaptive cruise control case study.
+robust H-infinity and H2 filters, a seeded Monte Carlo engine and the adaptive cruise
+control case study.
 
 Heavy optional dependencies (cvxpy, filterpy, matplotlib, piqp) are imported only by the
 functions that need them.

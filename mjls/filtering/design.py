@@ -240,9 +240,11 @@ def h2_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
     stationary; the norm of the recovered filter is evaluated exactly
     (:func:`mjls.h2_norm` of the error loop, plus the feedthrough term
     :math:`\sum_a \pi_a \|F_i - D_{f,l} D_i\|_F^2` in discrete time).  Continuous time
-    requires ``F_i = D_f,l D_i`` (no white noise passes straight to the error).  With the
-    mode observed the optimum is the stationary Markov-jump filter of the filtering
-    coupled Riccati equations (:func:`mjls.markov_kalman_filter`).
+    requires ``F_i = D_f,l D_i`` (no white noise passes straight to the error); there, with
+    the mode observed, the optimum is the stationary Markov-jump Kalman filter of the
+    filtering coupled Riccati equations (:func:`mjls.markov_kalman_filter`), the best
+    filter indexed by the current mode (the Kalman filter told the whole mode path does
+    better, with time-varying gains).
 
     Parameters
     ----------
