@@ -3,7 +3,8 @@
 Control under imperfect (AI-based) perception: a Markov chain switches the measurement
 equation (misdetection) and a Wiener process corrupts it (noise).  mjls gives the model
 class, exact mean-square analysis, the LMI certificates and syntheses of the source paper,
-a seeded Monte Carlo engine and the adaptive cruise control case study.
+robust H-infinity and H2 filters, a seeded Monte Carlo engine and the adaptive cruise
+control case study.
 
 Heavy optional dependencies (cvxpy, filterpy, matplotlib, piqp) are imported only by the
 functions that need them.
@@ -25,6 +26,15 @@ from .detector import (
 )
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
 from .exceptions import InfeasibleError, SolverError
+from .filtering import (
+    FilterDesign,
+    FilterFeedback,
+    FilterMatrices,
+    MarkovFilter,
+    h2_filter,
+    hinf_filter,
+    markov_kalman_filter,
+)
 from .h2 import h2_norm
 from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
@@ -81,6 +91,9 @@ __all__ = [
     "Detector",
     "DetectorGain",
     "DetectorSynthesisResult",
+    "FilterDesign",
+    "FilterFeedback",
+    "FilterMatrices",
     "GainStructure",
     "GeneratorBox",
     "GeneratorFit",
@@ -91,6 +104,7 @@ __all__ = [
     "InfeasibleError",
     "JointChain",
     "LQRResult",
+    "MarkovFilter",
     "MarkovJumpSystem",
     "ModeArrays",
     "ModeKalmanFilter",
@@ -123,13 +137,16 @@ __all__ = [
     "generator_box",
     "gilbert_elliott_covariance",
     "h2_certificate",
+    "h2_filter",
     "h2_norm",
     "h2_synthesis",
+    "hinf_filter",
     "hinf_norm",
     "hinf_synthesis",
     "informative_channels",
     "load_log",
     "lqr",
+    "markov_kalman_filter",
     "moment_response",
     "ms_stability",
     "pgc_sweep",

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..lmi._report import Row, Summary, matrix, num
+from .._report import Row, Summary, matrix, num
 from ..model import MarkovJumpSystem
 from .structure import GainStructure
 
