@@ -237,7 +237,7 @@ def test_no_stabilising_start_is_a_clear_error():
     # Mode 0 is unstable and its input does not reach the state.
     sys = mjls.MarkovJumpSystem([[[1.0]], [[1.0]]], [[[0.0]], [[0.0]]], [[1.0]],
                                 [[-1, 1], [1, -1]], process_noise=1.0)
-    with pytest.raises(mjls.InfeasibleError, match=r"lqr.*zero gain: not stabilising"):
+    with pytest.raises(mjls.SolverError, match=r"lqr.*zero gain: not stabilising"):
         mjls.tune(sys, feedback="state")
 
 

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from .._sdp import norm2, require_cvxpy, require_optimal, resolve_solver, solve
+from .._sdp import judge, norm2, require_cvxpy, resolve_solver, run
 from .._validation import check_positive
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..h2 import h2_norm
 from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem
@@ -46,8 +46,8 @@ def _solve(cp, prob: Problem, h2: bool, solver: str, options: dict | None, what:
                           dt=prob.sys.dt).stationary_distribution()
     cost = _lmi.h2_cost(v, pi) if h2 else t
     first = cp.Problem(cp.Minimize(cost), _lmi.constraints(cp, prob, v, t, 0.0, h2))
-    status, elapsed = solve(first, solver, options, what, cp)
-    require_optimal(status, what, solver)
+    status, elapsed = run(first, solver, options, what, cp)
+    judge(status, what, solver)
     optimum = max(float(cost.value), 0.0)
     bound = cp.Parameter(nonneg=True, name="level_squared")
     s = cp.Variable(name="margin")
@@ -80,7 +80,7 @@ def _design(sys, estimate, detector, estimate_feedthrough, measurement_feedthrou
     eta, reason = backoff, ""
     while eta <= 0.1 * (1 + 1e-9):
         bound.value = max(optimum, floor) * (1 + eta)
-        centre_status, more = solve(centre, solver, solver_options, what, cp)
+        centre_status, more = run(centre, solver, solver_options, what, cp)
         elapsed += more
         if centre_status == "optimal" and s.value is not None and s.value > 0:
             filt = _lmi.recover(v)
@@ -99,8 +99,8 @@ def _design(sys, estimate, detector, estimate_feedthrough, measurement_feedthrou
         else:
             reason = f"no strictly feasible point (status {centre_status!r})"
         eta *= 10
-    raise InfeasibleError(f"{what}: the filter at the LMI level failed certification up to "
-                          f"a backoff of 0.1: {reason}", status=status)
+    raise SolverError(f"{what}: the filter at the LMI level failed certification up to "
+                      f"a backoff of 0.1: {reason}", solver=solver, status=status)
 
 
 def _certify(loop, feedthrough, h2, level, rtol, solver, solver_options):
@@ -116,7 +116,7 @@ def _certify(loop, feedthrough, h2, level, rtol, solver, solver_options):
         try:
             cert = hinf_norm(loop, feedthrough=feedthrough, rtol=rtol, solver=solver,
                              solver_options=solver_options)
-        except InfeasibleError as exc:  # a high-gain filter near the optimum: back off
+        except (InfeasibleError, SolverError) as exc:  # a high-gain filter: back off
             return math.inf, None, verdict.abscissa, f"certificate failed ({exc.status})"
         norm = cert.norm
         if not cert.verified:
@@ -206,9 +206,10 @@ def hinf_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
         On bad arguments, a plant that is not mean-square stable, a detector of another
         size or time domain, or ``order`` other than full.
     mjls.InfeasibleError
-        If the LMIs are infeasible or the solver fails (the conditions are sufficient
-        when the filter does not see the mode: infeasible does not prove that no
-        filter exists), or the recovered filter fails the certification.
+        If the solver proves the LMIs infeasible (the conditions are sufficient when the
+        filter does not see the mode: that does not prove that no filter exists).
+    mjls.SolverError
+        If the solver fails numerically, or the recovered filter fails the certification.
     ImportError
         If cvxpy is not installed.
 
@@ -287,9 +288,10 @@ def h2_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
         On bad arguments, a plant that is not mean-square stable, a detector of another
         size or time domain, or ``order`` other than full.
     mjls.InfeasibleError
-        If the LMIs are infeasible or the solver fails (the conditions are sufficient
-        when the filter does not see the mode: infeasible does not prove that no
-        filter exists), or the recovered filter fails the certification.
+        If the solver proves the LMIs infeasible (the conditions are sufficient when the
+        filter does not see the mode: that does not prove that no filter exists).
+    mjls.SolverError
+        If the solver fails numerically, or the recovered filter fails the certification.
     ImportError
         If cvxpy is not installed.
 

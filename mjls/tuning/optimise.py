@@ -54,7 +54,7 @@ import scipy.optimize
 import scipy.special
 
 from .._validation import as_mode_stack, check_int, check_measurement, check_option, check_positive
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..h2 import h2_norm
 from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem, check_system
@@ -175,8 +175,8 @@ def _candidates(problem: TuneProblem) -> list[tuple[str, np.ndarray | None, str]
             res = h2_synthesis(plant, feedback=problem.feedback, input=W, output=problem.Cz,
                                control_weight=problem.Du)
             out.append(("h2_synthesis", np.stack(res.gains), ""))
-        except (InfeasibleError, ImportError, ValueError, np.linalg.LinAlgError,
-                ArithmeticError) as err:
+        except (InfeasibleError, SolverError, ImportError, ValueError,
+                np.linalg.LinAlgError, ArithmeticError) as err:
             out.append(("h2_synthesis", None, _first_words(err)))
     out.append(("zero gain", np.zeros((plant.nmodes, *problem.gain_shape)), ""))
     return out
@@ -204,12 +204,14 @@ def _starts(problem: TuneProblem, structure: GainStructure, objective: _Objectiv
     return out
 
 
-def _no_start(starts, decay) -> InfeasibleError:
+def _no_start(starts, decay) -> SolverError:
     what = "; ".join(f"{name}: {'not stabilising' if theta is not None else 'failed'}"
                      for name, theta, _ in starts)
     need = f"mean-square abscissa <= {-decay:g}" if decay is not None else "mean-square stable"
-    return InfeasibleError(f"tune: no start gives a {need} loop with this structure ({what});"
-                           " pass initial= with stabilising gains")
+    # not a proof that no stabilising gain of this structure exists: a local method failed
+    return SolverError(f"tune: no start gives a {need} loop with this structure ({what});"
+                       " pass initial= with stabilising gains", solver="tune",
+                       status="no stabilising start")
 
 
 def _restart_points(theta0: np.ndarray, objective: _Objective, restarts: int,
@@ -264,8 +266,9 @@ def _verify(problem: TuneProblem, structure: GainStructure, theta: np.ndarray,
         verdict = ms_stability(loop)
         limit = 0.0 if decay is None else -decay
         if not (verdict.stable and verdict.abscissa <= limit):
-            raise InfeasibleError(f"tune: the tuned gains fail the exact test (mean-square "
-                                  f"abscissa {verdict.abscissa:.4g}, required <= {limit:g})")
+            raise SolverError(f"tune: the tuned gains fail the exact test (mean-square "
+                              f"abscissa {verdict.abscissa:.4g}, required <= {limit:g})",
+                              solver="tune", status="verification failed")
         if criterion == "hinf":
             cert = _hinf(cost, K)
             norms.append(float(cert.norm))
@@ -366,9 +369,10 @@ def tune(
     ------
     ValueError
         On bad arguments.
-    mjls.InfeasibleError
+    mjls.SolverError
         If no start is stabilising (the message names every start tried), or if the
-        result fails the exact test.
+        result fails the exact test: the local search failed, which proves nothing about
+        the structure.
 
     Examples
     --------

@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._report import Row, Summary, matrix, num
-from ..model import MarkovJumpSystem
+from .._report import Row, matrix, num
+from ..design import DesignResult
 from .structure import GainStructure
 
 if TYPE_CHECKING:
@@ -17,9 +17,11 @@ if TYPE_CHECKING:
 __all__ = ["TuneResult"]
 
 
-@dataclass(frozen=True, repr=False, eq=False)
-class TuneResult(Summary):
+@dataclass(frozen=True, kw_only=True, repr=False, eq=False)
+class TuneResult(DesignResult):
     r"""Structured gains tuned on the exact closed-loop cost by :func:`mjls.tune`, verified.
+
+    A :class:`mjls.DesignResult` with the record of the optimisation.
 
     Attributes
     ----------
@@ -89,14 +91,7 @@ class TuneResult(Summary):
     (True, True, 1.618034)
     """
 
-    gains: tuple
-    closed_loop: MarkovJumpSystem
-    criterion: str
-    feedback: str
-    norm: float
-    abscissa: float
-    certificate: Any
-    outputs: tuple | None
+    method: str = "tune"
     structure: GainStructure
     theta: np.ndarray
     history: np.ndarray
@@ -106,10 +101,6 @@ class TuneResult(Summary):
     sample_period: float | None
     decay: float | None
     iterations: int
-    verified: bool = True
-    method: str = "tune"
-    level: float | None = None
-    solver: Any = None
 
     def _title(self) -> str:
         kind = "state" if self.feedback == "state" else "output"
