@@ -37,7 +37,7 @@ from .identification import (
     load_log,
     simulate_jumps,
 )
-from .imm import IMMFilter, IMMStateFeedback
+from .imm import IMMFilter, IMMStateFeedback, MeasurementOutlierWarning
 from .intermittent import (
     CovarianceBounds,
     CriticalProbability,
@@ -88,6 +88,7 @@ __all__ = [
     "JointChain",
     "LQRResult",
     "MarkovJumpSystem",
+    "MeasurementOutlierWarning",
     "ModeArrays",
     "ModeKalmanFilter",
     "MomentResponse",

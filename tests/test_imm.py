@@ -1,4 +1,4 @@
-"""IMM estimation (filterpy's IMMEstimator) when the mode is not observed.
+"""IMM estimation (filterpy Kalman filters, mixing in log space) when the mode is not observed.
 
 The data are generated here with plain numpy from the sampled model, independently of the
 filters and of the simulator.
@@ -139,3 +139,164 @@ class TestInterface:
         x1 = sim.states[:, 0, -1]
         assert abs(x1.mean()) <= 4 * x1.std(ddof=1) / np.sqrt(20)
         assert np.all(np.abs(sim.states[:, 0, :20].mean(axis=0)) > 0)
+
+
+def issue_model(P=((0.85, 0.15), (0.3, 0.7)), noise=((0.3,), (0.1,))):
+    """Two DT modes that differ in dynamics, output and measurement noise."""
+    return mjls.MarkovJumpSystem(
+        [[[1, 0.1], [0, 0.95]], [[0.9, 0], [0.2, 1]]], [[0], [0.1]],
+        [[[1, 0]], [[1, 1]]], np.array(P), dt=0.1,
+        noise=[[[noise[0][0]]], [[noise[1][0]]]], process_noise=[[0.05], [0.1]])
+
+
+def first_update_log_likelihoods(sys, x0, P0, y):
+    """log N(y; C_i x0, C_i P0 C_i^T + D_i D_i^T) per mode, from scipy directly."""
+    from scipy.stats import multivariate_normal
+    C, D = sys.stacked.C, sys.stacked.noise
+    return np.array([multivariate_normal.logpdf(y, C[i] @ x0, C[i] @ P0 @ C[i].T + D[i] @ D[i].T)
+                     for i in range(sys.nmodes)])
+
+
+class TestLogSpaceModeProbabilities:
+    X0, P0 = np.array([0.5, -0.2]), 1e-12 * np.eye(2)
+
+    @pytest.mark.parametrize("noise, y, winner", [
+        (((0.3,), (0.1,)), 12.5, 0),   # the reported case: mode 0 ~6600 nats ahead
+        (((0.3,), (0.1,)), -30.0, 0),
+        (((0.1,), (0.3,)), 12.5, 1),   # noise swapped: mode 1 explains it better
+        (((0.1,), (0.3,)), -30.0, 1),
+    ])
+    def test_underflowing_likelihoods_still_pick_the_likelier_mode(self, noise, y, winner):
+        sys = issue_model(noise=noise)
+        prior = np.array([0.4, 0.6]) @ sys.generator
+        ell = first_update_log_likelihoods(sys, self.X0, self.P0, [y])
+        assert np.all(ell < np.log(np.finfo(float).tiny))  # exp underflows for both
+        imm = mjls.IMMFilter(sys, initial_state=self.X0, initial_cov=self.P0,
+                             initial_probabilities=[0.4, 0.6])
+        with pytest.warns(mjls.MeasurementOutlierWarning, match="every possible mode"):
+            imm.update([y])
+        np.testing.assert_allclose(imm.log_likelihoods, ell, rtol=1e-10)
+        log_post = np.log(prior) + ell
+        expected = np.exp(log_post - log_post.max())
+        np.testing.assert_allclose(imm.mode_probabilities, expected / expected.sum(),
+                                   rtol=1e-12, atol=1e-300)
+        assert imm.mode_probabilities[winner] == pytest.approx(1.0, abs=1e-12)
+        assert not np.allclose(imm.mode_probabilities, prior, atol=0.1)
+
+    def test_agrees_with_filterpy_where_nothing_underflows(self):
+        # filterpy's IMMEstimator over the same filters: identical for ordinary samples
+        from filterpy.kalman import IMMEstimator
+        sys = issue_model()
+        rng = np.random.default_rng(11)
+        imm = mjls.IMMFilter(sys, initial_state=self.X0, initial_cov=np.eye(2),
+                             initial_probabilities=[0.4, 0.6])
+        reference = mjls.IMMFilter(sys, initial_state=self.X0, initial_cov=np.eye(2),
+                                   initial_probabilities=[0.4, 0.6])
+        ref = IMMEstimator(reference.filters, np.array([0.4, 0.6]), np.array(sys.generator))
+        for _ in range(30):
+            y, u = rng.normal(0, 0.5, 1), rng.normal(0, 1, 1)
+            imm.update(y)
+            ref.update(y.reshape(-1, 1))
+            np.testing.assert_allclose(imm.mode_probabilities, ref.mu, rtol=1e-10)
+            np.testing.assert_allclose(imm.x, ref.x[:, 0], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(imm.P, ref.P, rtol=1e-10, atol=1e-12)
+            imm.predict(u)
+            ref.predict(u.reshape(-1, 1))
+
+    def test_ordinary_samples_do_not_warn(self):
+        import warnings
+        sys = issue_model()
+        imm = mjls.IMMFilter(sys, initial_state=self.X0, initial_cov=0.01 * np.eye(2))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            imm.update([0.6])
+
+    def test_the_outlier_level_is_the_chi_square_quantile(self):
+        # one mode, innovation variance S: the warning starts where y^2 / S crosses the
+        # quantile of chi2(1) at 1 - alpha (here alpha = 0.01: 6.635)
+        import warnings
+        sys = issue_model(noise=((1.0,), (1.0,)))
+        for y, warns in [(2.5, False), (2.7, True)]:  # S = 1 + 1e-12 in both modes
+            imm = mjls.IMMFilter(sys, initial_state=[0, 0], initial_cov=1e-12 * np.eye(2),
+                                 outlier_probability=0.01)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                imm.update([y])
+            assert any(issubclass(w.category, mjls.MeasurementOutlierWarning)
+                       for w in caught) == warns
+
+    @pytest.mark.parametrize("alpha", [0, 1, 1.5, -0.1])
+    def test_outlier_probability_is_checked(self, alpha):
+        with pytest.raises(ValueError, match="outlier_probability"):
+            mjls.IMMFilter(issue_model(), outlier_probability=alpha)
+
+
+class TestZeroProbabilityModes:
+    @pytest.mark.parametrize("P, mu0, dead", [
+        (((0.5, 0.5), (0.0, 1.0)), (0, 1), [0]),            # absorbed in mode 1
+        (((1.0, 0.0, 0.0), (0.0, 0.5, 0.5), (0.0, 0.5, 0.5)), (0, 0.5, 0.5), [0]),
+        (((0.2, 0.8, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)), (0, 0, 1), [0, 1]),
+    ])
+    def test_unreachable_modes_stay_at_zero_without_nan(self, P, mu0, dead):
+        import warnings
+        N = len(P)
+        sys = mjls.MarkovJumpSystem([[[1, 0.1], [0, 0.95]]] * N, [[0], [0.1]],
+                                    [[[1, 0.5 * i]] for i in range(N)], np.array(P), dt=0.1,
+                                    noise=[[[0.3]]] * N, process_noise=[[0.05], [0.1]])
+        imm = mjls.IMMFilter(sys, initial_state=[1, 0], initial_probabilities=mu0)
+        live = N - 1  # every chain above ends in its last mode
+        kf = mjls.ModeKalmanFilter(sys, [1, 0], np.eye(2))
+        rng = np.random.default_rng(5)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no division by zero, no outlier
+            for _ in range(20):
+                y, u = rng.normal(1, 0.3, 1), rng.normal(0, 1, 1)
+                imm.update(y)
+                kf.update(y, live)
+                assert np.all(imm.mode_probabilities[dead] == 0)
+                assert all(np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P))
+                           for f in imm.filters)
+                if len(dead) == N - 1:  # only one mode possible: the mode-aware filter
+                    np.testing.assert_allclose(imm.x, kf.x, rtol=1e-10, atol=1e-12)
+                imm.predict(u)
+                kf.predict(live, u)
+
+    def test_the_reported_absorbing_chain(self):
+        sys = issue_model(P=((0.5, 0.5), (0.0, 1.0)))
+        imm = mjls.IMMFilter(sys, initial_probabilities=[0, 1])
+        for y in ([0.3], [0.1], [-0.2]):
+            imm.update(y)
+            np.testing.assert_array_equal(imm.mode_probabilities, [0.0, 1.0])
+            imm.predict([0.5])
+        assert np.all(np.isfinite(imm.x)) and np.all(np.isfinite(imm.P))
+
+    def test_a_mode_that_becomes_reachable_gets_ordinary_weights(self):
+        # mode 0 -> 1 -> absorbing: starting in mode 0, mode 1 has probability 0 at the
+        # first update and p_01 after one step
+        sys = issue_model(P=((0.5, 0.5), (0.0, 1.0)))
+        imm = mjls.IMMFilter(sys, initial_probabilities=[1, 0])
+        assert np.all(imm.mode_probabilities >= 0)
+        imm.update([0.1])
+        assert 0 < imm.mode_probabilities[1] < 1
+        imm.predict()
+        imm.update([0.2])
+        assert np.all(np.isfinite(imm.x))
+
+
+class TestArgumentChecks:
+    @pytest.mark.parametrize("flag", [True, False, np.True_, 1.0, "1", -1, 2])
+    def test_a_flag_must_be_an_integer_output(self, flag):
+        imm = mjls.IMMFilter(mjls.discretize(acc_model(), H), flag_likelihood=np.eye(2))
+        with pytest.raises(ValueError, match=r"flag must be an integer in 0\.\.1"):
+            imm.update([1.0, 2.0], flag=flag)
+
+    @pytest.mark.parametrize("cov", [-np.eye(2), [[1.0, 0.5], [0.0, 1.0]],
+                                     [[1.0, 2.0], [2.0, 1.0]]])
+    def test_initial_cov_must_be_symmetric_positive_semidefinite(self, cov):
+        with pytest.raises(ValueError, match="initial_cov must be symmetric positive semi"):
+            mjls.IMMFilter(mjls.discretize(acc_model(), H), initial_cov=cov)
+
+    def test_a_singular_initial_cov_is_accepted(self):
+        imm = mjls.IMMFilter(mjls.discretize(acc_model(), H), initial_cov=np.diag([1.0, 0]))
+        imm.update([0.0, 0.0])
+        assert np.all(np.isfinite(imm.P))
