@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -17,15 +18,37 @@ from ..simulation import Controller
 from .detectors import Detector
 
 
+def _check_timebase(dt: float | bool, detector: Detector, what: str) -> None:
+    """Refuse a detector whose time base differs from ``dt`` (named ``what`` in the error).
+
+    A discrete-time detector moves once per sample, so its transition probabilities mean
+    something only at its own ``dt``; converting them to another period is not exact in
+    general (a p-th root of a stochastic matrix need not be stochastic), so a mismatch is
+    refused rather than converted.  ``dt = True`` (discrete time, period unspecified, as
+    in python-control) matches any discrete-time period.
+    """
+    ctime = dt is not True and dt == 0
+    if detector.isctime() != ctime:
+        raise ValueError(
+            f"detector must be {'continuous' if ctime else 'discrete'}-time as {what} = "
+            f"{dt!r} says, got detector.dt = {detector.dt!r}")
+    if ctime or dt is True or detector.dt is True:
+        return
+    if not math.isclose(float(dt), float(detector.dt), rel_tol=1e-12):
+        raise ValueError(
+            f"detector.dt = {detector.dt!r} must equal {what} = {dt!r}: a discrete-time "
+            "detector steps once per sample; build it with that dt")
+
+
 def _check_pair(sys: Any, detector: Any) -> tuple[MarkovJumpSystem, Detector]:
+    """The system and a detector of its modes with the same time base (every design's check)."""
     sys = check_system(sys, "sys")
     if not isinstance(detector, Detector):
         raise ValueError(f"detector must be a Detector, got {type(detector).__name__}")
     if detector.nmodes != sys.nmodes:
         raise ValueError(f"detector must have {sys.nmodes} modes (as sys), got "
                          f"{detector.nmodes}")
-    if detector.isctime() != sys.isctime():
-        raise ValueError("detector and sys must both be continuous-time or both discrete-time")
+    _check_timebase(sys.dt, detector, "sys.dt")
     return sys, detector
 
 
@@ -55,6 +78,14 @@ def detector_feedback(sys: MarkovJumpSystem, detector: Detector, gains: Any
     MarkovJumpSystem
         The loop on the joint chain; mode names ``"<mode>|<output>"``; its ``gains``
         attribute holds the gain of each joint state.
+
+    Raises
+    ------
+    ValueError
+        If the detector has another number of modes, or another time base: continuous
+        against discrete time, or a discrete-time ``detector.dt`` other than ``sys.dt``
+        (refused, not converted; ``dt=True`` matches any period).  Every detector design
+        makes the same check.
 
     Examples
     --------
@@ -108,7 +139,9 @@ class DetectorGain(Controller):
     gains : array_like
         One (m, p) gain per detector output.
     sample_period : float
-        Sample period ``h``.
+        Sample period ``h``; a discrete-time detector must have ``dt`` equal to it (or
+        ``dt=True``), and the system it is simulated with must have the detector's time
+        base (as :func:`detector_feedback` checks).
 
     Attributes
     ----------
@@ -129,6 +162,8 @@ class DetectorGain(Controller):
         super().__init__(sample_period)
         if not isinstance(detector, Detector):
             raise ValueError(f"detector must be a Detector, got {type(detector).__name__}")
+        if not detector.isctime():
+            _check_timebase(self.sample_period, detector, "sample_period")
         self.detector = detector
         self.gains = as_mode_stack(gains, "gains", detector.noutputs)
         self._jump_cum = cumulative(np.asarray(detector.jump))
