@@ -23,17 +23,22 @@ with standard normal :math:`w_k` and a transition probability matrix
 :math:`P_{ij} = \Pr(r_{k+1} = j \mid r_k = i)` in place of the generator.
 
 Modes are numbered from 0.  Per-mode matrices are stored stacked, shape (N, r, c).
+
+The module is over 700 lines because the class keeps together what a user meets first:
+construction (from arrays or from python-control mode models), the python-control view
+:meth:`MarkovJumpSystem.mode`, feedback, and the text, HTML and LaTeX views.
 """
 
 from __future__ import annotations
 
+import sys as pysys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from . import _markov
-from ._validation import as_mode_stack, check_generator, check_labels, check_mode
+from ._validation import as_mode_stack, check_flag, check_generator, check_labels, check_mode
 
 if TYPE_CHECKING:
     import control
@@ -41,6 +46,12 @@ if TYPE_CHECKING:
 __all__ = ["MarkovJumpSystem", "ModeArrays"]
 
 ArrayLike = Any
+
+#: Largest number of matrix entries (generator included) that ``repr`` and the notebook
+#: view print; a larger system is summarised by the shapes (``describe(full=True)``).
+DISPLAY_ENTRIES = 250
+#: A summarised system still shows its generator when it has at most this many modes.
+SUMMARY_MODES = 8
 
 
 class ModeArrays(NamedTuple):
@@ -82,17 +93,108 @@ def _is_discrete(dt: Any) -> bool:
     return value > 0
 
 
+class _ModelsDefault:
+    """The default ``dt``: 0, or the time base of python-control mode models."""
+
+    def __repr__(self) -> str:
+        return "0"
+
+
+_MODELS_DT: Any = _ModelsDefault()
+
+
+def _control_models(value: Any) -> Any:
+    """``value``'s python-control systems as StateSpace (one, or a list); None if it has none."""
+    control = pysys.modules.get("control")  # a python-control object implies it is imported
+    if control is None:
+        return None
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    lti = [isinstance(item, control.LTI) for item in items]
+    if not any(lti):
+        return None
+    if not all(lti):
+        raise ValueError("A must hold either matrices or python-control systems, not both")
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(item if isinstance(item, control.StateSpace) else control.ss(item))
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"A[{i}] cannot be converted by control.ss: {exc}") from None
+    return out if isinstance(value, (list, tuple)) else out[0]
+
+
+def _unpack_models(models: Any, B: Any, C: Any, dt: Any, given: tuple) -> tuple:
+    """A, B, C stacks, the common ``dt`` and the signal names of python-control models.
+
+    ``models`` is one StateSpace (shared by every mode) or a list of them; ``given`` holds
+    the state, input and output names passed explicitly (or None each); the others come
+    from the models, which must agree on them.
+    """
+    shared = not isinstance(models, list)
+    models = [models] if shared else models
+    from control.iosys import common_timebase
+
+    if B is not None or C is not None:
+        hint = (": pass the generator by keyword, MarkovJumpSystem(models, generator=Q)"
+                if C is None else " (they are the models' B and C)")
+        raise ValueError(f"B and C must not be given when A holds python-control mode "
+                         f"models{hint}")
+    where = ["A"] if shared else [f"A[{i}]" for i in range(len(models))]
+    common, source = (None, None) if dt is _MODELS_DT else (dt, f"dt = {dt!r}")
+    for label, model in zip(where, models, strict=True):
+        sizes = (model.nstates, model.ninputs, model.noutputs)
+        first = (models[0].nstates, models[0].ninputs, models[0].noutputs)
+        if sizes != first:
+            raise ValueError(f"{label} has (states, inputs, outputs) = {sizes}, {where[0]} "
+                             f"has {first}: every mode must have the same sizes")
+        if np.any(model.D != 0):
+            raise ValueError(f"{label} has a nonzero feedthrough D; a MarkovJumpSystem has "
+                             "none (y = C_i x + D_i w, where D_i is the noise gain)")
+        try:
+            common = common_timebase(common, model.dt)
+        except ValueError:
+            raise ValueError(f"{label} has dt = {model.dt!r}, incompatible with {source}"
+                             ) from None
+        if source is None and model.dt is not None:
+            source = f"{label}'s dt = {model.dt!r}"
+    names = []
+    for attr, explicit in zip(("state_labels", "input_labels", "output_labels"), given,
+                              strict=True):
+        first = list(getattr(models[0], attr))
+        if explicit is not None:
+            names.append(explicit)
+            continue
+        for label, model in zip(where[1:], models[1:], strict=True):
+            if list(getattr(model, attr)) != first:
+                raise ValueError(f"{label} has {attr} {list(getattr(model, attr))}, "
+                                 f"{where[0]} has {first}: the modes must name their "
+                                 "signals alike (or pass the names explicitly)")
+        names.append(first)
+    stacks = [[np.asarray(getattr(m, k), dtype=float) for m in models] for k in "ABC"]
+    if shared:
+        stacks = [stack[0] for stack in stacks]
+    return (*stacks, 0 if common is None else common, names)
+
+
 class MarkovJumpSystem:
     r"""Markov jump linear system with mode-dependent matrices.
 
     Parameters
     ----------
-    A : array_like
+    A : array_like or sequence of control.StateSpace
         State matrix: one (n, n) array shared by all modes, or a sequence of N of them.
-    B : array_like
-        Input matrix, (n, m), shared or per mode.
-    C : array_like
-        Output (measurement) matrix, (p, n), shared or per mode.
+        Or the mode models themselves: a sequence of N python-control systems
+        (``StateSpace``, or anything :func:`control.ss` converts, such as a
+        ``TransferFunction``), or one for all modes; then ``B`` and ``C`` are taken from
+        them and must not be given.  Such models must share a time base (python-control's
+        rule: ``dt=None`` matches any), which ``dt`` (if given) must agree with; they must
+        have zero feedthrough ``D`` (the model has none: ``y = C_i x + D_i w``, the ``D_i``
+        of this class being noise); and their state, input and output names, unless
+        given here, are taken from them and must agree across modes.
+    B : array_like, optional
+        Input matrix, (n, m), shared or per mode (required unless ``A`` holds models).
+    C : array_like, optional
+        Output (measurement) matrix, (p, n), shared or per mode (as ``B``).
     generator : array_like
         (N, N) matrix of the mode chain.  Continuous time: the rate matrix ``Q`` with
         ``Q[i, j] >= 0`` the rate of jumping from mode ``i`` to mode ``j`` and rows summing
@@ -105,7 +207,8 @@ class MarkovJumpSystem:
         Gain ``E_i`` (n, l) of a known exogenous input ``d(t)``.  Default: none.
     dt : float or True, optional
         0 (default) for continuous time; a positive sample period or ``True`` for
-        discrete time, as in python-control.
+        discrete time, as in python-control.  With python-control mode models the default
+        is their time base.
     mode_names : sequence of str, optional
         Names of the N modes (default ``'0'``, ``'1'``, ...).
     states, inputs, outputs, disturbances : sequence of str, optional
@@ -153,19 +256,30 @@ class MarkovJumpSystem:
     (2, 2, 1, 2)
     >>> sys.stationary_distribution()
     array([0.1111..., 0.8888...])
+
+    The same system from python-control models, one per mode; :meth:`mode` is the way
+    back.  (``sys[i]`` is not defined: in python-control ``sys[i, j]`` selects input and
+    output channels, so a mode index there would read ambiguously.)
+
+    >>> import control as ct
+    >>> models = [ct.ss([[0, 1], [0, 0]], [[0], [1]], C, 0, states=["gap", "dv"])
+    ...           for C in (np.diag([0, 1]), np.eye(2))]
+    >>> sys = mjls.MarkovJumpSystem(models, generator=[[-4, 4], [0.5, -0.5]])
+    >>> sys.state_labels, sys.mode(0).C.tolist()
+    (('gap', 'dv'), [[0.0, 0.0], [0.0, 1.0]])
     """
 
     def __init__(
         self,
         A: ArrayLike,
-        B: ArrayLike,
-        C: ArrayLike,
-        generator: ArrayLike,
+        B: ArrayLike | None = None,
+        C: ArrayLike | None = None,
+        generator: ArrayLike | None = None,
         *,
         noise: ArrayLike | None = None,
         process_noise: ArrayLike | None = None,
         disturbance: ArrayLike | None = None,
-        dt: float | bool = 0,
+        dt: float | bool = _MODELS_DT,
         mode_names: Sequence[str] | None = None,
         states: Sequence[str] | None = None,
         inputs: Sequence[str] | None = None,
@@ -173,6 +287,15 @@ class MarkovJumpSystem:
         disturbances: Sequence[str] | None = None,
         name: str | None = None,
     ) -> None:
+        models = _control_models(A)
+        if models is not None:
+            A, B, C, dt, (states, inputs, outputs) = _unpack_models(
+                models, B, C, dt, (states, inputs, outputs))
+        elif B is None or C is None:
+            raise ValueError("B and C are required unless A holds python-control mode models")
+        if generator is None:
+            raise ValueError("generator is required (the (N, N) matrix of the mode chain)")
+        dt = 0 if dt is _MODELS_DT else dt
         discrete = _is_discrete(dt)
         self.dt: float | bool = dt if dt is True else float(dt)
         self.generator = check_generator(generator, "generator", discrete=discrete)
@@ -374,59 +497,151 @@ class MarkovJumpSystem:
             counts.append(_count(self.ndisturbances, "disturbance"))
         return f"MarkovJumpSystem{label}: {time}, " + ", ".join(counts)
 
-    def __repr__(self) -> str:
+    def describe(self, full: bool = False, html: bool = False) -> str:
+        """The system as text (or HTML): sizes, signal names, the chain, the matrices.
+
+        A matrix equal in every mode is shown once, under "all modes"; the others under
+        each mode.  Unless ``full``, a system with more than :data:`DISPLAY_ENTRIES`
+        numbers to show (generator and matrices) is summarised by the matrices' shapes
+        (and the generator, up to :data:`SUMMARY_MODES` modes):
+        ``repr(sys)`` and the notebook view are ``describe()`` and ``describe(html=True)``.
+
+        Parameters
+        ----------
+        full : bool, optional
+            Show every matrix whatever the size (default False).
+        html : bool, optional
+            HTML for a notebook instead of plain text (default False).
+
+        Returns
+        -------
+        str
+
+        Examples
+        --------
+        >>> import numpy as np, mjls
+        >>> sys = mjls.MarkovJumpSystem(np.eye(8), np.ones((8, 1)), np.eye(8),
+        ...                             [[-1, 1], [1, -1]], noise=[np.eye(8), 2 * np.eye(8)])
+        >>> for line in sys.describe().splitlines()[-3:]:
+        ...     print(line)
+          all modes: A (8, 8), B (8, 1), C (8, 8)
+          per mode: noise (8, 8)
+          (268 numbers: sys.describe(full=True) shows them)
+        >>> len(sys.describe(full=True).splitlines())
+        34
+        """
+        full = check_flag(full, "full")
+        groups = self._groups()
+        shown = self.generator.size + sum(M.size for _, mats in groups for _, M in mats)
+        summary = not full and shown > DISPLAY_ENTRIES
         kind = "generator" if self.isctime() else "transition matrix"
+        if check_flag(html, "html"):
+            return self._html(kind, groups, shown if summary else None)
+        lines = [self._header()]
+        lines += [f"  {what}: {_names(names, summary)}" for what, names in self._labels()]
         with np.printoptions(precision=4, suppress=True):
-            lines = [self._header(), f"  states: {list(self.state_labels)}",
-                     f"  inputs: {list(self.input_labels)}",
-                     f"  outputs: {list(self.output_labels)}",
-                     f"  {kind}:", _indent(str(self.generator), 4)]
-            for i in range(self.nmodes):
-                lines.append(f"  mode {i} ({self.mode_names[i]!r}):")
-                blocks = [_text_block(f"{label} = ", stack[i]) for label, stack in
-                          self._matrices() if stack.shape[1] and stack.shape[2]]
+            if summary:
+                shapes = self._shapes(groups)
+                if self.nmodes <= SUMMARY_MODES:
+                    lines += [f"  {kind}:", _indent(str(self.generator), 4)]
+                    shapes = shapes[1:]
+                lines += [f"  {title}: {shape}" for title, shape in shapes]
+                lines.append(f"  ({shown} numbers: sys.describe(full=True) shows them)")
+                return "\n".join(lines)
+            lines += [f"  {kind}:", _indent(str(self.generator), 4)]
+            for title, mats in groups:
+                lines.append(f"  {title}:")
+                blocks = [_text_block(f"{label} = ", M) for label, M in mats]
                 lines.extend(_indent(row, 4) for row in _side_by_side(blocks, width=84))
         return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return self.describe()
+
+    def _labels(self) -> list[tuple[str, tuple[str, ...]]]:
+        return [("states", self.state_labels), ("inputs", self.input_labels),
+                ("outputs", self.output_labels)]
 
     def _matrices(self):
         return [("A", self._A), ("B", self._B), ("C", self._C), ("noise", self._D),
                 ("process_noise", self._G), ("disturbance", self._E)]
 
-    def _repr_latex_(self) -> str:
-        def mat(M: np.ndarray) -> str:
-            rows = [" & ".join(f"{v:.4g}" for v in row) for row in M]
-            return r"\begin{bmatrix}" + r" \\ ".join(rows) + r"\end{bmatrix}"
+    def _groups(self) -> list[tuple[str, list[tuple[str, np.ndarray]]]]:
+        """``("all modes", shared)`` then ``("mode i ('name')", own)`` for each mode."""
+        present = [(k, S) for k, S in self._matrices() if S.shape[1] and S.shape[2]]
+        shared = {k for k, S in present if self.nmodes > 1 and np.all(S == S[0])}
+        groups = [("all modes", [(k, S[0]) for k, S in present if k in shared])]
+        groups += [(f"mode {i} ({self.mode_names[i]!r})",
+                    [(k, S[i]) for k, S in present if k not in shared])
+                   for i in range(self.nmodes)]
+        return [(title, mats) for title, mats in groups if mats]
 
-        symbols = {"A": "A", "B": "B", "C": "C", "noise": "D",
-                   "process_noise": "G", "disturbance": "E"}
-        parts = [rf"Q = {mat(self.generator)}" if self.isctime()
-                 else rf"P = {mat(self.generator)}"]
-        for i in range(self.nmodes):
-            terms = [rf"{symbols[k]}_{{{i}}} = {mat(s[i])}" for k, s in self._matrices()
-                     if s.shape[2]]
-            parts.append(r",\; ".join(terms))
-        return "$$" + r" \\ ".join(parts) + "$$"
+    def _shapes(self, groups) -> list[tuple[str, str]]:
+        """The summary: the chain's shape, then the shared and the per-mode matrices'."""
+        shared = groups[0][1] if groups and groups[0][0] == "all modes" else []
+        own = next((mats for title, mats in groups if title != "all modes"), [])
+        out = [("generator" if self.isctime() else "transition matrix",
+                str(self.generator.shape))]
+        out += [(title, ", ".join(f"{k} {M.shape}" for k, M in mats))
+                for title, mats in [("all modes", shared), ("per mode", own)] if mats]
+        return out
 
-    def _repr_html_(self) -> str:
-        """The system as HTML: each matrix a bracketed table of right-aligned numbers.
+    def _html(self, kind: str, groups, summary: int | None) -> str:
+        """The HTML view: each matrix a bracketed table of right-aligned numbers.
 
         All styling is inline, so the layout is the same in Jupyter and in a documentation
         theme; colours follow the surrounding text (``currentColor``) for dark themes.
         """
-        kind = "generator" if self.isctime() else "transition matrix"
         labels = "".join(
-            f"<div>{what}: {', '.join(_html_text(x) for x in names) or '(none)'}</div>"
-            for what, names in [("states", self.state_labels), ("inputs", self.input_labels),
-                                ("outputs", self.output_labels)]
-        )
-        rows = [_html_row([(kind, self.generator)])]
-        for i in range(self.nmodes):
-            mats = [(k, s[i]) for k, s in self._matrices() if s.shape[1] and s.shape[2]]
-            rows.append(f"<div style='margin-top:0.6em'>mode {i} "
-                        f"({_html_text(self.mode_names[i])})</div>" + _html_row(mats))
+            f"<div>{what}: {_html_text(_names(names, summary is not None)) or '(none)'}</div>"
+            for what, names in self._labels())
+        if summary is not None:
+            shapes = self._shapes(groups)
+            rows = []
+            if self.nmodes <= SUMMARY_MODES:
+                rows, shapes = [_html_row([(kind, self.generator)])], shapes[1:]
+            rows += [f"<div>{_html_text(title)}: {_html_text(shape)}</div>"
+                     for title, shape in shapes]
+            rows.append(f"<div>({summary} numbers: <code>sys.describe(full=True, "
+                        "html=True)</code> shows them)</div>")
+        else:
+            rows = [_html_row([(kind, self.generator)])]
+            rows += [f"<div style='margin-top:0.6em'>{_html_text(title)}</div>"
+                     + _html_row(mats) for title, mats in groups]
         return (f"<div class='mjls-system' style='line-height:1.3'>"
                 f"<div style='font-weight:bold'>{_html_text(self._header())}</div>"
                 f"{labels}{''.join(rows)}</div>")
+
+    def _repr_html_(self) -> str:
+        return self.describe(html=True)
+
+    def _repr_latex_(self) -> str | None:
+        def mat(M: np.ndarray) -> str:
+            rows = [" & ".join(f"{v:.4g}" for v in row) for row in M]
+            return r"\begin{bmatrix}" + r" \\ ".join(rows) + r"\end{bmatrix}"
+
+        groups = self._groups()
+        if self.generator.size + sum(M.size for _, m in groups for _, M in m) \
+                > DISPLAY_ENTRIES:
+            return None  # too large to typeset: the text and HTML views summarise it
+        symbols = {"A": "A", "B": "B", "C": "C", "noise": "D",
+                   "process_noise": "G", "disturbance": "E"}
+        parts = [rf"Q = {mat(self.generator)}" if self.isctime()
+                 else rf"P = {mat(self.generator)}"]
+        for title, mats in groups:
+            sub = "" if title == "all modes" else title.split()[1]
+            terms = [(rf"{symbols[k]}_{{{sub}}}" if sub else rf"{symbols[k]}_i")
+                     + f" = {mat(M)}" for k, M in mats]
+            parts.append(r",\; ".join(terms)
+                         + (r"\quad\text{(all modes)}" if not sub else ""))
+        return "$$" + r" \\ ".join(parts) + "$$"
+
+
+def _names(names: tuple[str, ...], short: bool) -> str:
+    """Signal names as a list; in a summary, more than eight are elided in the middle."""
+    if short and len(names) > 8:
+        return f"[{', '.join(map(repr, names[:3]))}, ..., {names[-1]!r}] ({len(names)})"
+    return str(list(names))
 
 
 def _html_text(text: object) -> str:

@@ -373,25 +373,32 @@ def test_system_html_shows_each_matrix_as_a_table_with_escaped_labels():
     assert "&lt;miss&gt;" in markup and "a &amp; b" in markup and "x&lt;1&gt;" in markup
     assert "<miss>" not in markup and "<sys>" not in markup
     tables = _html_tables(markup)
-    # generator, then A, B, C, noise of each mode (no process noise, no disturbance)
-    assert len(tables) == 1 + 2 * 4
+    # generator, the matrices every mode shares (B, C, noise) once, then each mode's A
+    # (no process noise, no disturbance)
+    assert len(tables) == 1 + 3 + 2
     assert tables[0] == [["-4", "4"], ["0.5", "-0.5"]]
-    assert tables[1] == [["0", "1"], ["-0.6667", "-1e-05"]]
+    assert tables[1:4] == [[["0"], ["1"]], [["1", "0"]], [["0.1"]]]
+    assert tables[4] == [["0", "1"], ["-0.6667", "-1e-05"]]
     assert tables[5] == [["0", "1"], ["-1", "1.235e+04"]]
     assert "text-align:right" in markup and "monospace" in markup
 
 
 def test_system_text_puts_matrices_side_by_side_within_the_line_width():
     rng = np.random.default_rng(3)
-    sys = mjls.MarkovJumpSystem(rng.standard_normal((6, 6)), np.ones((6, 2)), np.eye(6),
-                                [[-1, 1], [1, -1]], noise=0.1 * np.eye(6),
+    sys = mjls.MarkovJumpSystem(rng.standard_normal((2, 6, 6)), np.ones((6, 2)), np.eye(6),
+                                [[-1, 1], [1, -1]], noise=[0.1 * np.eye(6), np.eye(6)],
                                 mode_names=["missed", "detected"])
     lines = repr(sys).splitlines()
     assert max(map(len, lines)) <= 88
     assert lines[0] == ("MarkovJumpSystem: continuous-time, 2 modes, 6 states, 2 inputs, "
                         "6 outputs")
+    shared = lines.index("  all modes:")
+    # the shared B (6 x 2) and C (6 x 6) side by side, shown once
+    assert lines[shared + 1].startswith("    B = [[1. 1.]") and "C = [[1. 0." in lines[shared + 1]
     first = lines.index("  mode 0 ('missed'):")
-    # A (6 x 6) and B (6 x 2) share rows, C and noise the next ones
-    assert lines[first + 1].startswith("    A = [[") and "B = [[1. 1.]" in lines[first + 1]
-    assert lines[first + 7].startswith("    C = [[1. 0.") and "noise = [[0.1" in lines[first + 7]
+    assert first == shared + 7
+    # each mode's A (6 x 6) and noise (6 x 6) do not fit on one line: one under the other
+    assert lines[first + 1].startswith("    A = [[") and "noise" not in lines[first + 1]
+    assert lines[first + 7].startswith("    noise = [[0.1")
     assert lines[first + 13] == "  mode 1 ('detected'):"
+    assert sum(line.lstrip().startswith("B = ") for line in lines) == 1

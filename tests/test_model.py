@@ -238,3 +238,138 @@ def test_import_stays_light():
     out = subprocess.run([pysys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == ""
+
+
+class TestPythonControlModels:
+    A0, A1 = [[0, 1], [0, 0]], [[0, 1], [-1, -1]]
+    B0, C0 = [[0], [1]], [[1, 0]]
+    Q = ((-1, 1), (2, -2))
+
+    def test_statespace_modes_give_the_same_system_as_arrays(self):
+        sys = mjls.MarkovJumpSystem([control.ss(self.A0, self.B0, self.C0, 0),
+                                     control.ss(self.A1, self.B0, self.C0, 0)],
+                                    generator=self.Q, noise=0.1)
+        ref = mjls.MarkovJumpSystem([self.A0, self.A1], self.B0, self.C0, self.Q, noise=0.1)
+        for got, want in zip(sys.stacked, ref.stacked, strict=True):
+            np.testing.assert_array_equal(got, want)
+        assert sys.isctime() and sys.state_labels == ("x[0]", "x[1]")
+        # mode(i) is the way back
+        back = sys.mode(1)
+        np.testing.assert_array_equal(back.A, self.A1)
+        assert back.isctime()
+
+    def test_transfer_functions_are_converted_by_control_ss(self):
+        tfs = [control.tf([1], [1, 1]), control.tf([2], [1, 3])]
+        sys = mjls.MarkovJumpSystem(tfs, generator=self.Q)
+        for i, tf in enumerate(tfs):
+            np.testing.assert_allclose(control.ss2tf(sys.mode(i)).num[0][0], tf.num[0][0])
+            np.testing.assert_allclose(control.ss2tf(sys.mode(i)).den[0][0], tf.den[0][0])
+
+    def test_one_model_for_every_mode(self):
+        sys = mjls.MarkovJumpSystem(control.ss(self.A0, self.B0, self.C0, 0),
+                                    generator=self.Q, noise=[[[1.0]], [[0.1]]])
+        np.testing.assert_array_equal(sys.A[0], sys.A[1])
+
+    def test_discrete_time_base_is_taken_and_checked(self):
+        P = [[0.9, 0.1], [0.2, 0.8]]
+        models = [control.ss(self.A0, self.B0, self.C0, 0, dt=0.1),
+                  control.ss(self.A1, self.B0, self.C0, 0, dt=None)]  # None matches any
+        assert mjls.MarkovJumpSystem(models, generator=P).dt == 0.1
+        assert mjls.MarkovJumpSystem(models, generator=P, dt=0.1).dt == 0.1
+        with pytest.raises(ValueError, match=r"A\[0\] has dt = 0.1, incompatible with dt = 0.2"):
+            mjls.MarkovJumpSystem(models, generator=P, dt=0.2)
+        mixed = [control.ss(self.A0, self.B0, self.C0, 0, dt=0.1),
+                 control.ss(self.A1, self.B0, self.C0, 0)]
+        with pytest.raises(ValueError, match=r"A\[1\] has dt = 0, incompatible with A\[0\]"):
+            mjls.MarkovJumpSystem(mixed, generator=P)
+
+    def test_signal_names_come_from_the_models_and_must_agree(self):
+        named = [control.ss(A, self.B0, self.C0, 0, states=["gap", "dv"], inputs=["acc"],
+                            outputs=["gap_meas"]) for A in (self.A0, self.A1)]
+        sys = mjls.MarkovJumpSystem(named, generator=self.Q)
+        assert (sys.state_labels, sys.input_labels, sys.output_labels) == (
+            ("gap", "dv"), ("acc",), ("gap_meas",))
+        assert sys.mode(0).state_labels == ["gap", "dv"]
+        other = [named[0], control.ss(self.A1, self.B0, self.C0, 0, states=["p", "v"],
+                                      inputs=["acc"], outputs=["gap_meas"])]
+        with pytest.raises(ValueError, match=r"A\[1\] has state_labels \['p', 'v'\]"):
+            mjls.MarkovJumpSystem(other, generator=self.Q)
+        # explicit names win over the models'
+        sys = mjls.MarkovJumpSystem(other, generator=self.Q, states=["s", "t"])
+        assert sys.state_labels == ("s", "t")
+
+    @pytest.mark.parametrize("models, args, match", [
+        (lambda c: [c.ss([[0]], [[1]], [[1]], 1), c.ss([[0]], [[1]], [[1]], 0)], (),
+         r"A\[0\] has a nonzero feedthrough D"),
+        (lambda c: [c.ss([[0]], [[1]], [[1]], 0), c.ss(np.eye(2), np.ones((2, 1)),
+                                                        np.ones((1, 2)), 0)], (),
+         r"A\[1\] has \(states, inputs, outputs\) = \(2, 1, 1\)"),
+        (lambda c: [c.ss([[0]], [[1]], [[1]], 0), [[0.0]]], (), "not both"),
+        (lambda c: [c.ss([[0]], [[1]], [[1]], 0)] * 2, ([[-1, 1], [2, -2]],),
+         "pass the generator by keyword"),
+        (lambda c: [c.ss([[0]], [[1]], [[1]], 0)] * 2, ([[1.0]], [[1.0]], [[-1, 1], [2, -2]]),
+         "B and C must not be given"),
+    ])
+    def test_bad_models_are_refused(self, models, args, match):
+        kw = {} if args else {"generator": self.Q}
+        with pytest.raises(ValueError, match=match):
+            mjls.MarkovJumpSystem(models(control), *args, **kw)
+
+    def test_arrays_still_need_b_c_and_a_generator(self):
+        with pytest.raises(ValueError, match="B and C are required"):
+            mjls.MarkovJumpSystem(np.eye(2), generator=self.Q)
+        with pytest.raises(ValueError, match="generator is required"):
+            mjls.MarkovJumpSystem(-1, 1, 1)
+
+    def test_no_mode_indexing(self):
+        # python-control's sys[i, j] selects channels; a mode index would clash
+        sys = mjls.MarkovJumpSystem(-1, 1, 1, self.Q)
+        with pytest.raises(TypeError):
+            sys[0]
+
+
+class TestDisplaySize:
+    def large(self, shared_b=True):
+        rng = np.random.default_rng(0)
+        Q = np.ones((4, 4)) - 4 * np.eye(4)
+        B = np.ones((8, 2)) if shared_b else [rng.standard_normal((8, 2)) for _ in range(4)]
+        return mjls.MarkovJumpSystem([rng.standard_normal((8, 8)) for _ in range(4)], B,
+                                     np.eye(3, 8), Q, noise=0.1 * np.eye(3),
+                                     process_noise=np.eye(8))
+
+    def test_a_large_system_is_summarised_in_both_views(self):
+        sys = self.large()
+        text, markup = repr(sys), sys._repr_html_()
+        assert len(text) < 800 and len(markup) < 6000  # was 4913 and 97553 characters
+        assert "all modes: B (8, 2), C (3, 8), noise (3, 3), process_noise (8, 8)" in text
+        assert "per mode: A (8, 8)" in text and "describe(full=True)" in text
+        assert "describe(full=True, html=True)" in markup
+        assert sys._repr_latex_() is None
+
+    def test_full_views_show_every_matrix_once(self):
+        sys = self.large(shared_b=False)
+        text = sys.describe(full=True)
+        assert text.count("A = ") == 4 and text.count("B = ") == 4
+        assert text.count("C = ") == 1 and text.count("process_noise = ") == 1
+        html_full = sys.describe(full=True, html=True)
+        assert html_full.count("<table") == 1 + 4 * 2 + 3
+
+    def test_small_systems_print_in_full_with_shared_matrices_once(self):
+        sys = acc_system(mode_names=["miss", "hit"])
+        text = repr(sys)
+        assert text == sys.describe(full=True)
+        assert text.count("A = ") == 1 and text.count("C = ") == 2
+        assert text.index("all modes:") < text.index("mode 0 ('miss'):")
+        assert r"A_i = " in sys._repr_latex_() and r"C_{1}" in sys._repr_latex_()
+
+    def test_the_bound_is_on_the_numbers_shown(self):
+        # shared matrices count once: 8 modes sharing A (64 numbers) stays in full
+        sys = mjls.MarkovJumpSystem(np.eye(8), np.ones((8, 1)), np.ones((1, 8)),
+                                    np.ones((8, 8)) - 8 * np.eye(8))
+        assert "A = " in repr(sys)
+        assert mjls.model.DISPLAY_ENTRIES == 250
+
+    @pytest.mark.parametrize("kw", [{"full": 1}, {"html": "yes"}])
+    def test_flags_are_checked(self, kw):
+        with pytest.raises(ValueError, match="must be True or False"):
+            acc_system().describe(**kw)
