@@ -386,7 +386,13 @@ def test_short_run_writes_every_file(tmp_path, capsys):
     assert len(rows) == 3 * len(CONTROLLERS)
     assert {r["controller"] for r in rows} == set(CONTROLLERS)
     captured = capsys.readouterr()
-    assert "| scenario | controller |" in captured.out and "PGC" in captured.out
+    # the terminal gets the 100-column report; metrics.md keeps the full Markdown table
+    lines = captured.out.splitlines()
+    assert any(line.startswith("controller") and "rms e" in line for line in lines)
+    assert "PGC*" in captured.out
+    assert max(map(len, lines)) <= 100
+    assert "Not limited: " in captured.out
+    assert "| scenario | controller |" in (out / "metrics.md").read_text()
     assert "PGC: K_0 = [[0.0, -2.5" in captured.out and "LBC: theta" in captured.out
     assert "scenario 3" in captured.err                  # progress on stderr
 
@@ -467,7 +473,9 @@ def test_cli_runs_the_paper_setup(tmp_path, capsys):
     text = (out / "metrics.md").read_text()
     assert "setup 'paper'" in text and "measurement model 'sampled'" in text
     assert "## The paper's claims" in text and "RMS gap error, 0.5-1 s [m]" in text
-    assert "| paper's claim |" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "The paper's claims" in printed and "1. PGC converges fastest" in printed
+    assert "| paper's claim |" in text
 
 
 # -- parallel jobs --------------------------------------------------------------------------------
@@ -612,6 +620,50 @@ def test_claims_follow_the_metrics():
     text = metrics_report(_fake_result(good))
     assert "RMS gap error, 10-20 s [m]" in text and "within 0.25 m to the end" in text
     assert "Not limited: IDM, LBC, PGC, RBC" in text     # the fake runs carry no limits
+
+
+def test_claims_say_the_whole_rule_and_rank_the_jerk():
+    from mjls.acc.report import paper_claims
+
+    nan = math.nan
+    values = {}
+    for s in (1, 2, 3):
+        # PGC has the best RMS but never settles; LBC 109.1 is second to PGC's 159.0
+        values[s, "PGC"] = (0.1, nan, 159.0, 0.0, nan)
+        values[s, "IDM"] = (1.0, nan, 20.0, 0.9, 4.0)
+        values[s, "RBC"] = (0.5, 6.0, 30.0, 0.8, 7.0)
+        values[s, "LBC"] = (0.2, 5.0, 109.1, 0.6, 6.5)
+    claims = paper_claims(_fake_result(values))
+    assert claims[0].verdict == "does not hold"
+    assert "fails if PGC never settles" in claims[0].criterion
+    assert claims[2].verdict == "does not hold"
+    assert "LBC 109.1 (2nd largest of 4), largest PGC 159.0 m/s^3" in claims[2].measured
+    assert "next" not in claims[2].measured
+    values[1, "PGC"] = (0.1, 3.0, 10.0, 0.0, nan)
+    values[1, "LBC"] = (0.2, 5.0, 90.0, 0.6, 6.5)
+    claims = paper_claims(_fake_result(values))
+    assert "scenario 1: LBC 90.0 (largest), next RBC 30.0 m/s^3" in claims[2].measured
+    assert "scenario 1: PGC 10.0 (smallest), next IDM 20.0 m/s^3" in claims[1].measured
+
+
+def test_terminal_report_fits_100_columns_with_its_notes():
+    from mjls.acc.report import TERMINAL_WIDTH, terminal_report
+
+    nan = math.nan
+    values = {}
+    names = ["PGC", "SSC", "IDM", "RBC", "LBC", "LQ-ideal", "KF-PGC", "KF-LQR", "KF-MPC",
+             "Hinf", "PGC-d"]
+    for s in (1, 2, 3):
+        for k, c in enumerate(names):
+            # wide numbers on purpose: five-digit jerks, negative means
+            values[s, c] = (10.0 + k, nan if k % 2 else 3.25, 12345.6 * (k + 1), 0.5, 7.0)
+    text = terminal_report(_fake_result(values))
+    lines = text.splitlines()
+    assert TERMINAL_WIDTH == 100 and max(map(len, lines)) <= 100
+    assert sum(line.startswith("Scenario ") for line in lines) == 3
+    assert "Not limited: " in text and "*: no acceleration limit (note)" in text
+    assert "e = gap error = gap - 5 m [m]" in text
+    assert text.count("criterion: ") == 5
 
 
 def test_pgc_row_says_it_is_not_limited():

@@ -1,8 +1,10 @@
 """Command line of the ACC case study: ``python -m mjls.acc [options]``.
 
 Runs :func:`mjls.acc.study.run_study`, writes the figures, ``metrics.csv`` and
-``metrics.md`` into ``--out``, prints the designs (gains), the metrics table and the
-paper's claims to standard output and progress lines to standard error.
+``metrics.md`` into ``--out``, prints the designs (gains), the metrics table with its
+notes and the paper's claims to standard output, in at most 100 columns
+(:func:`mjls.acc.report.terminal_report`; the full-width tables are in ``metrics.md``), and
+progress lines to standard error.
 
 Every argument is checked before any work starts; a bad one ends the program with exit
 status 2 and one line ``python -m mjls.acc: error: argument --flag: reason``.  The bounds
@@ -19,6 +21,7 @@ import math
 import os
 import sys
 import tempfile
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -173,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _check_grid(parser, args)
     folder = _check_out(parser, args.out)
-    from .report import claims_table, paper_claims
+    from .report import TERMINAL_WIDTH, terminal_report
     from .study import run_study, write_results
 
     scenarios = sorted(SCENARIOS) if args.scenario == "all" else [int(args.scenario)]
@@ -188,15 +191,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         files = write_results(result, folder, jobs=args.jobs)
     except OSError as exc:
         parser.exit(1, f"{PROG}: error: argument --out: could not write the results: {exc}\n")
-    print("Designs")
-    for key, value in result.designs.items():
-        print(f"  {key}: {value}")
+    print(terminal_report(result))
     print()
-    print(result.table())
-    print()
-    print(claims_table(paper_claims(result)))
-    print()
-    print(f"wrote {len(files)} files to {folder}: " + ", ".join(f.name for f in files))
+    print(textwrap.fill(f"wrote {len(files)} files to {folder}: "
+                        + ", ".join(f.name for f in files), TERMINAL_WIDTH,
+                        subsequent_indent="  ", break_on_hyphens=False))
     return 0
 
 

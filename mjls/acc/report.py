@@ -23,6 +23,7 @@ closest statements on the metrics):
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -30,14 +31,24 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .baselines import IDMParameters, RuleParameters
-from .metrics import ACCMetrics
+from .metrics import METRIC_COLUMNS, ACCMetrics
 from .model import get_scenario
 from .setting import ACCEL_LIMITS
 
 if TYPE_CHECKING:
     from .study import ControllerRun, StudyResult
 
-__all__ = ["Claim", "claims_table", "describe_designs", "metrics_report", "paper_claims"]
+__all__ = ["Claim", "claims_table", "describe_designs", "metrics_report", "paper_claims",
+           "terminal_report"]
+
+#: Widest line that :func:`terminal_report` prints (``metrics.md`` keeps the full table).
+TERMINAL_WIDTH = 100
+
+#: Short terminal headers of the metrics (:data:`~mjls.acc.metrics.METRIC_COLUMNS` order)
+#: and the legend that explains them.
+_SHORT = {"rms_gap_error": "rms e", "ss_mean_gap_error": "mean e", "ss_std_gap_error": "std e",
+          "settling_time": "settle", "rms_accel": "rms u", "rms_jerk": "jerk",
+          "peak_accel": "peak u", "collision_rate": "coll", "median_collision_time": "t coll"}
 
 _OTHERS = ("IDM", "RBC", "LBC")
 _FOUR = ("PGC", *_OTHERS)
@@ -106,16 +117,25 @@ def _fastest(table: dict, scenarios: list[int]) -> tuple[bool, str]:
 
 
 def _jerk(table: dict, scenarios: list[int], who: str, largest: bool) -> tuple[bool, str]:
+    """Whether ``who`` has the largest (smallest) RMS jerk of the four, with its rank."""
     ok, parts = True, []
+    word = "largest" if largest else "smallest"
     for s in scenarios:
-        others = [c for c in _FOUR if c != who]
-        pick = max if largest else min
-        rival = pick(others, key=lambda c: table[s, c].rms_jerk)
-        mine, theirs = table[s, who].rms_jerk, table[s, rival].rms_jerk
-        ok &= mine > theirs if largest else mine < theirs
-        parts.append(f"scenario {s}: {who} {mine:.1f}, {'next' if largest else 'best other'} "
-                     f"{rival} {theirs:.1f} m/s^3")
+        ranked = sorted(_FOUR, key=lambda c: table[s, c].rms_jerk, reverse=largest)
+        place = ranked.index(who)
+        mine = table[s, who].rms_jerk
+        ok &= place == 0 and table[s, ranked[1]].rms_jerk != mine
+        if place == 0:
+            rival = f"next {ranked[1]} {table[s, ranked[1]].rms_jerk:.1f}"
+            parts.append(f"scenario {s}: {who} {mine:.1f} ({word}), {rival} m/s^3")
+        else:
+            top = f"{word} {ranked[0]} {table[s, ranked[0]].rms_jerk:.1f}"
+            parts.append(f"scenario {s}: {who} {mine:.1f} ({_ORDINALS[place]} {word} of 4), "
+                         f"{top} m/s^3")
     return ok, "; ".join(parts)
+
+
+_ORDINALS = ("1st", "2nd", "3rd", "4th")
 
 
 def _collisions(m: ACCMetrics) -> str:
@@ -167,8 +187,9 @@ def paper_claims(result: StudyResult) -> list[Claim]:
         _have(table, [3], _FOUR)
     specs = [
         ("PGC converges fastest with the best steady-state accuracy (scenarios 1, 2)",
-         "smallest RMS gap error over the steady-state window and no later settling than "
-         "IDM, RBC, LBC", low, lambda: _fastest(table, low)),
+         "smallest RMS gap error over the steady-state window, and settles no later than "
+         "IDM, RBC, LBC; never settling counts as infinitely slow, so the claim fails if "
+         "PGC never settles", low, lambda: _fastest(table, low)),
         ("PGC is the smoothest", "smallest RMS jerk of the four, every scenario", every,
          lambda: _jerk(table, every, "PGC", largest=False)),
         ("LBC is the jerkiest", "largest RMS jerk of the four, every scenario", every,
@@ -265,6 +286,104 @@ def describe_designs(runs: Sequence[ControllerRun]) -> dict[str, str]:
     return lines
 
 
+def _definitions(window: tuple[float, float]) -> str:
+    return (
+        "Gap error = gap - 5 m (negative: too close).  RMS, mean and std of the gap error: "
+        f"pooled over the paths and the steady-state window {window[0]:g}-{window[1]:g} s "
+        "(the last half of the run).  Settling time: first time after which the Monte Carlo "
+        "mean gap error stays within 0.25 m (5 % of the initial 5 m error) to the end, "
+        "reported only if that holds over at least the last half of the run (n/a: it does "
+        "not).  RMS accel and jerk ((u_k - u_(k-1)) / h) and peak abs(accel): all paths and "
+        "samples.  Collision: gap <= 0 at a sample time; the share of paths, and the median "
+        "over colliding paths of the first contact time.")
+
+
+def _steady_window(result: StudyResult) -> tuple[float, float]:
+    return result.runs[0].metrics.steady_window if result.runs else (math.nan, math.nan)
+
+
+def _wrap(text: str, indent: str = "", later: str | None = None) -> list[str]:
+    return textwrap.wrap(text, TERMINAL_WIDTH, initial_indent=indent,
+                         subsequent_indent=indent if later is None else later,
+                         break_on_hyphens=False) or [""]
+
+
+def _terminal_metrics(result: StudyResult) -> list[str]:
+    """The metrics as an aligned text table, one block per scenario, short headers."""
+    header = ["controller", *(_SHORT[f] for f, _, _ in METRIC_COLUMNS)]
+    body = []
+    for r in result.runs:
+        name = r.controller + ("*" if r.limits is None else "")
+        body.append((r.scenario, [name] + [
+            "n/a" if math.isnan(getattr(r.metrics, f)) else format(getattr(r.metrics, f), spec)
+            for f, _, spec in METRIC_COLUMNS]))
+    widths = [max(len(row[k]) for row in [header] + [cells for _, cells in body])
+              for k in range(len(header))]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join([cells[0].ljust(widths[0])]
+                         + [c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True)])
+
+    out, last = [], None
+    for scenario, cells in body:
+        if scenario != last:
+            out += ([""] if last is not None else []) + [
+                f"Scenario {scenario}: {get_scenario(scenario).title}", line(header)]
+            last = scenario
+        out.append(line(cells))
+    return out
+
+
+def terminal_report(result: StudyResult) -> str:
+    """What ``python -m mjls.acc`` prints: designs, metrics, notes and claims in 100 columns.
+
+    The same numbers as ``metrics.md`` (:func:`metrics_report`), with short headers
+    explained in a legend, the note on the controllers that are not limited, and the
+    claims as wrapped paragraphs instead of wide Markdown tables.  No line is longer than
+    :data:`TERMINAL_WIDTH`.
+
+    Examples
+    --------
+    >>> from mjls.acc.report import TERMINAL_WIDTH, terminal_report
+    >>> from mjls.acc.study import run_study
+    >>> res = run_study(scenarios=[1], controllers=["PGC", "RBC"], n_paths=4, horizon=1.0,
+    ...                 progress=None)
+    >>> text = terminal_report(res)
+    >>> max(map(len, text.splitlines())) <= TERMINAL_WIDTH, "PGC*" in text
+    (True, True)
+    >>> "Not limited: PGC" in text
+    True
+    """
+    window = _steady_window(result)
+    span = _window_text(window)
+    out = ["Designs"]
+    for key, value in result.designs.items():
+        out += _wrap(f"{key}: {value}", "  ", "      ")
+    out += ["", "Metrics (full table and definitions: metrics.md)", ""]
+    out += _terminal_metrics(result)
+    legend = (f"e = gap error = gap - 5 m [m] (negative: too close); rms, mean and std e over "
+              f"{span}; settle: settling time [s], mean e within 0.25 m to the end (n/a: "
+              "never); rms u, peak u: acceleration [m/s^2]; jerk: RMS jerk [m/s^3]; coll: "
+              "share of paths with gap <= 0; t coll: median first collision [s]; *: no "
+              "acceleration limit (note).")
+    out += ["", *_wrap(legend)]
+    note = _unlimited_note(result)
+    if note:
+        out += ["", *_wrap(note)]
+    out += ["", "The paper's claims"]
+    for k, c in enumerate(paper_claims(result), start=1):
+        out += ["", *_wrap(f"{k}. {c.claim}: {c.verdict.upper()}", "", "   ")]
+        out += _wrap(f"criterion: {c.criterion}", "   ", "      ")
+        out += _wrap(f"measured: {c.measured}", "   ", "      ")
+    return "\n".join(out)
+
+
+def _window_text(window: tuple[float, float]) -> str:
+    if math.isnan(window[0]):
+        return "the last half of the run"
+    return f"the steady-state window {window[0]:g}-{window[1]:g} s"
+
+
 def metrics_report(result: StudyResult) -> str:
     """The text of ``metrics.md``: setup, metrics table, definitions, claims and designs.
 
@@ -279,7 +398,7 @@ def metrics_report(result: StudyResult) -> str:
     (True, True)
     """
     c = result.config
-    window = result.runs[0].metrics.steady_window if result.runs else (math.nan, math.nan)
+    window = _steady_window(result)
     text = [
         f"# ACC case study: metrics (setup '{c['setup']}')",
         "",
@@ -293,14 +412,7 @@ def metrics_report(result: StudyResult) -> str:
         "",
         result.table(),
         "",
-        f"Gap error = gap - 5 m (negative: too close).  RMS, mean and std of the gap error: "
-        f"pooled over the paths and the steady-state window {window[0]:g}-{window[1]:g} s "
-        "(the last half of the run).  Settling time: first time after which the Monte Carlo "
-        "mean gap error stays within 0.25 m (5 % of the initial 5 m error) to the end, "
-        "reported only if that holds over at least the last half of the run (n/a: it does "
-        "not).  RMS accel and jerk ((u_k - u_(k-1)) / h) and peak abs(accel): all paths and "
-        "samples.  Collision: gap <= 0 at a sample time; the share of paths, and the median "
-        "over colliding paths of the first contact time.",
+        _definitions(window),
         "",
         _unlimited_note(result),
         "",
