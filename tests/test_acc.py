@@ -720,3 +720,34 @@ def test_sampled_moments_refuses_a_bad_disturbance(disturbance, message):
     t = np.arange(11) * 0.05
     with pytest.raises(ValueError, match=message):
         sampled_moments(acc_system(), K_PGC_REF, t, INITIAL_STATE, 1, disturbance)
+
+
+# -- the figures --------------------------------------------------------------------------------
+@requires("matplotlib")
+def test_extended_figure_columns_are_the_families_with_pgc_in_each():
+    from mjls.acc.figures import FAMILIES, _families
+
+    names = ["PGC", "SSC", "LQ-ideal", "KF-PGC", "KF-LQR", "KF-MPC", "Hinf", "PGC-d", "new"]
+    runs = [_fake_result({(1, c): (1.0, 1.0, 1.0, 0.0, math.nan)}).runs[0] for c in names]
+    columns = _families(runs)
+    assert [title for title, _ in columns] == [t for t, _ in FAMILIES] + ["other"]
+    assert all(col[0].controller == "PGC" for _, col in columns)
+    assert [r.controller for r in columns[2][1]] == ["PGC", "Hinf"]    # the outlier alone
+    assert sorted(r.controller for _, col in columns for r in col[1:]) == sorted(names[1:])
+    # a family with no run of its own is left out
+    assert [t for t, _ in _families(runs[:2])] == [FAMILIES[0][0]]
+
+
+@requires("matplotlib")
+@pytest.mark.parametrize("low", [-4.99, -5.0, -2.0, -9.0])
+def test_the_collision_line_is_inside_the_axes(low):
+    from matplotlib.figure import Figure
+
+    from mjls.acc.figures import _collision_line
+
+    ax = Figure().subplots()
+    ax.plot([0, 1], [low, 8.0])
+    _collision_line(ax)
+    bottom, top = ax.get_ylim()
+    assert bottom < -5.0 - 0.05 * (top - bottom) and top >= 8.0
+    assert any(text.get_text() == "collision: gap = 0" for text in ax.texts)

@@ -519,7 +519,8 @@ def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> lis
     """Write figures (PNG), ``metrics.csv`` and ``metrics.md`` into ``out``.
 
     ``scenario<k>.png`` shows the paper's four controllers (its Figures 2, 3 and 5),
-    ``scenario<k>_extended.png`` PGC and the other controllers of the run (if any);
+    ``scenario<k>_extended.png`` the other controllers of the run (if any), one column
+    per controller family with PGC in each;
     ``modes.png`` the mode paths (its Figures 1 and 4).
 
     Parameters
@@ -565,7 +566,8 @@ def write_results(result: StudyResult, out: str | Path, *, jobs: int = 1) -> lis
             pgc = [r for r in runs if r.controller == "PGC"]
             figures.append((plot_scenario, (pgc + extended, scenario,
                                             folder / f"scenario{number}_extended.png"),
-                            dict(subtitle=f"{setup}, extended controllers")))
+                            dict(subtitle=f"{setup}, extended controllers",
+                                 by_family=True)))
     if jobs == 1:
         written = [draw(*args, **kwargs) for draw, args, kwargs in figures]
     else:
