@@ -61,6 +61,7 @@ from ..lmi import pgc_synthesis
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability, steady_state_moment
 from ..simulation import simulate
+from .figures import collision_axis
 from .model import INITIAL_MODE, INITIAL_STATE, acc_system, collided, gap, get_scenario
 from .setting import PGC_GAMMAS
 
@@ -119,10 +120,10 @@ class DetectorSweep:
         >>> from mjls.acc.detector_study import detector_sweep
         >>> print(detector_sweep([0.0], n_paths=4, imm=False, horizon=1.0).table()
         ...       .splitlines()[0])
-        | epsilon | controller | design | MS decay rate | E|x|^2 noise | E|x|^2 +leader | ...
+        | epsilon | controller | design | MS decay rate [1/s] | E[x'x] noise | E[x'x] +leader | ...
         """
-        head = ("| epsilon | controller | design | MS decay rate | E|x|^2 noise | "
-                "E|x|^2 +leader | collisions | min gap p1 (m) | RMS gap error (m) |")
+        head = ("| epsilon | controller | design | MS decay rate [1/s] | E[x'x] noise | "
+                "E[x'x] +leader | collisions | min gap p1 [m] | RMS gap error [m] |")
         lines = [head, "|" + "---|" * 9]
         for r in self.rows:
             lines.append(
@@ -149,7 +150,7 @@ class DetectorSweep:
         axes = fig.subplots(1, 3)
         keys = [("stationary_leader", "exact stationary E|x|^2 (noise + leader)"),
                 ("rms_gap_error", "RMS gap error (m), Monte Carlo"),
-                ("collision_rate", "collision rate, Monte Carlo")]
+                ("collision_rate", "share of paths with a collision, Monte Carlo")]
         for name in dict.fromkeys(r["controller"] for r in self.rows):
             rows = [r for r in self.rows if r["controller"] == name]
             eps = [r["epsilon"] for r in rows]
@@ -158,6 +159,8 @@ class DetectorSweep:
         for ax, (_, title) in zip(axes, keys, strict=True):
             ax.set_xlabel("detection error probability epsilon")
             ax.set_title(title, fontsize=10)
+        collision_axis(axes[2], [r["collision_rate"] for r in self.rows], self.n_paths)
+        axes[1].set_ylabel("m")
         axes[0].legend(fontsize=8)
         return fig
 

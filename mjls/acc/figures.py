@@ -21,7 +21,7 @@ import numpy as np
 
 from .model import DESIRED_GAP, Scenario
 
-__all__ = ["FAMILIES", "plot_mode_paths", "plot_scenario"]
+__all__ = ["FAMILIES", "collision_axis", "plot_mode_paths", "plot_scenario"]
 
 _TITLES = {"low": "low misdetection rate", "high": "high misdetection rate"}
 
@@ -135,6 +135,32 @@ def _collision_line(ax) -> None:
     ax.annotate("collision: gap = 0", (0.01, -DESIRED_GAP), xycoords=("axes fraction", "data"),
                 xytext=(0, 2), textcoords="offset points", color="red", fontsize=7,
                 va="bottom")
+
+
+def collision_axis(ax, rates: Sequence[float], n_paths: int) -> None:
+    """Scale a panel of collision shares (0 to 1) and say so when no path collided.
+
+    An axis autoscaled around all-zero data reads as noise about zero; this one starts at
+    0, shows at least 0-5 % and, when every share is zero, writes it out.
+
+    Examples
+    --------
+    >>> from matplotlib.figure import Figure
+    >>> from mjls.acc.figures import collision_axis
+    >>> ax = Figure().subplots()
+    >>> _ = ax.plot([0, 1], [0.0, 0.0])
+    >>> collision_axis(ax, [0.0, 0.0], 20)
+    >>> [float(v) for v in ax.get_ylim()], ax.texts[0].get_text()
+    ([0.0, 0.05], 'no path collided\\n(20 paths per point)')
+    """
+    from matplotlib.ticker import PercentFormatter
+
+    top = max((float(r) for r in rates), default=0.0)
+    ax.set_ylim(0.0, max(1.1 * top, 0.05))
+    ax.yaxis.set_major_formatter(PercentFormatter(1.0))
+    if top == 0.0:
+        ax.text(0.5, 0.5, f"no path collided\n({n_paths} paths per point)",
+                transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.3")
 
 
 def _legend(ax, any_exact: bool, ncol: int) -> None:

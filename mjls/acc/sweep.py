@@ -19,6 +19,7 @@ from .._validation import check_positive
 from ..estimation import BatchKalmanFilter
 from ..simulation import simulate
 from .controllers import CONTROLLERS, Setting, kf_lqr
+from .figures import collision_axis
 from .kalman import KalmanController
 from .metrics import acc_metrics
 from .model import INITIAL_MODE, INITIAL_STATE, Scenario
@@ -131,9 +132,9 @@ class SweepResult:
             axes[0].plot(self.q10, self.rms_gap_error[c], "o-", label=c)
             axes[1].plot(self.q10, self.collision_rate[c], "o-", label=c)
         axes[0].set_ylabel("steady RMS gap error [m]")
-        axes[1].set_ylabel("collision rate")
-        top = max(max(float(np.max(v)) for v in self.collision_rate.values()), 0.01)
-        axes[1].set_ylim(0.0, 1.1 * top)
+        axes[1].set_ylabel("share of paths with a collision")
+        collision_axis(axes[1], np.concatenate([np.ravel(v) for v in
+                                                self.collision_rate.values()]), self.n_paths)
         for j, (label, color) in enumerate((("distance [m]", "C6"), ("speed [m/s]", "C9"))):
             axes[2].plot(self.q10, np.sqrt(self.filter_cov[:, j, j]), "o-", color=color,
                          label=f"filter's P, {label}")
