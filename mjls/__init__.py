@@ -48,7 +48,7 @@ from .identification import (
     load_log,
     simulate_jumps,
 )
-from .imm import IMMFilter, IMMStateFeedback
+from .imm import IMMFilter, IMMStateFeedback, MeasurementOutlierWarning
 from .intermittent import (
     CovarianceBounds,
     CriticalProbability,
@@ -106,6 +106,7 @@ __all__ = [
     "LQRResult",
     "MarkovFilter",
     "MarkovJumpSystem",
+    "MeasurementOutlierWarning",
     "ModeArrays",
     "ModeKalmanFilter",
     "MomentResponse",
