@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..detector.detectors import Detector, JointChain
 from .._report import Row, Summary, matrix, num
+from ..detector.detectors import Detector, JointChain
 from ..model import MarkovJumpSystem
 from ._problem import FilterMatrices
 
