@@ -54,8 +54,12 @@ Lyapunov part by the Schur complement of
 :math:`Z_{ij} \ge W_i^T Y_j^{-1} W_i`.
 
 For state feedback the H2 optimum is the coupled Riccati solution, so
-:func:`h2_synthesis` reproduces :func:`mjls.lqr` (with ``Q = C_z^T C_z``,
-``R = D_u^T D_u``).  In output feedback the criterion's noise input is a fixed matrix
+:func:`h2_synthesis` solves it with :func:`mjls.lqr` by default (``method="riccati"``,
+with ``Q = C_z^T C_z``, ``R = D_u^T D_u`` and no cross weight, since the two parts of
+:math:`z` are separate rows): the exact optimum at the cost of a few coupled Lyapunov
+solves, where the LMI's cones grow with :math:`nN`; ``method="lmi"`` keeps the SDP.
+
+In output feedback the criterion's noise input is a fixed matrix
 (``input``); the measurement noise that reaches the state through :math:`B_i K_i D_i`
 depends on the gain and is not part of it.
 
@@ -73,18 +77,26 @@ solver's optimum whose gains do not keep its promise is a numerical failure).
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ._sdp import require_cvxpy, resolve_solver
-from ._validation import check_positive
+from ._validation import check_option, check_positive
 from .design.congruence import CongruenceNorm
 from .design.criteria import BoundedReal, Gramian
-from .design.pipeline import Design, design
+from .design.pipeline import SAMPLE_PERIOD_DOC, Design, check_period, design, verify_sampled
 from .design.problem import DesignProblem, GainSharing
 from .design.result import DesignResult, frozen_gains
+from .exceptions import SolverError
+from .h2 import h2_norm
 from .hinf import HinfCertificate
 from .model import MarkovJumpSystem, check_system
+from .moments import ms_stability
+from .riccati import lqr
 
 __all__ = ["NormSynthesis", "h2_synthesis", "hinf_synthesis"]
 
@@ -110,7 +122,8 @@ class NormSynthesis(DesignResult):
     r"""Verified gains from :func:`hinf_synthesis`, :func:`h2_synthesis` or their detector forms.
 
     A :class:`mjls.DesignResult` (``criterion`` ``'H2'`` or ``'Hinf'``, ``method``
-    ``'lmi-congruence'``, ``certificate`` the Lyapunov stack ``P``) with the LMI's numbers.
+    ``'lmi-congruence'`` or, for H2 state feedback, ``'riccati'``; ``certificate`` the
+    Lyapunov stack ``P``) with the design's numbers.
 
     Attributes
     ----------
@@ -123,29 +136,34 @@ class NormSynthesis(DesignResult):
         :math:`K_i`, (m, n) for state and (m, p) for output feedback.
     level : float
         The promised norm: the square root of the SDP optimum (H2), or the optimum times
-        ``1 + backoff`` (H-infinity).
+        ``1 + backoff`` (H-infinity).  With ``method='riccati'`` the Riccati solution is
+        the exact optimum and promises exactly what the loop achieves: the level is the
+        achieved exact H2 norm.
     optimum : float
-        The square root of the SDP optimum (the best level of the LMI).
+        The square root of the SDP optimum (the best level of the LMI); with
+        ``method='riccati'`` the optimal H2 norm.
     norm : float
         The achieved norm of :attr:`closed_loop`, computed by analysis (the certified
         upper value of :func:`mjls.hinf_norm`, or the exact :func:`mjls.h2_norm`).
     analysis : HinfCertificate or None
         The H-infinity certificate of the achieved loop (None for H2).
     P : tuple of ndarray
-        :math:`P_i = Y_i^{-1}` from the synthesis.
+        :math:`P_i = Y_i^{-1}` from the synthesis (the coupled Riccati solution with
+        ``method='riccati'``).
     abscissa : float
         Exact mean-square abscissa of the loop (< 0).
     closed_loop : MarkovJumpSystem
         The performance loop: state matrices :math:`A_{cl,i}`, inputs the disturbance
         :math:`E_i` (H-infinity) or none (H2), process noise the H2 noise input, outputs
         :math:`C_{cl,i}`.
-    exact : bool
-        True for state feedback (the synthesis is the optimum), False for output
-        feedback (sufficient condition).
+    optimal : bool
+        True for state feedback (the synthesis is the optimum over the gains), False for
+        output feedback (sufficient condition).  (``exact`` is a deprecated alias.)
     margin, rtol : float
         Strictness margin and verification tolerance used.
-    solver : SolverFacts
-        Solver name, status (``'optimal'``), time and problem size.
+    solver : SolverFacts or None
+        Solver name, status (``'optimal'``), time and problem size; None with
+        ``method='riccati'`` (no SDP).
     verified : bool
         Always True: unverified gains are never returned.
     outputs : tuple of str or None
@@ -165,16 +183,23 @@ class NormSynthesis(DesignResult):
     optimum: float
     analysis: HinfCertificate | None
     P: tuple
-    exact: bool
+    optimal: bool
     margin: float
     rtol: float
+
+    @property
+    def exact(self) -> bool:
+        """Deprecated alias of :attr:`optimal` (``exact`` is an exact value elsewhere)."""
+        warnings.warn("NormSynthesis.exact is deprecated; use NormSynthesis.optimal",
+                      DeprecationWarning, stacklevel=2)
+        return self.optimal
 
     def _title(self) -> str:
         kind = "state" if self.feedback == "state" else "static output"
         if self.outputs is not None:
             kind = "detector-based static output"
-        return (f"{self.criterion} {kind}-feedback synthesis: verified; "
-                f"{self.solver.describe()}")
+        how = "coupled Riccati" if self.solver is None else self.solver.describe()
+        return f"{self.criterion} {kind}-feedback synthesis: verified; {how}"
 
     def _rows(self):
         sign = "u = K_i x" if self.feedback == "state" else "u = K_i y"
@@ -182,13 +207,13 @@ class NormSynthesis(DesignResult):
             sign = "u = K_l y, l the detector output"
         rows = [(name, value, sign if g == 0 else "")
                 for g, (name, value, _) in enumerate(self._gain_rows())]
-        condition = ("exact (state feedback)" if self.exact
+        condition = ("optimal (state feedback)" if self.optimal
                      else "sufficient (structural constraint C Y = Yhat C)")
         return [*rows,
                 ("level", f"{self.level:.6g}", "promised level"),
                 ("norm", f"{self.norm:.6g}", "achieved norm, by analysis"),
                 ("abscissa", f"{self.abscissa:.4g}", "exact mean-square test"),
-                ("exact", str(self.exact), condition)]
+                ("optimal", str(self.optimal), condition)]
 
 
 def norm_result(problem: DesignProblem, formulation: CongruenceNorm, done: Design,
@@ -201,7 +226,7 @@ def norm_result(problem: DesignProblem, formulation: CongruenceNorm, done: Desig
         criterion=criterion.name, feedback=problem.feedback, method=formulation.name,
         norm=done.check.norm, level=done.level, abscissa=done.check.abscissa,
         certificate=P, solver=done.solver, outputs=outputs, optimum=done.optimum,
-        analysis=done.check.analysis, P=P, exact=problem.feedback == "state",
+        analysis=done.check.analysis, P=P, optimal=problem.feedback == "state",
         margin=criterion.margin, rtol=criterion.rtol)
 
 
@@ -218,6 +243,43 @@ def norm_design(problem: DesignProblem, solver: str | None, solver_options: dict
     return norm_result(problem, formulation, done, outputs)
 
 
+def riccati_h2(problem: DesignProblem) -> NormSynthesis:
+    r"""H2 state feedback from :func:`mjls.lqr`'s coupled Riccati solution, verified.
+
+    The weights are :math:`Q_i = C_{z,i}^T C_{z,i}`, :math:`R_i = D_{u,i}^T D_{u,i}` and no
+    cross weight.  The loop is verified as the LMI designs are: the exact mean-square test,
+    the exact :func:`mjls.h2_norm`, and that norm's agreement (to ``rtol``) with the
+    Riccati value :math:`\sum_i \pi_i \operatorname{tr}(W_i^T \Pi_i W_i)`.
+    """
+    criterion, what = problem.criterion, "H2 state-feedback synthesis (coupled Riccati)"
+    Q = np.swapaxes(problem.Cz, 1, 2) @ problem.Cz
+    R = np.swapaxes(problem.Du, 1, 2) @ problem.Du
+    if np.linalg.eigvalsh(R)[:, 0].min() <= 0:
+        raise ValueError("control_weight: D_u^T D_u must be positive definite in every mode "
+                         "for method='riccati' (use method='lmi' otherwise)")
+    lq = lqr(problem.sys, Q, R)
+    gains, P = np.stack(lq.gains), np.stack(lq.P)
+    cl = criterion.loop(problem, gains)
+    verdict = ms_stability(cl)
+    if not verdict.stable:
+        raise SolverError(f"{what}: the Riccati gains do not stabilise the loop in mean "
+                          f"square (abscissa {verdict.abscissa:.3g})", solver="riccati",
+                          status="verification")
+    norm = h2_norm(cl)
+    Pi = problem.domain.noise_weight(P, problem.sharing.generator)
+    value = math.sqrt(max(float(problem.stationary() @ np.einsum(
+        "iak,iab,ibk->i", problem.W, Pi, problem.W)), 0.0))
+    if not math.isclose(norm, value, rel_tol=criterion.rtol):
+        raise SolverError(f"{what}: exact H2 norm {norm:.8g} of the loop differs from the "
+                          f"Riccati value {value:.8g} by more than rtol", solver="riccati",
+                          status="verification")
+    return NormSynthesis(
+        gains=frozen_gains(gains), closed_loop=cl, criterion=criterion.name,
+        feedback="state", method="riccati", norm=norm, level=norm, abscissa=verdict.abscissa,
+        certificate=lq.P, solver=None, optimum=norm, analysis=None, P=lq.P, optimal=True,
+        margin=criterion.margin, rtol=criterion.rtol)
+
+
 def _mode_problem(sys: Any, criterion, feedback: Any, input: Any, output: Any,
                   control_weight: Any, default_input: str) -> DesignProblem:
     sys = check_system(sys, "sys")
@@ -226,12 +288,14 @@ def _mode_problem(sys: Any, criterion, feedback: Any, input: Any, output: Any,
                             default_input)
 
 
-_COMMON_PARAMETERS = """
+_DOCS = {
+    "system": """
     sys : MarkovJumpSystem
         The open loop, continuous or discrete time by ``sys.dt``.
     feedback : {'state', 'output'}
         ``'state'``: :math:`u = K_i x` (exact).  ``'output'``: :math:`u = K_i y`
-        (sufficient condition, structural constraint :math:`C_i Y_i = \\hat Y_i C_i`).
+        (sufficient condition, structural constraint :math:`C_i Y_i = \\hat Y_i C_i`).""",
+    "weights": """
     input : {'disturbance', 'process_noise', 'input'} or array_like, optional
         Where the disturbance (H-infinity, default ``'disturbance'``) or the white noise
         (H2, default ``'process_noise'``) enters: a stack of ``sys`` by name, or matrices
@@ -243,18 +307,19 @@ _COMMON_PARAMETERS = """
         :math:`D_{u,i}` (k, m), the control part of the performance output; default the
         identity.
     solver : str, optional
-        An installed cvxpy SDP solver (default ``'CLARABEL'``).
-    margin : float
-        Strictness margin of the LMIs (H2 default ``NORM_MARGIN`` = 1e-10).
+        An installed cvxpy SDP solver (default ``'CLARABEL'``).""",
+    "rtol": """
     rtol : float
         Accepted relative excess of the achieved norm over the promised level (default
-        ``NORM_RTOL`` = 1e-5).
+        ``NORM_RTOL`` = 1e-5).""",
+    "options": """
     solver_options : dict, optional
-        Keyword arguments for ``cvxpy.Problem.solve``."""
-
-_COMMON_RAISES = """
+        Keyword arguments for ``cvxpy.Problem.solve``.
+    """ + SAMPLE_PERIOD_DOC,
+    "raises": """
     mjls.InfeasibleError
-        If the solver proves the LMIs infeasible.
+        If the solver proves the LMIs infeasible, or (``sample_period``) the sampled loop
+        is not mean-square stable.
     mjls.SolverError
         If the solve fails numerically, or the recovered gains fail the analysis (not
         mean-square stabilising, or achieved norm above the promised level): a solver's
@@ -262,7 +327,8 @@ _COMMON_RAISES = """
     ValueError
         On bad arguments.
     ImportError
-        If cvxpy is not installed."""
+        If cvxpy is not installed (not needed by ``method='riccati'``).""",
+}
 
 
 def hinf_synthesis(
@@ -277,6 +343,7 @@ def hinf_synthesis(
     rtol: float = NORM_RTOL,
     backoff: float = HINF_SYNTH_BACKOFF,
     solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H-infinity norm from w to z.
 
@@ -290,13 +357,12 @@ def hinf_synthesis(
     loop, computed anew.
 
     Parameters
-    ----------%s
-
+    ----------%(system)s%(weights)s
     margin : float
-        Here the default is ``HINF_SYNTH_MARGIN`` = 1e-8.
+        Strictness margin of the LMIs (default ``HINF_SYNTH_MARGIN`` = 1e-8).%(rtol)s
     backoff : float
         Relative step of the level above the optimum (default ``HINF_SYNTH_BACKOFF`` =
-        1e-3); ``.optimum`` holds :math:`\gamma^*`.
+        1e-3); ``.optimum`` holds :math:`\gamma^*`.%(options)s
 
     Returns
     -------
@@ -305,7 +371,7 @@ def hinf_synthesis(
         value of the analysis), ``.analysis`` its certificate.
 
     Raises
-    ------%s
+    ------%(raises)s
 
     Examples
     --------
@@ -323,13 +389,16 @@ def hinf_synthesis(
                             check_positive(backoff, "backoff"))
     problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
                             "disturbance")
-    return norm_design(problem, solver, solver_options, "hinf_synthesis")
+    period = check_period(problem.sys, sample_period)
+    result = norm_design(problem, solver, solver_options, "hinf_synthesis")
+    return verify_sampled(result, problem.sys, period)
 
 
 def h2_synthesis(
     sys: MarkovJumpSystem,
     *,
     feedback: str = "state",
+    method: str | None = None,
     input: Any = None,
     output: Any = None,
     control_weight: Any = None,
@@ -337,27 +406,42 @@ def h2_synthesis(
     margin: float = NORM_MARGIN,
     rtol: float = NORM_RTOL,
     solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H2 norm from white noise to z.
 
-    Minimises the squared H2 norm, :math:`\sum_i \pi_i \operatorname{tr}(W_i^T P_i W_i)`
-    (continuous time) or :math:`\sum_i \pi_i \operatorname{tr}(W_i^T \mathcal{E}_i(P)
-    W_i)` (discrete time), under the Gramian LMI of the module docstring, recovers the
-    gains and verifies them with the exact :func:`mjls.h2_norm` of the closed loop.  For
-    state feedback the optimum is that of :func:`mjls.lqr` with
-    :math:`Q_i = C_{z,i}^T C_{z,i}`, :math:`R_i = D_{u,i}^T D_{u,i}` (the same gains when
-    every :math:`W_i W_i^T > 0`).
+    State feedback (default ``method='riccati'``): the optimum is the coupled Riccati
+    solution of :func:`mjls.lqr` with :math:`Q_i = C_{z,i}^T C_{z,i}`,
+    :math:`R_i = D_{u,i}^T D_{u,i}` (module docstring).  ``method='lmi'`` (the only method
+    for output feedback) minimises the squared H2 norm,
+    :math:`\sum_i \pi_i \operatorname{tr}(W_i^T P_i W_i)` (continuous time) or
+    :math:`\sum_i \pi_i \operatorname{tr}(W_i^T \mathcal{E}_i(P) W_i)` (discrete time),
+    under the Gramian LMI of the module docstring and recovers the gains (for state
+    feedback the same optimum, and the same gains when every :math:`W_i W_i^T > 0`).
+    Either way the gains are verified with the exact :func:`mjls.h2_norm` of the closed
+    loop.
 
     Parameters
-    ----------%s
+    ----------%(system)s
+    method : {'riccati', 'lmi'}, optional
+        How to compute the gains: ``'riccati'`` (the coupled Riccati equations; state
+        feedback only, its default) or ``'lmi'`` (the SDP; the default for output
+        feedback).  ``solver``, ``margin`` and ``solver_options`` apply to ``'lmi'``
+        only.%(weights)s
+    margin : float
+        Strictness margin of the LMIs (default ``NORM_MARGIN`` = 1e-10).%(rtol)s
+        With ``method='riccati'``: the accepted relative difference between the exact
+        norm of the loop and the Riccati value.%(options)s
 
     Returns
     -------
     NormSynthesis
-        ``.level`` the promised H2 norm, ``.norm`` the exact one of the achieved loop.
+        ``.level`` the promised H2 norm (with ``method='riccati'``, the exact optimum,
+        equal to ``.norm``), ``.norm`` the exact one of the achieved loop, ``.method``
+        ``'riccati'`` or ``'lmi-congruence'``.
 
     Raises
-    ------%s
+    ------%(raises)s
 
     Examples
     --------
@@ -368,14 +452,35 @@ def h2_synthesis(
     ...                             [[-4, 4], [0.5, -0.5]], process_noise=np.eye(2))
     >>> res = mjls.h2_synthesis(sys, input="process_noise")
     >>> lq = mjls.lqr(sys, np.eye(2), 1.0)
-    >>> bool(np.allclose(res.gains, lq.gains, atol=1e-4))
-    True
+    >>> res.method, bool(np.allclose(res.gains, lq.gains, atol=1e-10))
+    ('riccati', True)
+    >>> lmi = mjls.h2_synthesis(sys, input="process_noise", method="lmi")
+    >>> lmi.method, bool(np.allclose(lmi.gains, lq.gains, atol=1e-4))
+    ('lmi-congruence', True)
     """
     criterion = Gramian(check_positive(margin, "margin"), check_positive(rtol, "rtol"))
     problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
                             "process_noise")
-    return norm_design(problem, solver, solver_options, "h2_synthesis")
+    period = check_period(problem.sys, sample_period)
+    method = _h2_method(method, problem.feedback, solver, solver_options)
+    result = (riccati_h2(problem) if method == "riccati"
+              else norm_design(problem, solver, solver_options, "h2_synthesis"))
+    return verify_sampled(result, problem.sys, period)
 
 
-hinf_synthesis.__doc__ = hinf_synthesis.__doc__ % (_COMMON_PARAMETERS, _COMMON_RAISES)
-h2_synthesis.__doc__ = h2_synthesis.__doc__ % (_COMMON_PARAMETERS, _COMMON_RAISES)
+def _h2_method(method: Any, feedback: str, solver: Any, solver_options: Any) -> str:
+    if method is None:
+        return "riccati" if feedback == "state" else "lmi"
+    method = check_option(method, "method", ("riccati", "lmi"))
+    if method == "riccati" and feedback != "state":
+        raise ValueError("method='riccati' needs feedback='state' (the coupled Riccati "
+                         "solution is the optimum over state feedback); use method='lmi' "
+                         "for output feedback")
+    if method == "riccati" and (solver is not None or solver_options is not None):
+        raise ValueError("solver and solver_options apply to method='lmi' only; "
+                         "method='riccati' solves no SDP")
+    return method
+
+
+hinf_synthesis.__doc__ = hinf_synthesis.__doc__ % _DOCS
+h2_synthesis.__doc__ = h2_synthesis.__doc__ % _DOCS

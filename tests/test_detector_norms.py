@@ -75,7 +75,7 @@ def test_perfect_detector_is_the_mode_dependent_design(design, reference, hinf, 
     assert res.norm == pytest.approx(ref.norm, rel=1e-4)
     assert res.level == pytest.approx(ref.level, rel=1e-4)
     assert res.norm <= res.level * (1 + res.rtol)
-    assert not res.exact and res.feedback == "output" and len(res.gains) == 2
+    assert not res.optimal and res.feedback == "output" and len(res.gains) == 2
 
 
 @pytest.mark.parametrize(("design", "reference", "hinf"), DESIGNS)

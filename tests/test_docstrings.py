@@ -26,13 +26,7 @@ from numpydoc.docscrape import NumpyDocString  # noqa: E402  (after the importor
 CODES = ("PR01", "PR02", "PR03")
 
 #: Known failures, in modules under rework: each is to be fixed and its entry removed.
-EXPECTED_FAILURES = {
-    "mjls.detector_h2_synthesis": "PR03",      # margin documented after solver_options
-    "mjls.detector_hinf_synthesis": "PR03",    # margin, backoff after solver_options
-    "mjls.detector_pgc_synthesis": "PR01",     # dilation undocumented
-    "mjls.detector_ssc_synthesis": "PR01",     # dilation undocumented
-    "mjls.hinf_synthesis": "PR03",             # backoff documented after solver_options
-}
+EXPECTED_FAILURES: dict[str, str] = {}
 
 
 def _public_names():

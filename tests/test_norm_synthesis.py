@@ -148,7 +148,7 @@ def test_output_feedback_with_full_measurements_equals_state_feedback():
     for design, plant in ((mjls.h2_synthesis, sys), (mjls.hinf_synthesis, stable)):
         state, output = design(plant, feedback="state"), design(plant, feedback="output")
         assert output.optimum == pytest.approx(state.optimum, rel=1e-5)
-        assert state.exact and not output.exact
+        assert state.optimal and not output.optimal
 
 
 def test_scalar_hinf_optimum():

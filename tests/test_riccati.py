@@ -212,7 +212,7 @@ def test_coupled_riccati_residual_below_1e_9(seed, N, n, discrete):
     assert all(np.linalg.eigvalsh(Pi).min() > -1e-10 * np.abs(Pi).max() for Pi in res.P)
     assert res.stability.stable
     assert res.startup_iterations >= 1
-    assert res.iterations >= 1 or (discrete and res.method == "value iteration")
+    assert res.iterations >= 1 or (discrete and res.iteration == "value iteration")
 
 
 @pytest.mark.parametrize("discrete", [False, True])

@@ -86,7 +86,7 @@ def test_inexact_newton_in_discrete_time():
     sys = unstable_system(4, n=9, discrete=True)
     inexact = solve(sys, {"DISCRETE_METHOD": "newton"})
     exact = solve(sys, {"DISCRETE_METHOD": "newton", "NEWTON_FORCING": 0.0})
-    assert inexact.method == exact.method == "newton"
+    assert inexact.iteration == exact.iteration == "newton"
     assert_same(inexact, exact)
 
 

@@ -320,7 +320,7 @@ def test_discrete_value_iteration_agrees_with_newton(monkeypatch):
     fast = lqr(sys, np.eye(n), np.eye(2))
     monkeypatch.setattr(mjls.riccati._solver, "DISCRETE_METHOD", "newton")
     slow = lqr(sys, np.eye(n), np.eye(2))
-    assert (fast.method, slow.method) == ("value iteration", "newton")
+    assert (fast.iteration, slow.iteration) == ("value iteration", "newton")
     for a, b in zip(fast.P + fast.gains, slow.P + slow.gains, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11 * np.abs(b).max())
 

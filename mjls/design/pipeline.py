@@ -7,6 +7,10 @@ floating point -> recover the gains -> close the loop (the criterion's loop) -> 
 by exact analysis (the criterion's test) -> a :class:`Design` the entry point turns into
 its result.  :func:`design` runs it all; :func:`finish` is the part after the solve, for a
 caller that re-solves one compiled problem (:func:`mjls.pgc_sweep`).
+
+A continuous-time design may be asked to hold at the rate a computer applies it
+(``sample_period``): :func:`check_period` validates the request before the solve and
+:func:`verify_sampled` tests the returned gains on the sampled loop, for every entry point.
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from .._sdp import Checks, judge, run, solve_tight
+from .._validation import check_positive
 from ..exceptions import SolverError
-from ..model import MarkovJumpSystem
+from ..model import MarkovJumpSystem, check_system
 from .result import SolverFacts
 
 
@@ -107,3 +112,35 @@ def finish(problem, formulation: Formulation, compiled, facts: SolverFacts, what
                              solver_options)
     return Design(gains=gains, closed_loop=cl, solver=facts, optimum=optimum, level=level,
                   check=check)
+
+
+SAMPLE_PERIOD_DOC = """sample_period : float, optional
+        Continuous time only: also verify the gains at this sample period with a zero-order
+        hold (:func:`mjls.check_sampled`, the exact mean-square test of the sampled loop)
+        and raise :class:`mjls.InfeasibleError` if that loop is not mean-square stable.
+        Default None: no sampled-loop check."""
+
+
+def check_period(sys: MarkovJumpSystem, sample_period: Any) -> float | None:
+    """``sample_period`` validated before a design is computed (None: no sampled check)."""
+    if sample_period is None:
+        return None
+    check_system(sys, "sys", time="continuous")
+    return check_positive(sample_period, "sample_period")
+
+
+def verify_sampled(result, sys: MarkovJumpSystem, sample_period: float | None,
+                   detector=None):
+    """``result`` if its gains keep the loop sampled at ``sample_period`` stable, else raise.
+
+    The InfeasibleError of :func:`mjls.check_sampled` is the verdict: the exact test shows
+    that these gains fail at that period.
+    """
+    if sample_period is None:
+        return result
+    # mjls.tuning builds on the detector layer, which builds on this module
+    from ..tuning.sampled import check_sampled
+
+    check_sampled(sys, result.gains, sample_period, feedback=result.feedback,
+                  detector=detector)
+    return result

@@ -80,8 +80,9 @@ class DesignResult(_report.Summary):
     feedback : str
         ``'state'`` or ``'output'``.
     method : str
-        How the gains were computed: ``'lmi-congruence'`` (the change of variables
-        :math:`S_i = P_i^{-1}`), or the Riccati iteration of :func:`mjls.lqr`.
+        The family of the method that computed the gains: ``'lmi-congruence'`` (the
+        change of variables :math:`S_i = P_i^{-1}`) or ``'riccati'`` (the coupled Riccati
+        equations of :func:`mjls.lqr`, also behind H2 state feedback).
     norm : float or None
         The achieved value of the criterion by exact analysis of :attr:`closed_loop`
         (H2 norm, certified H-infinity upper value); None where the criterion is no norm.

@@ -40,6 +40,7 @@ from typing import Any
 
 from .._validation import check_positive
 from ..design.criteria import BoundedReal, Gramian
+from ..design.pipeline import SAMPLE_PERIOD_DOC, check_period, verify_sampled
 from ..design.problem import DesignProblem, GainSharing
 from ..model import MarkovJumpSystem
 from ..norm_synthesis import (
@@ -56,16 +57,18 @@ from .loop import _check_pair, detector_feedback
 
 def _design(sys: Any, detector: Any, criterion, input: Any, output: Any,
             control_weight: Any, solver: str | None, solver_options: dict | None,
-            caller: str, default_input: str) -> NormSynthesis:
+            caller: str, default_input: str, sample_period: Any) -> NormSynthesis:
     sys, detector = _check_pair(sys, detector)
+    period = check_period(sys, sample_period)
     sharing = GainSharing.by_output(sys, detector, partial(detector_feedback, sys, detector))
     problem = DesignProblem.of(sys, criterion, sharing, "output", input, output,
                                control_weight, default_input)
-    return norm_design(problem, solver, solver_options, caller,
-                       outputs=tuple(detector.output_names))
+    result = norm_design(problem, solver, solver_options, caller,
+                         outputs=tuple(detector.output_names))
+    return verify_sampled(result, sys, period, detector)
 
 
-_PARAMETERS = """
+_DOCS = {"head": """
     sys : MarkovJumpSystem
         The open loop, continuous or discrete time by ``sys.dt``.
     detector : Detector
@@ -84,25 +87,22 @@ _PARAMETERS = """
         :math:`D_{u,i}` (k, m), the control part of the performance output; default the
         identity.
     solver : str, optional
-        An installed cvxpy SDP solver (default ``'CLARABEL'``).
+        An installed cvxpy SDP solver (default ``'CLARABEL'``).""", "rtol": """
     rtol : float
         Accepted relative excess of the achieved norm over the promised level (default
-        ``NORM_RTOL`` = 1e-5).
+        ``NORM_RTOL`` = 1e-5).""", "tail": """
     solver_options : dict, optional
-        Keyword arguments for ``cvxpy.Problem.solve``."""
-
-_RETURNS = """
+        Keyword arguments for ``cvxpy.Problem.solve``.
+    """ + SAMPLE_PERIOD_DOC, "returns": """
     NormSynthesis
         ``.gains`` one (m, p) gain per detector output (``u = K_l y``); ``.level`` the
         promised norm, ``.norm`` the achieved one by analysis of ``.closed_loop``, the
         performance loop on the joint chain (mode names ``"<mode>|<output>"``);
-        ``.P`` one matrix per joint state; ``.exact`` False (sufficient condition);
-        ``.outputs`` the detector's output names."""
-
-_RAISES = """
+        ``.P`` one matrix per joint state; ``.optimal`` False (sufficient condition);
+        ``.outputs`` the detector's output names.""", "raises": """
     mjls.InfeasibleError
         If the solver proves the LMIs infeasible (which does not prove that no such gains
-        exist).
+        exist), or (``sample_period``) the sampled loop is not mean-square stable.
     mjls.SolverError
         If the solve fails numerically, or the recovered gains fail the analysis (not
         mean-square stabilising on the joint chain, or achieved norm above the promised
@@ -110,7 +110,7 @@ _RAISES = """
     ValueError
         On bad arguments, or if ``sys`` and ``detector`` disagree.
     ImportError
-        If cvxpy is not installed."""
+        If cvxpy is not installed."""}
 
 
 def detector_hinf_synthesis(
@@ -118,6 +118,7 @@ def detector_hinf_synthesis(
     control_weight: Any = None, solver: str | None = None,
     margin: float = HINF_SYNTH_MARGIN, rtol: float = NORM_RTOL,
     backoff: float = HINF_SYNTH_BACKOFF, solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H-infinity norm.
 
@@ -129,17 +130,17 @@ def detector_hinf_synthesis(
     based gain may exist.  Verified by :func:`mjls.hinf_norm` of the joint loop.
 
     Parameters
-    ----------%s
+    ----------%(head)s
     margin : float
-        Strictness margin of the LMIs (default ``HINF_SYNTH_MARGIN`` = 1e-8).
+        Strictness margin of the LMIs (default ``HINF_SYNTH_MARGIN`` = 1e-8).%(rtol)s
     backoff : float
-        Relative step of the level above the optimum (default 1e-3).
+        Relative step of the level above the optimum (default 1e-3).%(tail)s
 
     Returns
-    -------%s
+    -------%(returns)s
 
     Raises
-    ------%s
+    ------%(raises)s
 
     Examples
     --------
@@ -155,13 +156,14 @@ def detector_hinf_synthesis(
     criterion = BoundedReal(check_positive(margin, "margin"), check_positive(rtol, "rtol"),
                             check_positive(backoff, "backoff"))
     return _design(sys, detector, criterion, input, output, control_weight, solver,
-                   solver_options, "detector_hinf_synthesis", "disturbance")
+                   solver_options, "detector_hinf_synthesis", "disturbance", sample_period)
 
 
 def detector_h2_synthesis(
     sys: MarkovJumpSystem, detector: Detector, *, input: Any = None, output: Any = None,
     control_weight: Any = None, solver: str | None = None, margin: float = NORM_MARGIN,
     rtol: float = NORM_RTOL, solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H2 norm.
 
@@ -174,15 +176,15 @@ def detector_h2_synthesis(
     the criterion, as in :func:`mjls.h2_synthesis`).
 
     Parameters
-    ----------%s
+    ----------%(head)s
     margin : float
-        Strictness margin of the LMIs (default ``NORM_MARGIN`` = 1e-10).
+        Strictness margin of the LMIs (default ``NORM_MARGIN`` = 1e-10).%(rtol)s%(tail)s
 
     Returns
-    -------%s
+    -------%(returns)s
 
     Raises
-    ------%s
+    ------%(raises)s
 
     Examples
     --------
@@ -197,10 +199,8 @@ def detector_h2_synthesis(
     """
     criterion = Gramian(check_positive(margin, "margin"), check_positive(rtol, "rtol"))
     return _design(sys, detector, criterion, input, output, control_weight, solver,
-                   solver_options, "detector_h2_synthesis", "process_noise")
+                   solver_options, "detector_h2_synthesis", "process_noise", sample_period)
 
 
-detector_hinf_synthesis.__doc__ = detector_hinf_synthesis.__doc__ % (_PARAMETERS, _RETURNS,
-                                                                     _RAISES)
-detector_h2_synthesis.__doc__ = detector_h2_synthesis.__doc__ % (_PARAMETERS, _RETURNS,
-                                                                 _RAISES)
+detector_hinf_synthesis.__doc__ = detector_hinf_synthesis.__doc__ % _DOCS
+detector_h2_synthesis.__doc__ = detector_h2_synthesis.__doc__ % _DOCS

@@ -15,7 +15,7 @@ from .._sdp import require_cvxpy, resolve_solver
 from .._validation import check_positive
 from ..design.congruence import CongruenceLMI
 from ..design.criteria import GuaranteedCost, Stabilising
-from ..design.pipeline import design
+from ..design.pipeline import SAMPLE_PERIOD_DOC, check_period, design, verify_sampled
 from ..design.problem import DesignProblem, GainSharing
 from ..design.result import DesignResult, frozen_gains
 from ..lmi import PGC_MARGIN, SSC_MARGIN
@@ -104,9 +104,11 @@ class DetectorSynthesisResult(DesignResult):
 
 def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
                 dilation: float | None, solver: str | None,
-                solver_options: dict | None, caller: str) -> DetectorSynthesisResult:
+                solver_options: dict | None, caller: str,
+                sample_period: float | None) -> DetectorSynthesisResult:
     cp = require_cvxpy(caller)
     sys, detector = _check_pair(check_system(sys, "sys", time="continuous"), detector)
+    period = check_period(sys, sample_period)
     margin = check_positive(margin, "margin")
     criterion = Stabilising(margin) if gammas is None else \
         GuaranteedCost.checked(*gammas, margin, discrete=False)
@@ -120,7 +122,7 @@ def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
     done = design(problem, formulation, cp, solver, solver_options, what)
     S, Y, F, _ = formulation.values()
     certificate, rho, gamma4, bound, proven = lyapunov_figures(problem, done, F, what)
-    return DetectorSynthesisResult(
+    result = DetectorSynthesisResult(
         gains=frozen_gains(done.gains), closed_loop=done.closed_loop,
         criterion=criterion.name, feedback="output", method=formulation.name,
         abscissa=done.check.verdicts[0].abscissa, certificate=certificate,
@@ -129,12 +131,14 @@ def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
         gamma4=gamma4, bound=bound if gammas is not None else None, proven_bound=proven,
         decay_rate=rho, exact=certificate.exact, chain=detector.joint(sys.generator),
         detector=detector)
+    return verify_sampled(result, sys, period, detector)
 
 
 def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
                            solver: str | None = None, margin: float = SSC_MARGIN,
                            dilation: float | None = None,
-                           solver_options: dict | None = None) -> DetectorSynthesisResult:
+                           solver_options: dict | None = None,
+                           sample_period: float | None = None) -> DetectorSynthesisResult:
     r"""Stabilising gains indexed by the detector output (Proposition 2 on the joint chain).
 
     The LMIs of eq. 24 for every joint state :math:`a = (i, \ell)` with the generator of
@@ -160,6 +164,7 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
         :math:`S_a` from the structural constraint; None (default) for the plain form.
     solver_options : dict, optional
         Keyword arguments of ``cvxpy.Problem.solve``.
+    %s
 
     Returns
     -------
@@ -186,13 +191,14 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
     (1, True, True)
     """
     return _synthesise(sys, detector, None, margin, dilation, solver, solver_options,
-                       "detector_ssc_synthesis")
+                       "detector_ssc_synthesis", sample_period)
 
 
 def detector_pgc_synthesis(sys: MarkovJumpSystem, detector: Detector, gamma1: float,
                            gamma2: float, gamma3: float, *, solver: str | None = None,
                            margin: float = PGC_MARGIN, dilation: float | None = None,
-                           solver_options: dict | None = None) -> DetectorSynthesisResult:
+                           solver_options: dict | None = None,
+                           sample_period: float | None = None) -> DetectorSynthesisResult:
     r"""Performance guaranteed gains indexed by the detector output (problem 39, joint chain).
 
     Minimises :math:`\gamma_4` subject to :math:`\|B_i F_\ell D_i\|_F \le \gamma_4` for
@@ -222,6 +228,7 @@ def detector_pgc_synthesis(sys: MarkovJumpSystem, detector: Detector, gamma1: fl
         :math:`S_a` from the structural constraint; None (default) for the plain form.
     solver_options : dict, optional
         Keyword arguments of ``cvxpy.Problem.solve``.
+    %s
 
     Returns
     -------
@@ -249,4 +256,8 @@ def detector_pgc_synthesis(sys: MarkovJumpSystem, detector: Detector, gamma1: fl
     [array([[ 0.  , -2.52]]), array([[-2.61, -1.76]])]
     """
     return _synthesise(sys, detector, (gamma1, gamma2, gamma3), margin, dilation, solver,
-                       solver_options, "detector_pgc_synthesis")
+                       solver_options, "detector_pgc_synthesis", sample_period)
+
+
+detector_ssc_synthesis.__doc__ = detector_ssc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
+detector_pgc_synthesis.__doc__ = detector_pgc_synthesis.__doc__ % SAMPLE_PERIOD_DOC

@@ -93,7 +93,14 @@ from .._linalg import readonly
 from .._sdp import require_cvxpy, resolve_solver
 from .._validation import check_positive
 from ..design.criteria import GuaranteedCost, LyapunovCheck
-from ..design.pipeline import Design, design, finish
+from ..design.pipeline import (
+    SAMPLE_PERIOD_DOC,
+    Design,
+    check_period,
+    design,
+    finish,
+    verify_sampled,
+)
 from ..design.result import DesignResult, SolverFacts, frozen_gains
 from ..model import MarkovJumpSystem, check_system
 from ._common import PGC_MARGIN, SSC_MARGIN, check_vertices, conservatism
@@ -287,6 +294,7 @@ def ssc_synthesis(
     margin: float = SSC_MARGIN,
     generators: Sequence[Any] | None = None,
     solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> SynthesisResult:
     r"""Stochastic stabilising control by LMIs: Proposition 2 (paper equations 23 and 24).
 
@@ -318,6 +326,7 @@ def ssc_synthesis(
         which certifies every generator in their convex hull (module docstring).
     solver_options : dict, optional
         Keyword arguments passed to ``cvxpy.Problem.solve``.
+    %s
 
     Returns
     -------
@@ -360,13 +369,14 @@ def ssc_synthesis(
     """
     cp = require_cvxpy("ssc_synthesis")
     sys = check_system(sys, "sys")
+    period = check_period(sys, sample_period)
     margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
     done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
                   "SSC synthesis", compiled=lmi.problem)
-    return _result(lmi, done, "SSC synthesis")
+    return verify_sampled(_result(lmi, done, "SSC synthesis"), sys, period)
 
 
 def pgc_synthesis(
@@ -379,6 +389,7 @@ def pgc_synthesis(
     margin: float = PGC_MARGIN,
     generators: Sequence[Any] | None = None,
     solver_options: dict | None = None,
+    sample_period: float | None = None,
 ) -> SynthesisResult:
     r"""Performance guaranteed control by LMIs (Proposition 3, problem 39).
 
@@ -416,6 +427,7 @@ def pgc_synthesis(
         common :math:`S, Y, F` (robust design over their convex hull).
     solver_options : dict, optional
         Keyword arguments passed to ``cvxpy.Problem.solve``.
+    %s
 
     Returns
     -------
@@ -458,6 +470,7 @@ def pgc_synthesis(
     """
     cp = require_cvxpy("pgc_synthesis")
     sys = check_system(sys, "sys")
+    period = check_period(sys, sample_period)
     margin = check_positive(margin, "margin")
     criterion = GuaranteedCost.checked(gamma1, gamma2, gamma3, margin, sys.isdtime())
     solver = resolve_solver(cp, solver)
@@ -466,4 +479,8 @@ def pgc_synthesis(
     lmi.set_design(*criterion.design)
     done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
                   "PGC synthesis", compiled=lmi.problem)
-    return _result(lmi, done, "PGC synthesis")
+    return verify_sampled(_result(lmi, done, "PGC synthesis"), sys, period)
+
+
+ssc_synthesis.__doc__ = ssc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
+pgc_synthesis.__doc__ = pgc_synthesis.__doc__ % SAMPLE_PERIOD_DOC

@@ -65,9 +65,12 @@ class LQRResult(DesignResult):
     system : MarkovJumpSystem
         The system the gains were computed for.
     method : str
-        ``'newton'`` (start-up sweeps then Newton-Kleinman) or, in discrete time,
-        ``'value iteration'`` (the coupled Riccati map iterated from 0; then
-        ``startup_iterations`` counts its steps and ``iterations`` is 0).
+        ``'riccati'``: the family of the method, as in every :class:`mjls.DesignResult`.
+    iteration : str
+        Which Riccati iteration solved it: ``'newton'`` (start-up sweeps then
+        Newton-Kleinman) or, in discrete time, ``'value iteration'`` (the coupled Riccati
+        map iterated from 0; then ``startup_iterations`` counts its steps and
+        ``iterations`` is 0).
     closed_loop : MarkovJumpSystem
         The state-feedback loop ``A_i + B_i K_i`` of :attr:`system` (:meth:`close`).
     abscissa : float
@@ -96,7 +99,8 @@ class LQRResult(DesignResult):
     stability: StabilityResult
     discount: float
     system: MarkovJumpSystem = field(repr=False)
-    method: str = "newton"
+    method: str = "riccati"
+    iteration: str = "newton"
 
     def _title(self) -> str:
         return (f"LQRResult: {len(self.gains)} modes, gains of shape {self.gains[0].shape}, "
@@ -104,7 +108,7 @@ class LQRResult(DesignResult):
 
     def _rows(self) -> list[_report.Row]:
         verdict = "mean-square stable" if self.stability.stable else "NOT mean-square stable"
-        return [("residual", f"{self.residual:.2e}", f"by {self.method}"),
+        return [("residual", f"{self.residual:.2e}", f"by {self.iteration}"),
                 ("startup_iterations", str(self.startup_iterations), "start-up steps"),
                 ("iterations", str(self.iterations), "Newton steps"),
                 ("abscissa", _report.num(self.abscissa), f"loop {verdict}")]
@@ -307,7 +311,7 @@ def lqr(
         gains=gains, closed_loop=close_state_feedback(sys, gains), criterion="LQR",
         feedback="state", abscissa=verdict.abscissa, certificate=_frozen(P), P=_frozen(P),
         residual=residual, iterations=newton, startup_iterations=sweeps, stability=verdict,
-        discount=beta, system=sys, method=method,
+        discount=beta, system=sys, iteration=method,
     )
 
 
