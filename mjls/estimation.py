@@ -226,7 +226,7 @@ def informative_channels(sys: MarkovJumpSystem) -> tuple[np.ndarray, ...]:
     return tuple(out)
 
 
-class _SampledModel:
+class SampledModel:
     """Per-mode matrices of a discrete-time MJLS as the filters use them."""
 
     def __init__(self, sys: Any) -> None:
@@ -345,7 +345,7 @@ class ModeKalmanFilter:
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise ImportError(
                 "ModeKalmanFilter needs filterpy: pip install 'mjls[kalman]'") from exc
-        self._model = _SampledModel(sys)
+        self._model = SampledModel(sys)
         x0, P0 = self._model.initial(initial_state, initial_cov)
         n, p = sys.nstates, sys.noutputs
         self.kf = KalmanFilter(dim_x=n, dim_z=p, dim_u=sys.ninputs + sys.ndisturbances)
@@ -445,7 +445,7 @@ class BatchKalmanFilter:
 
     def __init__(self, sys: MarkovJumpSystem, n_paths: int, initial_state: Any = None,
                  initial_cov: Any = None) -> None:
-        self._model = model = _SampledModel(sys)
+        self._model = model = SampledModel(sys)
         n_paths = check_int(n_paths, "n_paths")
         n = sys.nstates
         if initial_state is not None and np.ndim(initial_state) == 2:

@@ -66,7 +66,7 @@ from scipy.special import logsumexp
 from scipy.stats import chi2
 
 from ._validation import as_matrix, as_vector, check_distribution, check_int, check_positive
-from .estimation import _SampledModel
+from .estimation import SampledModel
 from .model import MarkovJumpSystem, check_system
 from .simulation import Controller
 
@@ -165,7 +165,7 @@ class IMMFilter:
         N, n, p = sys.nmodes, sys.nstates, sys.noutputs
         if N < 2:
             raise ValueError(f"sys must have at least two modes for an IMM, got {N}")
-        x0, P0 = _SampledModel(sys).initial(initial_state, initial_cov)
+        x0, P0 = SampledModel(sys).initial(initial_state, initial_cov)
         mu0 = (sys.stationary_distribution() if initial_probabilities is None
                else check_distribution(initial_probabilities, N, "initial_probabilities"))
         alpha = check_positive(outlier_probability, "outlier_probability")

@@ -14,16 +14,21 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_mode_stack, check_generator, check_positive
+from .._validation import (
+    as_mode_stack,
+    check_generator,
+    check_positive,
+    input_stack,
+    output_stack,
+)
 from ..detector import Detector
 from ..estimation import discretize
-from ..hinf import _input_stack, _output_stack
 from ..model import MarkovJumpSystem
 from .cost import LoopCost
 from .structure import GainStructure
 
 
-def _joint(plant: MarkovJumpSystem, detector: Detector):
+def joint_loop(plant: MarkovJumpSystem, detector: Detector):
     """The open loop on the joint chain of (mode, detector output), and its index maps."""
     if detector.nmodes != plant.nmodes or detector.isctime() != plant.isctime():
         raise ValueError(f"detector must have {plant.nmodes} modes and the time domain of sys")
@@ -52,12 +57,12 @@ class TuneProblem:
         if self.sample_period is not None and not sys.isctime():
             raise ValueError("sample_period needs a continuous-time sys (it is sampled here)")
         self.measurement = measurement
-        self.Cz = _output_stack(sys, "state" if output is None else output)
+        self.Cz = output_stack(sys, "state" if output is None else output)
         self.Du = (np.repeat(np.eye(m)[None], N, axis=0) if control_weight is None
                    else np.asarray(as_mode_stack(control_weight, "control_weight", N,
                                                  (None, m)), dtype=float))
         W = (np.asarray(sys.stacked.process_noise, dtype=float) if input is None
-             else _input_stack(sys, input, "process_noise"))
+             else input_stack(sys, input, "process_noise"))
         state = feedback == "state"
         C = np.repeat(np.eye(n)[None], N, axis=0) if state else sys.stacked.C
         D = np.zeros((N, C.shape[1], 0)) if state else sys.stacked.noise
@@ -75,7 +80,7 @@ class TuneProblem:
             if detector is None:
                 self.modes, self.outputs, loop_plant = np.arange(N), None, mode_plant
             else:
-                joint, modes, outputs = _joint(plant, detector)
+                joint, modes, outputs = joint_loop(plant, detector)
                 self._check_chain(modes, outputs)
                 loop_plant = self._sampled(joint)
             self.mode_plants.append(mode_plant)

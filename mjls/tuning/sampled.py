@@ -19,7 +19,7 @@ from ..estimation import discretize
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
-from .problem import _joint
+from .problem import joint_loop
 
 __all__ = ["check_sampled"]
 
@@ -93,7 +93,7 @@ def check_sampled(
         if not isinstance(detector, Detector):
             raise ValueError(f"detector must be a Detector or None, got "
                              f"{type(detector).__name__}")
-        plant, _, index = _joint(plant, detector)
+        plant, _, index = joint_loop(plant, detector)
         count = detector.noutputs
     K = as_mode_stack(gains, "gains", count, (sys.ninputs, plant.noutputs))
     loop = discretize(plant, h, measurement=measurement).feedback(np.asarray(K)[index])
