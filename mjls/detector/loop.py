@@ -31,7 +31,8 @@ def _check_timebase(dt: float | bool, detector: Detector, what: str) -> None:
     if detector.isctime() != ctime:
         raise ValueError(
             f"detector must be {'continuous' if ctime else 'discrete'}-time as {what} = "
-            f"{dt!r} says, got detector.dt = {detector.dt!r}")
+            f"{dt!r} says (a system and its detector must both be continuous-time or both "
+            f"discrete-time), got detector.dt = {detector.dt!r}")
     if ctime or dt is True or detector.dt is True:
         return
     if not math.isclose(float(dt), float(detector.dt), rel_tol=1e-12):
