@@ -1,0 +1,1 @@
+"""Design: turning a design problem into verified gains."""
