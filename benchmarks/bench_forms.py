@@ -211,7 +211,7 @@ def lqr_time(data: dict) -> float:
 def _child(conn, fn, args):
     try:
         conn.send(fn(*args))
-    except Exception as exc:  # reported in the table, not raised
+    except Exception as exc:  # e.g. the H-infinity analysis failing: counted in the table
         conn.send({"certified": False, "time": float("nan"), "error": repr(exc)[:120]})
     conn.close()
 
@@ -242,13 +242,17 @@ def _detector_index(data: dict, M: int):
 
 # -- the groups -------------------------------------------------------------------------------
 def _row(label: str, results: list[dict]) -> str:
+    if all("skipped" in r for r in results):
+        return f"| {label} | n/a ({results[0]['skipped']}) | - | - | - |"
     ok = sum(r["certified"] for r in results)
     times = [r["time"] for r in results if np.isfinite(r.get("time", np.nan))]
     over = sum(bool(r.get("timeout")) for r in results)
     med = f"{np.median(times):.2f}" if times else "-"
     solves = [r["solve"] for r in results if "solve" in r]
     solve = f"{np.median(solves):.2f}" if solves else "-"
-    note = f" ({over} over the limit)" if over else ""
+    errors = sum("error" in r for r in results)
+    notes = [f"{over} over the limit"] * bool(over) + [f"{errors} raised"] * bool(errors)
+    note = f" ({', '.join(notes)})" if notes else ""
     return (f"| {label} | {ok}/{len(results)}{note} | {med} | {max(times, default=0):.2f} | "
             f"{solve} |")
 
@@ -304,7 +308,7 @@ def _detector_forward(data, design, dilation):
 def _detector_congruence(data, design):
     det, _ = _detector_index(data, data["A"].shape[0])
     if design == "stab" and data["discrete"]:
-        return {"certified": False, "time": float("nan"), "error": "continuous time only"}
+        return {"certified": False, "time": float("nan"), "skipped": "continuous time only"}
     return congruence(data, design, "output", detector=det)
 
 
