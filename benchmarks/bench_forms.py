@@ -272,8 +272,8 @@ def group(kind: str, sizes, seeds: int, timeout: float, designs=("stab", "H2", "
             if kind == "state":
                 lq = [lqr_time(d) for d in cases]
                 ok = [t for t in lq if np.isfinite(t)]
-                print(f"| {tag} lqr | {len(ok)}/{len(lq)} | {np.median(ok):.3f} | "
-                      f"{max(ok):.3f} | - |")
+                med, top = (f"{np.median(ok):.3f}", f"{max(ok):.3f}") if ok else ("-", "-")
+                print(f"| {tag} lqr | {len(ok)}/{len(lq)} | {med} | {top} | - |")
             for design in designs:
                 new = [limited(forward, (d, design), timeout) for d in cases]
                 print(_row(f"{tag} {design} new", new), flush=True)
