@@ -11,6 +11,7 @@ functions that need them.
 
 from __future__ import annotations
 
+from .chains import ProductChain, product_chain
 from .detector import (
     Detector,
     DetectorGain,
@@ -95,6 +96,7 @@ __all__ = [
     "NormSynthesis",
     "PGCSweep",
     "PerceptionLog",
+    "ProductChain",
     "RiccatiMonteCarlo",
     "SimulationResult",
     "StabilityResult",
@@ -128,6 +130,7 @@ __all__ = [
     "pgc_synthesis",
     "plot_bands",
     "plot_modes",
+    "product_chain",
     "simulate",
     "simulate_jumps",
     "ssc_synthesis",
