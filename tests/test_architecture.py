@@ -42,7 +42,7 @@ def _layer(module: str) -> int:
         return 1
     if module == "mjls._lyapunov":
         return 2
-    if module == "mjls.acc" or module.startswith("mjls.acc."):
+    if module.split(".")[:2] in (["mjls", "acc"], ["mjls", "platoon"]):
         return 4
     return 3
 

@@ -1,0 +1,482 @@
+r"""The platoon study: every design in every scenario, exact analysis and Monte Carlo.
+
+For each platoon size K, scenario (the ACC study's: 2 = leader acceleration ``sin t`` with
+the low misdetection rate, 3 = the same with the high rate) and design
+(:mod:`mjls.platoon.designs`; IDM as the perception-unaware baseline of the ACC study), the
+study computes
+
+* exact mean-square stability of the loop on the scenario's platoon (:func:`mjls.ms_stability`);
+* the mean-square L2 gain from the leader's acceleration to follower k's gap error,
+  :func:`mjls.hinf_norm` with the output selecting that gap, for every k: *string stability*
+  is that gain non-increasing in k (within the certificate's relative accuracy
+  :data:`STRING_RTOL`);
+* the stationary RMS gap error of every follower under the measurement noise
+  (:func:`mjls.steady_state_moment`, no disturbance);
+* Monte Carlo paths of the loop (:func:`mjls.simulate`) with the exact mean and covariance
+  (:func:`mjls.moment_response`) beside them, from the initial condition of
+  :func:`~mjls.platoon.initial_state`.
+
+The linear loops are simulated in continuous time (``u = K_i y`` with white measurement
+noise, exact), IDM under sampled-data control at :data:`SAMPLE_PERIOD` with dead reckoning
+through a misdetection, as in the ACC study's robust setup.
+
+The gain to follower k of a loop whose followers 1..k use only their own flags and
+measurements (the own-flag designs) is computed on the platoon of the first k followers:
+their states do not depend on the later followers', and their chain is the product of the
+first k factors, so the two loops have the same input-output map in law.  The centralised
+design lets every follower use every flag, so its gains are computed on the whole platoon.
+"""
+
+from __future__ import annotations
+
+import math
+import sys as _sys
+import time as _time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._threads import blas_threads
+from .._validation import check_int
+from ..acc.setting import time_grid
+from ..hinf import hinf_norm
+from ..model import MarkovJumpSystem
+from ..moments import moment_response, ms_stability, steady_state_moment
+from ..simulation import simulate
+from .baseline import PlatoonIDM
+from .designs import (
+    PlatoonDesign,
+    centralised_design,
+    decentralised_available,
+    decentralised_design,
+    isolated_design,
+)
+from .model import (
+    gap_output,
+    initial_mode,
+    initial_state,
+    platoon_chain,
+    platoon_model,
+    scenario_of,
+)
+
+__all__ = [
+    "DEFAULT_SCENARIOS",
+    "DEFAULT_VEHICLES",
+    "SAMPLE_PERIOD",
+    "STRING_RTOL",
+    "DesignRun",
+    "PlatoonStudy",
+    "follower_gains",
+    "run_study",
+    "string_stable",
+    "write_results",
+]
+
+#: Platoon sizes of the default run.
+DEFAULT_VEHICLES = (3, 4)
+
+#: Scenarios of the default run: ``sin t`` leader, low and high misdetection rate.
+DEFAULT_SCENARIOS = (2, 3)
+
+#: Period of the sampled IDM baseline (s), the ACC study's.
+SAMPLE_PERIOD = 0.05
+
+#: Relative slack of the string-stability verdict: the relative accuracy of the certified
+#: gains (``mjls.hinf_norm``'s default ``rtol``).
+STRING_RTOL = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class DesignRun:
+    """One design in one scenario: the exact facts and the Monte Carlo summary.
+
+    Attributes
+    ----------
+    design : str
+    vehicles : int
+    scenario : int
+    linear : bool
+        Whether the loop is linear (exact moments exist), False for IDM.
+    stable : bool or None
+        Exact mean-square stability on the scenario's platoon (None: not linear).
+    abscissa : float
+        Mean-square abscissa (NaN if not linear).
+    l2_gain : ndarray, shape (K,)
+        Certified mean-square L2 gain from the leader's acceleration to each follower's gap
+        error (inf if unstable, NaN if not linear).
+    stationary_rms : ndarray, shape (K,)
+        Stationary RMS gap error under the measurement noise (inf / NaN likewise).
+    time : ndarray, shape (T,)
+    mean, std : ndarray, shape (K, T)
+        Monte Carlo mean and standard deviation of every follower's gap error.
+    exact_mean, exact_std : ndarray, shape (K, T) or None
+        The exact moments of the same quantities (linear loops).
+    rms_gap_error, min_gap, collision_rate : ndarray, shape (K,)
+        Per follower over the run: RMS gap error over paths and time, smallest gap of any
+        path, share of paths whose gap reached 0.
+    mode_path : ndarray, shape (T,)
+        Joint mode of the first path (for the mode-path figure).
+    seconds, cpu_seconds : float
+        Wall and process CPU time the analysis took.
+    simulation : Any
+        The :class:`~mjls.SimulationResult` (kept for the figures; not pickled into
+        reports).
+    exact : Any
+        The :class:`~mjls.MomentResponse` or None.
+
+    Examples
+    --------
+    >>> from mjls.platoon.study import run_study
+    >>> run = run_study([2], [3], n_paths=10, horizon=1.0).run(2, 3, "IDM")
+    >>> run.linear, run.string_stable, run.mean.shape
+    (False, None, (2, 21))
+    """
+
+    design: str
+    vehicles: int
+    scenario: int
+    linear: bool
+    stable: bool | None
+    abscissa: float
+    l2_gain: np.ndarray
+    stationary_rms: np.ndarray
+    time: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    exact_mean: np.ndarray | None
+    exact_std: np.ndarray | None
+    rms_gap_error: np.ndarray
+    min_gap: np.ndarray
+    collision_rate: np.ndarray
+    mode_path: np.ndarray
+    seconds: float
+    cpu_seconds: float
+    simulation: Any = field(repr=False, default=None)
+    exact: Any = field(repr=False, default=None)
+
+    @property
+    def string_stable(self) -> bool | None:
+        """Gain to follower k non-increasing in k (None for a nonlinear loop)."""
+        return string_stable(self.l2_gain) if self.linear else None
+
+
+@dataclass(frozen=True, eq=False)
+class PlatoonStudy:
+    """All runs of a study and the designs they used.
+
+    Attributes
+    ----------
+    runs : list of DesignRun
+    designs : dict
+        ``(K, name) -> PlatoonDesign``.
+    unavailable : dict
+        ``name -> reason`` for designs that could not be computed.
+    seed, n_paths, horizon : int, int, float
+
+    Examples
+    --------
+    >>> from mjls.platoon.study import run_study
+    >>> study = run_study([1], [2], n_paths=10, horizon=1.0)
+    >>> [run.design for run in study.runs]
+    ['isolated PGC', 'centralised PGC', 'IDM']
+    """
+
+    runs: list[DesignRun]
+    designs: dict
+    unavailable: dict
+    seed: int
+    n_paths: int
+    horizon: float
+
+    def run(self, vehicles: int, scenario: int, design: str) -> DesignRun:
+        """The run of one design in one scenario."""
+        for r in self.runs:
+            if (r.vehicles, r.scenario, r.design) == (vehicles, scenario, design):
+                return r
+        raise KeyError(f"no run of {design!r} with {vehicles} followers in scenario {scenario}")
+
+
+def string_stable(gains: Any, rtol: float = STRING_RTOL) -> bool:
+    """Whether ``gains[k + 1] <= (1 + rtol) gains[k]`` for every k (and all finite).
+
+    Examples
+    --------
+    >>> from mjls.platoon.study import string_stable
+    >>> string_stable([0.9, 0.8, 0.8]), string_stable([0.5, 0.6])
+    (True, False)
+    """
+    g = np.asarray(gains, dtype=float)
+    return bool(np.all(np.isfinite(g)) and np.all(g[1:] <= (1.0 + rtol) * g[:-1]))
+
+
+def _prefix_gains(gains: np.ndarray, k: int) -> np.ndarray | None:
+    """Gains of the first k followers' loop if they use only the first k flags and outputs."""
+    N, K = gains.shape[0], gains.shape[1]
+    per_prefix = gains.reshape(2**k, N // 2**k, K, 2 * K)[:, :, :k, :]
+    if np.any(per_prefix[..., 2 * k:]) or np.any(per_prefix != per_prefix[:, :1]):
+        return None
+    return per_prefix[:, 0, :, :2 * k]
+
+
+def follower_gains(gains: Any, scenario: Any, *, solver: str | None = None) -> np.ndarray:
+    """Mean-square L2 gain from the leader's acceleration to each follower's gap error.
+
+    Parameters
+    ----------
+    gains : array_like, shape (N, K, 2K)
+        Joint-mode gains ``u = K_i y`` of the platoon.
+    scenario : int or Scenario
+        Whose perception generator the loop has.
+    solver : str, optional
+        Passed to :func:`mjls.hinf_norm`.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        The certified value of :func:`mjls.hinf_norm` (``inf`` if the loop is not
+        mean-square stable).  Followers whose gains depend only on their own and their
+        predecessors' flags and measurements are analysed on the shorter platoon (module
+        docstring).
+
+    Examples
+    --------
+    >>> from mjls.platoon import isolated_design
+    >>> from mjls.platoon.study import follower_gains
+    >>> follower_gains(isolated_design(2).gains, 1).round(3)
+    array([0.48 , 0.601])
+    """
+    gains = np.asarray(gains, dtype=float)
+    K = gains.shape[1]
+    out = np.empty(K)
+    for k in range(1, K + 1):
+        sub = _prefix_gains(gains, k)
+        if sub is not None:
+            loop, output = platoon_model(k, scenario).feedback(sub), gap_output(k, k)
+        else:
+            loop, output = platoon_model(K, scenario).feedback(gains), gap_output(K, k)
+        out[k - 1] = hinf_norm(loop, input="disturbance", output=output, solver=solver).norm
+    return out
+
+
+def _gap_moments(x: np.ndarray) -> np.ndarray:
+    """Gap errors ``-x_{1,k}`` from states (..., 2K, T)."""
+    return -x[..., 0::2, :]
+
+
+def _exact_part(loop: MarkovJumpSystem, t: np.ndarray, K: int, d: np.ndarray):
+    stability = ms_stability(loop)
+    rms = np.full(K, np.inf)
+    if stability.stable:
+        X = steady_state_moment(loop)
+        rms = np.sqrt(np.diag(X)[0::2])
+    exact = moment_response(loop, t, initial_state(K), initial_mode(K), d)
+    return stability, rms, exact
+
+
+@dataclass(frozen=True)
+class _Job:
+    vehicles: int
+    scenario: int
+    name: str
+    gains: np.ndarray | None
+    n_paths: int
+    horizon: float
+    seed: int
+    index: int
+
+
+def _run_job(job: _Job) -> DesignRun:
+    # the jobs are the parallelism; BLAS threads on small matrices only contend (mjls._threads)
+    with blas_threads(1):
+        return _analyse(job)
+
+
+def _analyse(job: _Job) -> DesignRun:
+    start = (_time.perf_counter(), _time.process_time())
+    K = job.vehicles
+    scenario = scenario_of(job.scenario)
+    plant = platoon_model(K, scenario)
+    t = time_grid(job.horizon, SAMPLE_PERIOD)
+    d = scenario.disturbance(t)
+    rng = np.random.default_rng([job.seed, K, job.scenario, job.index])
+    common = {"n_paths": job.n_paths, "rng": rng, "disturbance": d}
+    if job.gains is None:
+        chain = platoon_chain(K, scenario.generator)
+        controller = PlatoonIDM(SAMPLE_PERIOD, chain.factors)
+        sim = simulate(plant, t, initial_state(K), initial_mode(K), controller=controller,
+                       **common)
+        nan = np.full(K, np.nan)
+        facts = dict(linear=False, stable=None, abscissa=math.nan, l2_gain=nan,
+                     stationary_rms=nan, exact=None)
+    else:
+        loop = plant.feedback(job.gains)
+        sim = simulate(loop, t, initial_state(K), initial_mode(K), **common)
+        stability, rms, exact = _exact_part(loop, t, K, d)
+        l2 = follower_gains(job.gains, scenario) if stability.stable else np.full(K, np.inf)
+        facts = dict(linear=True, stable=bool(stability.stable),
+                     abscissa=float(stability.abscissa), l2_gain=l2, stationary_rms=rms,
+                     exact=exact)
+    return _summarise(job, sim, facts, _time.perf_counter() - start[0],
+                      _time.process_time() - start[1])
+
+
+def _summarise(job: _Job, sim: Any, facts: dict, seconds: float, cpu: float) -> DesignRun:
+    e = _gap_moments(np.asarray(sim.states))
+    gap = 5.0 + e
+    exact = facts["exact"]
+    ex_mean = ex_std = None
+    if exact is not None:
+        ex_mean = _gap_moments(exact.mean)
+        ex_std = exact.std[0::2]
+    return DesignRun(
+        job.name, job.vehicles, job.scenario, time=np.asarray(sim.time),
+        mean=e.mean(axis=0), std=e.std(axis=0), exact_mean=ex_mean, exact_std=ex_std,
+        rms_gap_error=np.sqrt(np.mean(e**2, axis=(0, 2))), min_gap=gap.min(axis=(0, 2)),
+        collision_rate=np.mean(np.any(gap <= 0.0, axis=2), axis=0),
+        mode_path=np.asarray(sim.modes)[0], seconds=seconds, cpu_seconds=cpu, simulation=sim,
+        **facts)
+
+
+def _designs(vehicles: Sequence[int], say) -> tuple[dict, dict]:
+    designs: dict[tuple[int, str], PlatoonDesign] = {}
+    unavailable: dict[str, str] = {}
+    makers = [("isolated PGC", isolated_design), ("centralised PGC", centralised_design)]
+    for K in vehicles:
+        for name, make in makers:
+            start = _time.perf_counter()
+            designs[K, name] = make(K)
+            say(f"K = {K} {name}: designed and verified in "
+                f"{_time.perf_counter() - start:.2f} s")
+        for criterion in ("PGC", "Hinf"):
+            name = f"decentralised {criterion}"
+            if not decentralised_available():
+                unavailable[name] = "needs mjls.tune (structured gains), not installed"
+                continue
+            designs[K, name] = decentralised_design(K, criterion)
+    return designs, unavailable
+
+
+def _stderr(message: str) -> None:
+    print(message, file=_sys.stderr, flush=True)
+
+
+def run_study(
+    vehicles: Sequence[int] = DEFAULT_VEHICLES,
+    scenarios: Sequence[int] = DEFAULT_SCENARIOS,
+    *,
+    n_paths: int = 300,
+    horizon: float = 20.0,
+    seed: int = 0,
+    jobs: int = 1,
+    progress: bool = False,
+) -> PlatoonStudy:
+    """Design, verify and analyse every platoon controller (module docstring).
+
+    Parameters
+    ----------
+    vehicles : sequence of int
+        Platoon sizes K.
+    scenarios : sequence of int
+        ACC scenarios (1, 2, 3).
+    n_paths : int
+        Monte Carlo paths per run.
+    horizon : float
+        Simulated time in seconds, a multiple of :data:`SAMPLE_PERIOD`.
+    seed : int
+        Seed of every random draw.
+    jobs : int
+        Processes for the runs (1: one after the other); the results do not depend on it.
+    progress : bool
+        Write progress lines to standard error.
+
+    Returns
+    -------
+    PlatoonStudy
+
+    Examples
+    --------
+    >>> from mjls.platoon.study import run_study
+    >>> study = run_study([2], [2], n_paths=20, horizon=2.0)
+    >>> run = study.run(2, 2, "isolated PGC")
+    >>> run.stable, run.l2_gain.round(3), run.string_stable
+    (True, array([0.48 , 0.601]), False)
+    """
+    vehicles = [check_int(K, "vehicles", 1, 8) for K in vehicles]
+    scenarios = [scenario_of(s).number for s in scenarios]
+    n_paths = check_int(n_paths, "n_paths")
+    seed = check_int(seed, "seed", 0)
+    jobs = check_int(jobs, "jobs")
+    time_grid(horizon, SAMPLE_PERIOD)
+    say = _stderr if progress else (lambda message: None)
+    with blas_threads(1):
+        designs, unavailable = _designs(vehicles, say)
+    todo = []
+    for K in vehicles:
+        names = [name for (k, name) in designs if k == K] + ["IDM"]
+        for s in scenarios:
+            for name in names:
+                gains = designs[K, name].gains if name != "IDM" else None
+                todo.append(_Job(K, s, name, gains, n_paths, float(horizon), seed,
+                                 len(todo)))
+    runs = _execute(todo, jobs, say)
+    return PlatoonStudy(runs, designs, unavailable, seed, n_paths, float(horizon))
+
+
+def _execute(todo: list[_Job], jobs: int, say) -> list[DesignRun]:
+    def report(run: DesignRun) -> DesignRun:
+        say(f"K = {run.vehicles} scenario {run.scenario} {run.design:>16}: "
+            f"{run.seconds:6.2f} s ({run.cpu_seconds:6.2f} s CPU), "
+            f"L2 gains {np.round(run.l2_gain, 3)}")
+        return run
+
+    if jobs == 1 or len(todo) == 1:
+        return [report(_run_job(job)) for job in todo]
+    # the largest platoons first, so that the pool is not left waiting for them
+    order = sorted(range(len(todo)), key=lambda k: -todo[k].vehicles)
+    results: list[DesignRun | None] = [None] * len(todo)
+    with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
+        futures = {k: pool.submit(_run_job, todo[k]) for k in order}
+        for k in order:
+            results[k] = report(futures[k].result())
+    return [r for r in results if r is not None]
+
+
+def write_results(study: PlatoonStudy, out: str | Path) -> list[Path]:
+    """Write the figures (PNG), ``metrics.csv`` and ``metrics.md`` into ``out``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mjls.platoon.study import run_study, write_results
+    >>> study = run_study([1], [2], n_paths=10, horizon=1.0)
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     names = sorted(p.name for p in write_results(study, tmp))
+    >>> names[:3]
+    ['gaps_K1_s2_IDM.png', 'gaps_K1_s2_centralised_PGC.png', 'gaps_K1_s2_isolated_PGC.png']
+    """
+    from .figures import plot_gain_profile, plot_gap_bands, plot_platoon_modes
+    from .report import metrics_markdown, write_metrics_csv
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for run in study.runs:
+        slug = run.design.replace(" ", "_")
+        files.append(plot_gap_bands(run, folder / f"gaps_K{run.vehicles}_s{run.scenario}_"
+                                                   f"{slug}.png"))
+    for K in sorted({r.vehicles for r in study.runs}):
+        for s in sorted({r.scenario for r in study.runs}):
+            first = next(r for r in study.runs if (r.vehicles, r.scenario) == (K, s))
+            files.append(plot_platoon_modes(first, folder / f"modes_K{K}_s{s}.png"))
+        for what in ("l2_gain", "stationary_rms"):
+            files.append(plot_gain_profile(study, K, what, folder / f"{what}_K{K}.png"))
+    files.append(write_metrics_csv(study, folder / "metrics.csv"))
+    md = folder / "metrics.md"
+    md.write_text(metrics_markdown(study), encoding="utf-8")
+    files.append(md)
+    return files
