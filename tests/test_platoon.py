@@ -28,7 +28,12 @@ from mjls.platoon import (
 from mjls.platoon.__main__ import main
 from mjls.platoon.baseline import PlatoonIDM
 from mjls.platoon.report import verdict
-from mjls.platoon.study import _prefix_gains, follower_gains, run_study, string_stable
+from mjls.platoon.study import (
+    _prefix_gains,
+    follower_gains,
+    run_study,
+    string_stable,
+)
 
 
 # -- the model ----------------------------------------------------------------------------
@@ -153,9 +158,18 @@ def test_centralised_design_is_verified_and_uses_every_flag():
     assert stability.stable and stability.abscissa == pytest.approx(design.abscissa)
     assert _prefix_gains(design.gains, 1) is None      # follower 1 reads follower 2's flag
     reported = follower_gains(design.gains, 1)
-    direct = [mjls.hinf_norm(loop, input="disturbance", output=gap_output(2, k)).norm
-              for k in (1, 2)]
-    np.testing.assert_allclose(reported, direct, rtol=2e-3)
+    for k in (1, 2):
+        _check_gain(reported[k - 1], loop, gap_output(2, k))
+
+
+def _check_gain(reported, loop, output):
+    """The reported gain is hinf_norm's certified value, or NaN exactly when it fails."""
+    if np.isnan(reported):
+        with pytest.raises(mjls.InfeasibleError):
+            mjls.hinf_norm(loop, input="disturbance", output=output)
+    else:
+        cert = mjls.hinf_norm(loop, input="disturbance", output=output)
+        assert reported == pytest.approx(cert.norm, rel=2e-3)
 
 
 def test_stationary_rms_two_ways():
@@ -208,11 +222,13 @@ def test_reported_numbers_recomputed_on_the_loop(small_study):
         assert stability.stable == run.stable
         assert stability.abscissa == pytest.approx(run.abscissa)
         for k in (1, 2):
-            cert = mjls.hinf_norm(loop, input="disturbance", output=gap_output(2, k))
-            assert run.l2_gain[k - 1] == pytest.approx(cert.norm, rel=2e-3)
-        assert run.string_stable == string_stable(run.l2_gain)
-        assert verdict(run).startswith("string stable" if run.string_stable
-                                       else "string unstable")
+            _check_gain(run.l2_gain[k - 1], loop, gap_output(2, k))
+        if np.any(np.isnan(run.l2_gain)):
+            assert run.string_stable is None and verdict(run).startswith("not certified")
+        else:
+            assert run.string_stable == string_stable(run.l2_gain)
+            assert verdict(run).startswith("string stable" if run.string_stable
+                                           else "string unstable")
 
 
 def test_seeded_and_reproducible(small_study):

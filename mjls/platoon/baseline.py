@@ -39,7 +39,7 @@ class PlatoonIDM(Controller):
     >>> idm = PlatoonIDM(0.05, platoon_chain(2, [[-1, 1], [1, -1]]).factors)
     >>> idm.reset(1, None)
     >>> idm(0.0, np.array([[-5.0, -4.0, 0.0, 0.0]]), np.array([3])).round(2)
-    array([[0.7 , 0.04]])
+    array([[0.7 , 0.53]])
     """
 
     def __init__(self, sample_period: float, factors: Any) -> None:

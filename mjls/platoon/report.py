@@ -24,7 +24,7 @@ __all__ = ["COLUMNS", "metrics_markdown", "metrics_rows", "verdict", "write_metr
 #: Columns of ``metrics.csv``.
 COLUMNS = ("vehicles", "scenario", "misdetection", "design", "follower", "ms_stable",
            "string_stable", "l2_gain", "stationary_rms", "mc_rms_gap_error",
-           "exact_rms_gap_error", "min_gap", "collision_rate")
+           "exact_rms_gap_error", "late_amplitude", "min_gap", "collision_rate")
 
 
 def _exact_rms(run: DesignRun) -> np.ndarray:
@@ -54,7 +54,8 @@ def metrics_rows(study: PlatoonStudy) -> list[dict]:
                 follower=k + 1, ms_stable=run.stable, string_stable=run.string_stable,
                 l2_gain=float(run.l2_gain[k]), stationary_rms=float(run.stationary_rms[k]),
                 mc_rms_gap_error=float(run.rms_gap_error[k]),
-                exact_rms_gap_error=float(exact[k]), min_gap=float(run.min_gap[k]),
+                exact_rms_gap_error=float(exact[k]),
+                late_amplitude=float(run.late_amplitude[k]), min_gap=float(run.min_gap[k]),
                 collision_rate=float(run.collision_rate[k])))
     return rows
 
@@ -100,6 +101,11 @@ def verdict(run: DesignRun) -> str:
         return f"not mean-square stable (abscissa {run.abscissa:.3g})"
     g = run.l2_gain
     numbers = ", ".join(f"{v:.4f}" for v in g)
+    if run.string_stable is None:
+        missing = ", ".join(str(k + 1) for k in np.flatnonzero(np.isnan(g)))
+        late = ", ".join(f"{v:.4f}" for v in run.late_amplitude)
+        return (f"not certified: the solver failed on the gain to follower(s) {missing} "
+                f"(L2 gains {numbers}); late mean gap-error amplitudes {late} m")
     if run.string_stable:
         return f"string stable: L2 gains {numbers} non-increasing"
     k = int(np.flatnonzero(g[1:] > g[:-1])[0])
@@ -133,12 +139,13 @@ def metrics_markdown(study: PlatoonStudy) -> str:
         lines.append(f"| all | all | {name} | unavailable: {reason} |")
     lines += ["", "## Per follower", "",
               "| K | scenario | design | k | L2 gain | stationary RMS [m] | RMS gap error MC "
-              "[m] | exact [m] | min gap [m] | collisions |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "[m] | exact [m] | late amplitude [m] | min gap [m] | collisions |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in metrics_rows(study):
         lines.append(
             f"| {row['vehicles']} | {row['scenario']} | {row['design']} | {row['follower']} "
             f"| {_cell(row['l2_gain'], '.4f')} | {_cell(row['stationary_rms'])} "
             f"| {_cell(row['mc_rms_gap_error'])} | {_cell(row['exact_rms_gap_error'])} "
+            f"| {_cell(row['late_amplitude'])} "
             f"| {_cell(row['min_gap'], '.2f')} | {_cell(row['collision_rate'], '.3f')} |")
     return "\n".join(lines) + "\n"

@@ -30,6 +30,7 @@ design lets every follower use every flag, so its gains are computed on the whol
 from __future__ import annotations
 
 import math
+import multiprocessing
 import sys as _sys
 import time as _time
 from collections.abc import Sequence
@@ -43,6 +44,7 @@ import numpy as np
 from .._threads import blas_threads
 from .._validation import check_int
 from ..acc.setting import time_grid
+from ..exceptions import InfeasibleError
 from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem
 from ..moments import moment_response, ms_stability, steady_state_moment
@@ -161,8 +163,20 @@ class DesignRun:
 
     @property
     def string_stable(self) -> bool | None:
-        """Gain to follower k non-increasing in k (None for a nonlinear loop)."""
-        return string_stable(self.l2_gain) if self.linear else None
+        """Gain to follower k non-increasing in k (None: nonlinear, or a gain not certified)."""
+        if not self.linear or np.any(np.isnan(self.l2_gain)):
+            return None
+        return string_stable(self.l2_gain)
+
+    @property
+    def late_amplitude(self) -> np.ndarray:
+        """Peak of the mean gap error's magnitude over the second half of the run, (K,).
+
+        The exact mean for a linear loop, the Monte Carlo mean for IDM: the forced response
+        to the leader's acceleration once the initial transient has died out.
+        """
+        mean = self.exact_mean if self.exact_mean is not None else self.mean
+        return np.abs(mean[:, self.time >= self.time[-1] / 2]).max(axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,6 +237,19 @@ def _prefix_gains(gains: np.ndarray, k: int) -> np.ndarray | None:
     return per_prefix[:, 0, :, :2 * k]
 
 
+def _gain(loop: MarkovJumpSystem, output: np.ndarray, solver: str | None) -> float:
+    """Certified upper value of the gain from the disturbance to ``output``, NaN if none.
+
+    A gain near zero (the centralised design can decouple a follower from the leader) makes
+    the bounded real lemma degenerate and the solver fails to certify it: no number is
+    claimed then.
+    """
+    try:
+        return float(hinf_norm(loop, input="disturbance", output=output, solver=solver).norm)
+    except InfeasibleError:
+        return math.nan
+
+
 def follower_gains(gains: Any, scenario: Any, *, solver: str | None = None) -> np.ndarray:
     """Mean-square L2 gain from the leader's acceleration to each follower's gap error.
 
@@ -238,10 +265,11 @@ def follower_gains(gains: Any, scenario: Any, *, solver: str | None = None) -> n
     Returns
     -------
     ndarray, shape (K,)
-        The certified value of :func:`mjls.hinf_norm` (``inf`` if the loop is not
+        The certified upper value of :func:`mjls.hinf_norm` (``inf`` if the loop is not
         mean-square stable).  Followers whose gains depend only on their own and their
         predecessors' flags and measurements are analysed on the shorter platoon (module
-        docstring).
+        docstring).  NaN where the solver fails to certify a gain (a gain near zero makes
+        the bounded real lemma degenerate).
 
     Examples
     --------
@@ -259,7 +287,7 @@ def follower_gains(gains: Any, scenario: Any, *, solver: str | None = None) -> n
             loop, output = platoon_model(k, scenario).feedback(sub), gap_output(k, k)
         else:
             loop, output = platoon_model(K, scenario).feedback(gains), gap_output(K, k)
-        out[k - 1] = hinf_norm(loop, input="disturbance", output=output, solver=solver).norm
+        out[k - 1] = _gain(loop, output, solver)
     return out
 
 
@@ -439,7 +467,10 @@ def _execute(todo: list[_Job], jobs: int, say) -> list[DesignRun]:
     # the largest platoons first, so that the pool is not left waiting for them
     order = sorted(range(len(todo)), key=lambda k: -todo[k].vehicles)
     results: list[DesignRun | None] = [None] * len(todo)
-    with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
+    # spawned, not forked: a fork inherits the SDP solver's thread pool and its locks, and
+    # the child's first solve waits on them for ever
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context) as pool:
         futures = {k: pool.submit(_run_job, todo[k]) for k in order}
         for k in order:
             results[k] = report(futures[k].result())
