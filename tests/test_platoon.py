@@ -121,6 +121,7 @@ def test_model_arguments():
 
 
 # -- the designs and their verification --------------------------------------------------
+@pytest.mark.slow
 def test_isolated_design_is_the_acc_gain_per_own_flag():
     design = isolated_design(3)
     single = pgc_design(Setting.default(get_scenario(1))).gains
@@ -134,6 +135,7 @@ def test_isolated_design_is_the_acc_gain_per_own_flag():
     assert stability.stable and stability.abscissa == pytest.approx(design.abscissa)
 
 
+@pytest.mark.slow
 def test_follower_gains_on_the_short_platoon_equal_the_whole_loop():
     # the reduction of the study: the gain to follower k computed on k followers
     design = isolated_design(2)
@@ -150,6 +152,7 @@ def test_follower_gains_on_the_short_platoon_equal_the_whole_loop():
     assert reported[0] == pytest.approx(acc, rel=2e-3)
 
 
+@pytest.mark.slow
 def test_centralised_design_is_verified_and_uses_every_flag():
     design = centralised_design(2)
     assert design.information == "all flags"
@@ -163,8 +166,16 @@ def test_centralised_design_is_verified_and_uses_every_flag():
 
 
 def _check_gain(reported, loop, output):
-    """The reported gain is hinf_norm's certified value, or NaN exactly when it fails."""
-    if np.isnan(reported):
+    """The reported gain is hinf_norm's certified value, 0 only for an output the leader
+    cannot reach (its exact mean response to a disturbance is zero), NaN only if the
+    solver fails."""
+    if reported == 0.0:
+        t = np.linspace(0.0, 5.0, 51)
+        d = np.sin(3 * t)[None, :]
+        mean = mjls.moment_response(loop, t, np.zeros(loop.nstates), None, d).mean
+        assert np.abs(output @ mean).max() < 1e-9
+        assert np.abs(mean).max() > 1e-2          # while other states do move
+    elif np.isnan(reported):
         with pytest.raises(mjls.InfeasibleError):
             mjls.hinf_norm(loop, input="disturbance", output=output)
     else:
@@ -199,6 +210,7 @@ def small_study():
     return run_study([2], [2, 3], n_paths=400, horizon=3.0, seed=5)
 
 
+@pytest.mark.slow
 def test_monte_carlo_within_its_standard_error_of_the_exact_moments(small_study):
     for run in small_study.runs:
         if not run.linear:
@@ -211,6 +223,7 @@ def test_monte_carlo_within_its_standard_error_of_the_exact_moments(small_study)
         assert np.all(np.abs(ratio - 1) < 0.15), (run.design, ratio.min(), ratio.max())
 
 
+@pytest.mark.slow
 def test_reported_numbers_recomputed_on_the_loop(small_study):
     for run in small_study.runs:
         if not run.linear:
@@ -231,6 +244,7 @@ def test_reported_numbers_recomputed_on_the_loop(small_study):
                                            else "string unstable")
 
 
+@pytest.mark.slow
 def test_seeded_and_reproducible(small_study):
     again = run_study([2], [2], n_paths=400, horizon=3.0, seed=5)
     first = small_study.run(2, 2, "IDM")

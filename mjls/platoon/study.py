@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
 from .._threads import blas_threads
 from .._validation import check_int
@@ -69,6 +70,7 @@ from .model import (
 __all__ = [
     "DEFAULT_SCENARIOS",
     "DEFAULT_VEHICLES",
+    "REACH_RTOL",
     "SAMPLE_PERIOD",
     "STRING_RTOL",
     "DesignRun",
@@ -87,6 +89,10 @@ DEFAULT_SCENARIOS = (2, 3)
 
 #: Period of the sampled IDM baseline (s), the ACC study's.
 SAMPLE_PERIOD = 0.05
+
+#: Relative size of ``output @ V`` below which an output is out of the disturbance's reach
+#: (:func:`follower_gains`).
+REACH_RTOL = 1e-12
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
 #: gains (``mjls.hinf_norm``'s default ``rtol``).
@@ -237,13 +243,29 @@ def _prefix_gains(gains: np.ndarray, k: int) -> np.ndarray | None:
     return per_prefix[:, 0, :, :2 * k]
 
 
+def _reachable(loop: MarkovJumpSystem) -> np.ndarray:
+    """Orthonormal basis of the smallest subspace holding every ``E_i`` and invariant under
+    every ``A_i``: whatever the mode path, the disturbance moves the state only inside it."""
+    A, E = loop.stacked.A, loop.stacked.disturbance
+    V = scipy.linalg.orth(np.hstack(list(E)))
+    while V.shape[1] < loop.nstates:
+        W = scipy.linalg.orth(np.hstack([V, *(a @ V for a in A)]))
+        if W.shape[1] == V.shape[1]:
+            break
+        V = W
+    return V
+
+
 def _gain(loop: MarkovJumpSystem, output: np.ndarray, solver: str | None) -> float:
     """Certified upper value of the gain from the disturbance to ``output``, NaN if none.
 
-    A gain near zero (the centralised design can decouple a follower from the leader) makes
-    the bounded real lemma degenerate and the solver fails to certify it: no number is
-    claimed then.
+    An output that the disturbance cannot reach (:func:`_reachable`; the centralised design
+    decouples the later followers from the leader) has gain 0 exactly, where the bounded
+    real lemma is degenerate.  If the solver fails on another loop, no number is claimed.
     """
+    V = _reachable(loop)
+    if np.linalg.norm(output @ V) <= REACH_RTOL * np.linalg.norm(output):
+        return 0.0
     try:
         return float(hinf_norm(loop, input="disturbance", output=output, solver=solver).norm)
     except InfeasibleError:
@@ -268,8 +290,10 @@ def follower_gains(gains: Any, scenario: Any, *, solver: str | None = None) -> n
         The certified upper value of :func:`mjls.hinf_norm` (``inf`` if the loop is not
         mean-square stable).  Followers whose gains depend only on their own and their
         predecessors' flags and measurements are analysed on the shorter platoon (module
-        docstring).  NaN where the solver fails to certify a gain (a gain near zero makes
-        the bounded real lemma degenerate).
+        docstring).  A follower whose gap the disturbance cannot reach in any mode path
+        (the smallest subspace containing every ``E_i`` and invariant under every ``A_i``
+        is orthogonal to its output, to :data:`REACH_RTOL`) has gain 0.  NaN where the
+        solver fails to certify a gain.
 
     Examples
     --------
