@@ -90,9 +90,10 @@ DEFAULT_SCENARIOS = (2, 3)
 #: Period of the sampled IDM baseline (s), the ACC study's.
 SAMPLE_PERIOD = 0.05
 
-#: Relative size of ``output @ V`` below which an output is out of the disturbance's reach
+#: Relative singular value below which a direction is not reached by the disturbance, and
+#: relative size of ``output @ V`` below which an output is out of its reach
 #: (:func:`follower_gains`).
-REACH_RTOL = 1e-12
+REACH_RTOL = 1e-10
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
 #: gains (``mjls.hinf_norm``'s default ``rtol``).
@@ -247,9 +248,10 @@ def _reachable(loop: MarkovJumpSystem) -> np.ndarray:
     """Orthonormal basis of the smallest subspace holding every ``E_i`` and invariant under
     every ``A_i``: whatever the mode path, the disturbance moves the state only inside it."""
     A, E = loop.stacked.A, loop.stacked.disturbance
-    V = scipy.linalg.orth(np.hstack(list(E)))
+    # singular values below REACH_RTOL (relative) are rounding, not directions
+    V = scipy.linalg.orth(np.hstack(list(E)), rcond=REACH_RTOL)
     while V.shape[1] < loop.nstates:
-        W = scipy.linalg.orth(np.hstack([V, *(a @ V for a in A)]))
+        W = scipy.linalg.orth(np.hstack([V, *(a @ V for a in A)]), rcond=REACH_RTOL)
         if W.shape[1] == V.shape[1]:
             break
         V = W
