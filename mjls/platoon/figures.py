@@ -22,8 +22,8 @@ if TYPE_CHECKING:
 __all__ = ["plot_gain_profile", "plot_gap_bands", "plot_platoon_modes"]
 
 _WHAT = {
-    "l2_gain": "mean-square L2 gain, leader acceleration -> gap error",
-    "stationary_rms": "stationary RMS gap error under noise [m]",
+    "l2_gain": "L2 gain, leader accel. -> gap error",
+    "stationary_rms": "stationary RMS gap error [m]",
 }
 
 

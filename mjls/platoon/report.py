@@ -96,7 +96,9 @@ def verdict(run: DesignRun) -> str:
     """
     if not run.linear:
         rms = ", ".join(f"{v:.3f}" for v in run.rms_gap_error)
-        return f"not linear (no L2 gain); Monte Carlo RMS gap errors {rms} m"
+        late = ", ".join(f"{v:.3f}" for v in run.late_amplitude)
+        return (f"not linear (no L2 gain); Monte Carlo RMS gap errors {rms} m, late mean "
+                f"gap-error amplitudes {late} m")
     if not run.stable:
         return f"not mean-square stable (abscissa {run.abscissa:.3g})"
     g = run.l2_gain
