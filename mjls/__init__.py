@@ -12,6 +12,7 @@ functions that need them.
 
 from __future__ import annotations
 
+from .chains import ProductChain, product_chain
 from .design import DesignResult, SolverFacts
 from .detector import (
     Detector,
@@ -114,6 +115,7 @@ __all__ = [
     "NormSynthesis",
     "PGCSweep",
     "PerceptionLog",
+    "ProductChain",
     "RiccatiMonteCarlo",
     "SimulationResult",
     "SolverError",
@@ -154,6 +156,7 @@ __all__ = [
     "pgc_synthesis",
     "plot_bands",
     "plot_modes",
+    "product_chain",
     "simulate",
     "simulate_jumps",
     "ssc_synthesis",
