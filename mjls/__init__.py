@@ -23,7 +23,7 @@ from .detector import (
     detector_ssc_synthesis,
 )
 from .estimation import BatchKalmanFilter, ModeKalmanFilter, discretize, informative_channels
-from .exceptions import InfeasibleError
+from .exceptions import InfeasibleError, SolverError
 from .h2 import h2_norm
 from .hinf import H2Certificate, HinfCertificate, WorstCaseDisturbance, h2_certificate, hinf_norm
 from .identification import (
@@ -97,6 +97,7 @@ __all__ = [
     "PerceptionLog",
     "RiccatiMonteCarlo",
     "SimulationResult",
+    "SolverError",
     "StabilityResult",
     "StaticGain",
     "SynthesisResult",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["InfeasibleError"]
+__all__ = ["InfeasibleError", "SolverError"]
 
 
 class InfeasibleError(RuntimeError):
@@ -41,3 +41,33 @@ class InfeasibleError(RuntimeError):
         super().__init__(message + (f" ({', '.join(details)})" if details else ""))
         self.status = status
         self.margin = margin
+
+
+class SolverError(RuntimeError):
+    """A numerical method failed: no result, and no proof that none exists.
+
+    Distinct from :class:`InfeasibleError`, which means that the problem was shown to
+    have no solution: a solver that stops early, reports an inaccurate solution or cannot
+    reach the requested tolerance raises this instead.
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to try.
+    solver : str
+        The method or solver (e.g. ``'riccati'``, ``'CLARABEL'``).
+    status : str
+        Its status (e.g. ``'rtol not met'``).
+
+    Examples
+    --------
+    >>> import mjls
+    >>> err = mjls.SolverError("bracket too wide", solver="riccati", status="rtol not met")
+    >>> err.solver, err.status, isinstance(err, mjls.InfeasibleError)
+    ('riccati', 'rtol not met', False)
+    """
+
+    def __init__(self, message: str, *, solver: str, status: str) -> None:
+        super().__init__(f"{message} (solver {solver!r}, status {status!r})")
+        self.solver = solver
+        self.status = status

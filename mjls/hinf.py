@@ -96,7 +96,7 @@ import numpy as np
 import scipy.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import _matrix
+from ._lyapunov import DENSE_LIMIT, _matrix
 from ._sdp import (
     Checks,
     definite_slack,
@@ -106,11 +106,12 @@ from ._sdp import (
     resolve_solver,
     solve,
 )
-from ._validation import as_mode_stack, check_positive
+from ._validation import as_mode_stack, check_option, check_positive
 from .exceptions import InfeasibleError
 from .h2 import h2_norm
 from .model import MarkovJumpSystem, check_system
 from .moments import ms_stability
+from .riccati._newton import solve_cost
 
 __all__ = [
     "H2Certificate",
@@ -136,6 +137,9 @@ GRAMIAN_RTOL = 1e-7
 
 _INPUTS = ("input", "disturbance", "process_noise")
 
+#: Slow poles of the worst-case loop that get a matched excitation in the lower value.
+MATCHED = 3
+
 #: Decay rates a (relative to the size of A) of the continuous-time excitation e = v e^{-at}.
 _DECAYS = np.logspace(-2, 1, 7)
 
@@ -152,8 +156,14 @@ def _input_stack(sys: MarkovJumpSystem, value: Any, default: str) -> np.ndarray:
     else:
         stack = as_mode_stack(value, "input", sys.nmodes, (sys.nstates, None))
     if stack.shape[2] == 0:
-        raise ValueError(f"input must have at least one column; {name!r} of this system has none"
-                         if isinstance(name, str) else "input must have at least one column")
+        if not isinstance(name, str):
+            raise ValueError("input must have at least one column")
+        others = [k for k, v in zip(_INPUTS, (sys.stacked.B, sys.stacked.disturbance,
+                                               sys.stacked.process_noise), strict=True)
+                  if v.shape[2]]
+        raise ValueError(f"input must have at least one column; {name!r} of this system has "
+                         "none" + (f" (these have: {', '.join(map(repr, others))})"
+                                   if others else ""))
     return np.asarray(stack, dtype=float)
 
 
@@ -183,20 +193,24 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
     """Coupled observability Gramians for each weight stack R; None if not MS stable.
 
     The check needs no eigenvalues: the operator (a resolvent-positive one) is stable iff
-    its Gramian for the weight I is positive definite, so that weight rides along.
+    its Gramian for the weight I is positive definite, so that weight rides along.  Beyond
+    ``DENSE_LIMIT`` unknowns each weight is one matrix-free solve (``mjls.riccati``).
     """
     N, n = A.shape[0], A.shape[1]
-    # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i + sum_j q_ij Z_j)_i
-    # or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix on the row-major vec.
-    M = _matrix(A, Q, discrete).T
-    lhs = np.eye(M.shape[0]) - M if discrete else -M
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
-    rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
-    try:
-        Z = np.linalg.solve(lhs, rhs)
-    except np.linalg.LinAlgError:
-        return None
-    out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
+    if N * n * n > DENSE_LIMIT:
+        out = [solve_cost(A, Q, discrete, R) for R in [*weights, *probe]]
+    else:
+        # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i +
+        # sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix.
+        M = _matrix(A, Q, discrete).T
+        lhs = np.eye(M.shape[0]) - M if discrete else -M
+        rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
+        try:
+            Z = np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            return None
+        out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
     if check and not (np.all(np.isfinite(out[-1]))
                       and np.linalg.eigvalsh(out[-1])[:, 0].min() > 0):
         return None
@@ -244,20 +258,27 @@ class WorstCaseDisturbance(NamedTuple):
 
     The signal is :math:`w = L_{r} x + e` with :math:`x(0) = 0`, :math:`r(0)` = ``mode``,
     and :math:`e` an impulse :math:`e_0 = v` at step 0 (discrete time) or
-    :math:`e(t) = v\,e^{-a t}` (continuous time, :math:`a` = ``decay``).
+    :math:`e(t) = v\,e^{-a t}` (continuous time, :math:`a` = ``decay``).  An excitation
+    matched to a slow pole of the loop (``frequency`` :math:`\omega` not None) is
+    :math:`e(t) = e^{-a t} (v_1 \cos \omega t + v_2 \sin \omega t)`, or in discrete time
+    :math:`e_k = a^k (v_1 \cos \omega k + v_2 \sin \omega k)`, with
+    :math:`v = (v_1, v_2)`.
 
     Attributes
     ----------
     mode : int
         Initial mode.
     vector : ndarray
-        :math:`v`, unit norm, shape (l,).
+        :math:`v`, unit norm, shape (l,) (2 l for a matched excitation).
     feedback : ndarray
         :math:`L_i`, shape (N, l, n).
     decay : float or None
-        :math:`a` (continuous time); None in discrete time.
+        :math:`a` (continuous time, or the ratio of a matched discrete-time excitation);
+        None for the discrete-time impulse.
     gain : float
         Its exact mean-square gain :math:`\|z\|_2/\|w\|_2` (the lower value).
+    frequency : float or None
+        :math:`\omega` of a matched excitation, else None.
 
     Examples
     --------
@@ -273,6 +294,7 @@ class WorstCaseDisturbance(NamedTuple):
     feedback: np.ndarray
     decay: float | None
     gain: float
+    frequency: float | None = None
 
 
 def _excitation_forms(A, E, C, F, Q, L, discrete):
@@ -297,28 +319,86 @@ def _excitation_forms(A, E, C, F, Q, L, discrete):
     return forms
 
 
+def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED):
+    """Forms (N_z, N_w, decay, frequency) of excitations matched to the loop's slow poles.
+
+    The worst-case loop nears the stability boundary as the level nears the norm; an
+    excitation that decays (and turns) with its slowest poles, e = H xi with
+    xi' = S xi (xi_{k+1} = S xi_k), pumps it for long, which an impulse does not.  The
+    ``count`` poles of the modes' A_i + E_i L_i nearest the boundary are used.
+    """
+    N, n, l = E.shape
+    Acl, Ccl = A + E @ L, C + F @ L
+    eig = np.concatenate([np.linalg.eigvals(Ai) for Ai in Acl])
+    with np.errstate(all="ignore"):
+        margin = 1 - np.abs(eig) if discrete else -eig.real
+    poles = [p for _, p in sorted(zip(margin, eig, strict=True), key=lambda t: t[0])
+             if np.isfinite(p) and (abs(p) < 1 if discrete else p.real < 0)]
+    forms, seen = [], []
+    for p in poles:
+        if len(forms) == count:
+            break
+        if any(abs(p - q) <= 1e-9 * abs(p) or abs(p - np.conj(q)) <= 1e-9 * abs(p)
+               for q in seen):
+            continue
+        seen.append(p)
+        a, w = (abs(p), abs(np.angle(p))) if discrete else (-p.real, abs(p.imag))
+        turning = w > 1e-9 * max(abs(p), 1e-300)
+        base = np.array([[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]]) * a \
+            if discrete else np.array([[-a, w], [-w, -a]])
+        S = np.kron(base, np.eye(l)) if turning else (
+            (np.sign(p.real) * a if discrete else -a) * np.eye(l))
+        k = S.shape[0]
+        H = np.eye(l, k)
+        Aa = np.zeros((N, n + k, n + k))
+        Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n:, n:] = Acl, E @ H, S
+        Cz = np.concatenate([Ccl, F @ H], axis=2)
+        Cw = np.concatenate([L, np.broadcast_to(H, (N, l, k))], axis=2)
+        found = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
+                          discrete, check=False)
+        if found is None:
+            continue
+        Zz, Zw = found
+        forms.append((Zz[:, n:, n:], Zw[:, n:, n:], float(a), float(w) if turning else 0.0))
+    return forms
+
+
 def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
     """The best exact gain over policy-iteration gains at each level of gamma^2."""
     N, n, l = E.shape
     L = np.zeros((N, l, n))
-    best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
+    best = _best_disturbance(A, E, C, F, Q, L, discrete)
     for g in levels:
         L = _worst_feedback(A, E, C, F, Q, g, discrete, L)
-        for Nz, Nw, a in _excitation_forms(A, E, C, F, Q, L, discrete):
-            for i in range(N):
-                w, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
-                if w[-1] > best.gain ** 2:
-                    v = V[:, -1] / np.linalg.norm(V[:, -1])
-                    best = WorstCaseDisturbance(i, readonly(v), readonly(L), a,
-                                                float(math.sqrt(max(w[-1], 0.0))))
+        best = _best_disturbance(A, E, C, F, Q, L, discrete, best)
     return best
 
 
-def _balancing(A, E, C, Q, discrete) -> np.ndarray:
+def _best_disturbance(A, E, C, F, Q, L, discrete, best=None) -> WorstCaseDisturbance:
+    """The excitation of w = L_r x + e with the largest exact gain (or ``best``)."""
+    N, l = E.shape[0], E.shape[2]
+    if best is None:
+        best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
+    forms = [(*f, None) for f in _excitation_forms(A, E, C, F, Q, L, discrete)]
+    for Nz, Nw, a, freq in forms + _matched_forms(A, E, C, F, Q, L, discrete):
+        for i in range(N):
+            try:
+                w, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            if w[-1] > best.gain ** 2:
+                v = V[:, -1] / np.linalg.norm(V[:, -1])
+                best = WorstCaseDisturbance(i, readonly(v), readonly(L), a,
+                                            float(math.sqrt(max(w[-1], 0.0))), freq)
+    return best
+
+
+def _balancing(A, E, C, Q, discrete, floor=1e-8) -> np.ndarray:
     """A state transformation T that balances mode-summed Gramians (identity if singular).
 
     The norm does not depend on the state coordinates; an SDP on a stiff loop (high gains)
-    is far better conditioned in balanced ones.
+    is far better conditioned in balanced ones.  ``floor``: the Gramians' regularisation
+    relative to their trace, which bounds the condition number of T.
     """
     n = A.shape[1]
     reg = 1e-9 * np.eye(n)
@@ -328,8 +408,8 @@ def _balancing(A, E, C, Q, discrete) -> np.ndarray:
         Yo = sum(_gramians(A, Q, [np.swapaxes(C, 1, 2) @ C + reg], discrete, check=False)[0])
         Xc, Yo = sym(Xc), sym(Yo)
         # relative regularisation: unreachable or unobservable directions stay bounded
-        Xc += 1e-8 * np.trace(Xc) * np.eye(n)
-        Yo += 1e-8 * np.trace(Yo) * np.eye(n)
+        Xc += floor * np.trace(Xc) * np.eye(n)
+        Yo += floor * np.trace(Yo) * np.eye(n)
         R = np.linalg.cholesky(Xc)
         w, U = np.linalg.eigh(sym(R.T @ Yo @ R))
         if w[0] <= 0 or not np.all(np.isfinite(w)):
@@ -466,6 +546,7 @@ def hinf_norm(
     output: Any = None,
     *,
     feedthrough: Any = None,
+    method: str = "riccati",
     solver: str | None = None,
     rtol: float = HINF_RTOL,
     backoff: float = HINF_BACKOFF,
@@ -473,37 +554,43 @@ def hinf_norm(
 ) -> HinfCertificate:
     r"""H-infinity norm of a closed loop: its worst-case mean-square L2 gain, mode observed.
 
-    Computes the norm by the bounded real lemma for Markov jump linear systems
+    Certifies the norm from both sides (module docstring): an upper value at which the
+    bounded real lemma holds strictly in floating point, and a lower value from an
+    explicit disturbance whose gain is evaluated exactly.  ``method='riccati'`` (default)
+    finds the upper value by coupled Riccati level tests and bisection, without an SDP
+    (``mjls.riccati._bounded_real``); ``method='lmi'`` by the SDP of the bounded real lemma
     (continuous time: de Souza and Fragoso 1993; discrete time: Seiler and Sengupta 2003,
-    Costa, Fragoso and Marques 2005) and certifies it from both sides (module docstring):
-    an upper value at which the LMI is strictly feasible in floating point, and a lower
-    value from an explicit disturbance whose gain is evaluated exactly without the LMI.
+    Costa, Fragoso and Marques 2005).
 
     Parameters
     ----------
     cl : MarkovJumpSystem
-        The loop (its control input is not used unless ``input='input'``).  Continuous or
-        discrete time by ``cl.dt``.
+        The loop.  Continuous or discrete time by ``cl.dt``.
     input : {None, 'input', 'disturbance', 'process_noise'} or array_like, optional
         Where the disturbance :math:`w` enters: the name of one of the loop's stacks, or
-        matrices :math:`E_i` (n, l), one for all modes or a sequence of N.  Default
-        ``'input'``: the loop's inputs :math:`B_i`, which for a loop made by
-        :meth:`MarkovJumpSystem.feedback` are its disturbance inputs.
+        matrices :math:`E_i` (n, l), one for all modes or a sequence of N.  Default: the
+        loop's inputs :math:`B_i` if it has any (for a loop made by
+        :meth:`MarkovJumpSystem.feedback` these are its disturbance inputs), else its
+        disturbance gain, else its process noise.
     output : {None, 'state'} or array_like, optional
         Performance output :math:`C_i` (r, n); default the loop's outputs; ``'state'``:
         the identity.
     feedthrough : array_like, optional
         :math:`F_i` (r, l) from :math:`w` to :math:`z` (default zero).
+    method : {'riccati', 'lmi'}
+        How the upper value is found (see above).
     solver : str, optional
-        An installed cvxpy SDP solver (default ``'CLARABEL'``).
+        ``method='lmi'``: an installed cvxpy SDP solver (default ``'CLARABEL'``).
     rtol : float
-        Relative width of the bracket below which the result is ``verified`` (default
-        ``HINF_RTOL`` = 1e-3).
+        Relative width of the bracket, ``upper - lower <= rtol * upper`` (default
+        ``HINF_RTOL`` = 1e-3).  ``method='riccati'`` refines the bracket until it holds
+        and raises :class:`mjls.SolverError` if it cannot; ``method='lmi'`` reports it in
+        ``verified``.  The upper value itself is refined to ``min(rtol, UPPER_RTOL)``.
     backoff : float
-        First relative step :math:`\eta` above the optimum :math:`t^*` (default
-        ``HINF_BACKOFF`` = 1e-8); doubled until the floating-point check passes.
+        ``method='lmi'``: first relative step :math:`\eta` above the optimum :math:`t^*`
+        (default ``HINF_BACKOFF`` = 1e-8); doubled until the floating-point check passes.
     solver_options : dict, optional
-        Keyword arguments for ``cvxpy.Problem.solve``.
+        ``method='lmi'``: keyword arguments for ``cvxpy.Problem.solve``.
 
     Returns
     -------
@@ -511,12 +598,16 @@ def hinf_norm(
 
     Raises
     ------
+    mjls.SolverError
+        ``method='riccati'``: if no certified upper level is found or the bracket cannot
+        be narrowed to ``rtol`` (try a larger ``rtol``, or ``method='lmi'``).
     mjls.InfeasibleError
-        If the solver fails or no strictly feasible point is found up to a backoff of 1e-2.
+        ``method='lmi'``: if the solver fails or no strictly feasible point is found up
+        to a backoff of ``max(backoff, 1e-2)``.
     ValueError
         On bad arguments.
     ImportError
-        If cvxpy is not installed.
+        ``method='lmi'``: if cvxpy is not installed.
 
     Examples
     --------
@@ -524,13 +615,15 @@ def hinf_norm(
 
     >>> import mjls
     >>> cert = mjls.hinf_norm(mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]]))
-    >>> print(f"{cert.norm:.6f}, bracket width {cert.bracket[1] - cert.bracket[0]:.1e}")
-    1.000000, bracket width 0.0e+00
+    >>> print(f"{cert.norm:.6f}, relative bracket width below 1e-3: "
+    ...       f"{cert.bracket[1] - cert.bracket[0] <= 1e-3 * cert.norm}")
+    1.000000, relative bracket width below 1e-3: True
     """
     cl = check_system(cl, "cl")
+    check_option(method, "method", ("riccati", "lmi"))
     rtol = check_positive(rtol, "rtol")
     backoff = check_positive(backoff, "backoff")
-    E = _input_stack(cl, input, "input")
+    E = _input_stack(cl, input, _default_input(cl) if input is None else "input")
     C = _output_stack(cl, output)
     F = _feedthrough(feedthrough, cl.nmodes, C.shape[1], E.shape[2])
     A, Q, discrete = np.asarray(cl.stacked.A, dtype=float), cl.generator, cl.isdtime()
@@ -539,6 +632,28 @@ def hinf_norm(
     if not verdict.stable:
         return HinfCertificate(math.inf, (math.inf, math.inf), None, None, math.inf, 0.0,
                                rtol, True, verdict.abscissa, dt, "", "", 0.0)
+    if method == "riccati":
+        from .riccati._bounded_real import riccati_certificate
+
+        fields = riccati_certificate(A, E, C, F, Q, discrete, rtol)
+        return HinfCertificate(**fields, rtol=rtol, abscissa=verdict.abscissa, dt=dt)
+    return _hinf_lmi(A, E, C, F, Q, discrete, solver, rtol, backoff, solver_options,
+                     verdict.abscissa, dt)
+
+
+def _default_input(cl: MarkovJumpSystem) -> str:
+    """The first of the loop's inputs, disturbance gain and process noise that has columns."""
+    for name, stack in zip(_INPUTS, (cl.stacked.B, cl.stacked.disturbance,
+                                     cl.stacked.process_noise), strict=True):
+        if stack.shape[2]:
+            return name
+    raise ValueError("input must have at least one column; this loop has no inputs, "
+                     "disturbance or process noise: pass the matrices E_i")
+
+
+def _hinf_lmi(A, E, C, F, Q, discrete, solver, rtol, backoff, solver_options, abscissa,
+              dt) -> HinfCertificate:
+    """``hinf_norm(method='lmi')``: the SDP upper value and the exact lower value."""
     cp = require_cvxpy("hinf_norm")
     solver = resolve_solver(cp, solver)
     # Conditioning (the norm depends on neither): balanced state coordinates, and z scaled by
@@ -573,7 +688,7 @@ def hinf_norm(
         norm=upper, bracket=(lower, upper),
         P=[readonly(sym(Ti.T @ Pi @ Ti) / scale**2) for Pi in Pv],
         direction=direction, optimum=math.sqrt(t_opt) / scale, backoff=eta, rtol=rtol,
-        verified=bool(upper - lower <= rtol * upper), abscissa=verdict.abscissa, dt=float(dt),
+        verified=bool(upper - lower <= rtol * upper), abscissa=abscissa, dt=float(dt),
         status=status, solver=solver, solve_time=elapsed)
 
 
@@ -596,8 +711,9 @@ def _upper_value(cp, data, discrete, solver, backoff, solver_options):
             + [M << -s * np.eye(M.shape[0])
                for M in _brl_blocks(P, t_up, *data, discrete, cp.bmat)])
     centre = cp.Problem(cp.Maximize(s), cons)
-    eta = backoff
-    while eta <= 1e-2:
+    eta, centre_status = backoff, "not solved"
+    # at least one try, also when backoff itself exceeds 1e-2
+    while eta <= max(1e-2, backoff):
         t_up.value = t_opt * (1 + eta)
         try:
             centre_status, more = solve(centre, solver, solver_options, what, cp)
@@ -612,8 +728,8 @@ def _upper_value(cp, data, discrete, solver, backoff, solver_options):
             if not _check_brl(Pv, t_up.value, data, discrete).failures:
                 return t_opt, float(t_up.value), Pv, eta, status, elapsed
         eta *= 2
-    raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of 1e-2",
-                          status=centre_status)
+    raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of "
+                          f"{max(1e-2, backoff):.3g}", status=centre_status)
 
 
 # -- H2 by Gramian LMIs ---------------------------------------------------------------------

@@ -8,8 +8,9 @@ import scipy.sparse.linalg
 
 from .._linalg import sym
 from .._lyapunov import (
+    DENSE_LIMIT,
+    _matrix,
     gmres_shifted,
-    operator_matrix,
     single_thread,
 )
 from ..exceptions import InfeasibleError
@@ -115,23 +116,29 @@ def _evaluate(prob: _Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
 
 def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
                 rtol: float = LYAPUNOV_RTOL, x0: np.ndarray | None = None) -> np.ndarray:
-    """Solve the cost equation of u = K x with stage weight W (NaN if the solve breaks down).
+    """Solve the cost equation of u = K x with stage weight W (see :func:`solve_cost`)."""
+    return solve_cost(prob.loop_matrices(K), prob.G, prob.discrete, W, restarts, rtol, x0)
 
-    Continuous: Acl_i^T Y_i + Y_i Acl_i + sum_j q_ij Y_j + W_i = 0.
-    Discrete: Y_i = W_i + Acl_i^T E_i(Y) Acl_i.
+
+def solve_cost(A: np.ndarray, G: np.ndarray, discrete: bool, W: np.ndarray,
+               restarts: int = NEWTON_RESTARTS, rtol: float = LYAPUNOV_RTOL,
+               x0: np.ndarray | None = None) -> np.ndarray:
+    """Solve the cost equation of the loop ``A`` with stage weight W (NaN on breakdown).
+
+    Continuous: A_i^T Y_i + Y_i A_i + sum_j q_ij Y_j + W_i = 0.
+    Discrete: Y_i = W_i + A_i^T E_i(Y) A_i.
 
     The operator is the adjoint of the loop's second-moment operator: a Kronecker solve up
     to ``DENSE_LIMIT`` unknowns (its matrix is the transpose of ``operator_matrix``),
     matrix-free GMRES to the relative residual ``rtol`` from ``x0`` (default 0) with at
     most ``restarts`` restarts of 60 beyond.
     """
-    N, n = prob.N, prob.n
-    loop = prob.loop(K)
-    sign = 1.0 if prob.discrete else -1.0
+    N, n = A.shape[0], A.shape[1]
+    sign = 1.0 if discrete else -1.0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if not _matrix_free(prob):
-            M = operator_matrix(loop).T
-            if prob.discrete:
+        if N * n**2 <= DENSE_LIMIT:
+            M = _matrix(A, G, discrete).T
+            if discrete:
                 M = np.eye(M.shape[0]) - M
             try:
                 with single_thread():
@@ -139,11 +146,11 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:
-            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts, rtol, x0)
+            Y = _cost_solve_iterative(A, G, discrete, sign * W, restarts, rtol, x0)
     return sym(Y)
 
 
-def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
+def _cost_solve_iterative(Acl: np.ndarray, G: np.ndarray, discrete: bool, rhs: np.ndarray,
                           restarts: int, rtol: float = LYAPUNOV_RTOL,
                           x0: np.ndarray | None = None) -> np.ndarray:
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
@@ -154,14 +161,14 @@ def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
     loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
     GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
-    if not prob.discrete:
-        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=rtol,
+    if not discrete:
+        return gmres_shifted(_T(Acl), G.T, False, 0.0, rhs, rtol=rtol,
                              maxiter=restarts, x0=x0)[0]
     shape, dim = rhs.shape, rhs.size
 
     def matvec(v: np.ndarray) -> np.ndarray:
         Y = v.reshape(shape)
-        return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
+        return (Y - _T(Acl) @ np.einsum("ij,jab->iab", G, Y) @ Acl).reshape(-1)
 
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread():

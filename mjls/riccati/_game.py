@@ -1,0 +1,294 @@
+r"""Coupled game Riccati equations: H-infinity analysis and state feedback without an SDP.
+
+For a mode-observed MJLS with control ``u`` (input :math:`B_i`, weight :math:`R_i > 0`),
+disturbance ``w`` (input :math:`E_i`) and performance output
+:math:`z = C_i x + F_i w` (plus the control term :math:`u^T R_i u`), the game of level
+:math:`g = \gamma^2`, :math:`\min_u \max_w \|z\|^2 - g \|w\|^2`, has the Riccati operator
+(continuous time, :math:`H_i = g I - F_i^T F_i`)
+
+.. math::
+
+    \mathcal{R}(X)_i = A_i^T X_i + X_i A_i + \textstyle\sum_j q_{ij} X_j + C_i^T C_i
+    + (X_i E_i + C_i^T F_i) H_i^{-1} (E_i^T X_i + F_i^T C_i) - X_i B_i R_i^{-1} B_i^T X_i
+
+and (discrete time, :math:`\mathcal{E}_i(X) = \sum_j p_{ij} X_j`,
+:math:`\bar B_i = [B_i, E_i]`, :math:`S_i = [0, C_i^T F_i]`)
+
+.. math::
+
+    \mathcal{R}(X)_i = C_i^T C_i + A_i^T \mathcal{E}_i(X) A_i - X_i
+    - (A_i^T \mathcal{E}_i(X) \bar B_i + S_i) M_i^{-1} (\bar B_i^T \mathcal{E}_i(X) A_i
+    + S_i^T),
+    \quad M_i = \begin{bmatrix} R_i & 0 \\ 0 & F_i^T F_i - g I \end{bmatrix}
+    + \bar B_i^T \mathcal{E}_i(X) \bar B_i ,
+
+the standard completion of squares (Costa, Fragoso and Todorov 2013, ch. 7; Costa,
+Fragoso and Marques 2005, ch. 8; Dragan, Morozan and Stoica 2010).  A solution is
+*stabilising* when the loop :math:`A_i + B_i K_i + E_i L_i` under the saddle-point
+policies :math:`u = K_i x`, :math:`w = L_i x` is mean-square stable; in discrete time the
+sign conditions :math:`M_{uu} > 0` and :math:`M_{ww} - M_{wu} M_{uu}^{-1} M_{uw} < 0`
+must hold as well.  With control, the feedthrough :math:`F_i` must be zero (the
+performance output of the synthesis is :math:`z = [C_{z,i} x;\ D_{u,i} u]`).
+
+**The recursion** of Lanzon, Feng, Anderson and Rotkowitz (IEEE TAC 53(10), 2008) with
+its discrete-time counterpart: from :math:`X_0 = 0` (or any :math:`X_0 \ge 0` below the
+stabilising solution with :math:`\mathcal{R}(X_0) \ge 0`, e.g. the solution at a higher
+level), :math:`X_{k+1} = X_k + Z_k` where :math:`Z_k` is the stabilising solution of a
+Riccati equation with a *sign-definite* quadratic term: the coupled LQ equation of the
+loop :math:`A_{k,i} = A_i + B_i K_i + E_i L_i` (policies of :math:`X_k`) with input
+:math:`B_i`, state weight :math:`\mathcal{R}(X_k) \ge 0` and control weight :math:`R_i`
+(discrete time :math:`R_i + B_i^T \mathcal{E}_i(X_k) B_i`), solved by :func:`mjls.lqr`.
+Without control it is one coupled Lyapunov equation, and the recursion is Newton's method
+(policy iteration of the maximising disturbance).  Dropping the disturbance part of the
+quadratic term leaves :math:`\mathcal{R}(X_{k+1}) \ge 0`; the iterates increase
+monotonically and converge to the stabilising solution exactly when it exists.
+
+With control, each level is tried first by Newton's method on the whole operator (one
+coupled Lyapunov solve a step) from the solution at a nearby level, which is much
+cheaper; only a Newton run that does not end on a stabilising, positive semidefinite
+solution falls back to the recursion.  Either answer is checked: the loop's exact
+mean-square test (``mjls._lyapunov.decide_below``) and :math:`X \ge 0`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .._linalg import sym
+from .._lyapunov import DENSE_LIMIT, balanced, decide_below
+from ..exceptions import InfeasibleError
+from ..model import MarkovJumpSystem
+from ._newton import solve_cost
+
+#: Relative increment ||Z_k|| / ||X_k|| (Frobenius) at which an iteration has converged.
+GAME_TOL = 1e-13
+
+#: Steps of the recursion (and, separately, of Newton's method) at one level.
+GAME_MAXITER = 80
+
+#: Growth of ||X|| over the first iterate beyond which the iterates count as diverging.
+GAME_BLOWUP = 1e14
+
+
+#: Policies kept in a trail (the last ones before a failure).
+TRAIL = 3
+
+
+def _T(stack: np.ndarray) -> np.ndarray:
+    return np.swapaxes(stack, -1, -2)
+
+
+class GameSolution(NamedTuple):
+    """A stabilising solution of the game Riccati equations at one level.
+
+    ``X`` (N, n, n), the policies ``K`` (N, m, n) and ``L`` (N, l, n), the number of
+    steps and the relative residual of the equations.
+    """
+
+    X: np.ndarray
+    K: np.ndarray
+    L: np.ndarray
+    steps: int
+    residual: float
+
+
+class GameProblem:
+    """Stacked data of the game: ``A, B, E, C, F, R`` and the generator ``G``.
+
+    ``B`` may have no columns (analysis, then ``R`` is (N, 0, 0)); with control, ``F``
+    must be zero.
+    """
+
+    def __init__(self, A, B, E, C, F, R, G, discrete: bool) -> None:
+        self.A, self.B, self.E, self.C, self.F, self.R = A, B, E, C, F, R
+        self.G, self.discrete = G, discrete
+        self.N, self.n = A.shape[0], A.shape[1]
+        self.m, self.l = B.shape[2], E.shape[2]
+        if self.m and np.any(F):
+            raise ValueError("with control the feedthrough F must be zero")
+        self.CC = sym(_T(C) @ C)
+        self.CF = _T(C) @ F
+        self.FF = _T(F) @ F
+
+    def coupling(self, X: np.ndarray) -> np.ndarray:
+        return np.einsum("ij,jab->iab", self.G, X)
+
+    def policies(self, X: np.ndarray, g: float):
+        """(K, L, terms) for X at level g, or None where the sign conditions fail.
+
+        ``terms`` are the terms of R(X) (their sum is the residual, their norms its scale).
+        """
+        A, B, E = self.A, self.B, self.E
+        m, l = self.m, self.l
+        EX = self.coupling(X)
+        if not self.discrete:
+            H = g * np.eye(l) - self.FF
+            if not _definite(H):
+                return None
+            G = _T(E) @ X + _T(self.CF)
+            L = np.linalg.solve(H, G)
+            K = -np.linalg.solve(self.R, _T(B) @ X) if m else np.zeros((self.N, 0, self.n))
+            quad = sym(_T(G) @ L) - (sym(X @ B @ -K) if m else 0.0)
+            return K, L, [_T(A) @ X, X @ A, EX, self.CC, quad]
+        Bb = np.concatenate([B, E], axis=2)
+        M = _T(Bb) @ EX @ Bb
+        M[:, :m, :m] += self.R
+        M[:, m:, m:] += self.FF - g * np.eye(l)
+        Muu, Muw, Mww = M[:, :m, :m], M[:, :m, m:], M[:, m:, m:]
+        schur = Mww - (_T(Muw) @ np.linalg.solve(Muu, Muw) if m else 0.0)
+        if (m and not _definite(Muu)) or not _definite(-schur):
+            return None
+        rhs = _T(Bb) @ EX @ A
+        rhs[:, m:] += _T(self.CF)
+        gains = -np.linalg.solve(M, rhs)
+        return gains[:, :m], gains[:, m:], [self.CC, _T(A) @ EX @ A, -X, sym(_T(rhs) @ gains)]
+
+    def loop(self, K: np.ndarray, L: np.ndarray) -> np.ndarray:
+        return self.A + self.B @ K + self.E @ L
+
+    def stage(self, K: np.ndarray, L: np.ndarray, g: float) -> np.ndarray:
+        """Stage weight of the policies: |z|^2 + u'Ru - g|w|^2 as a form in x."""
+        Ccl = self.C + self.F @ L
+        W = _T(Ccl) @ Ccl - g * _T(L) @ L
+        if self.m:
+            W = W + _T(K) @ self.R @ K
+        return sym(W)
+
+    def stable(self, Acl: np.ndarray) -> bool:
+        """Certified mean-square stability of a loop (an undecided test counts as no)."""
+        dense = self.N * self.n**2 <= DENSE_LIMIT
+        return decide_below(balanced(Acl), self.G, self.discrete, dense,
+                            1.0 if self.discrete else 0.0) > 0
+
+
+def _definite(M: np.ndarray) -> bool:
+    """Every matrix of the stack positive definite (Cholesky succeeds)."""
+    try:
+        np.linalg.cholesky(sym(M))
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _residual(terms: list) -> tuple[np.ndarray, float]:
+    total = sym(sum(terms))
+    scale = sum(float(np.linalg.norm(t)) for t in terms)
+    return total, float(np.linalg.norm(total) / scale) if scale > 0 else 0.0
+
+
+def _psd_part(W: np.ndarray) -> np.ndarray:
+    """The positive semidefinite part of each matrix (the recursion's weight, >= 0 in exact
+    arithmetic; rounding may leave eigenvalues of order eps below zero)."""
+    w, V = np.linalg.eigh(W)
+    return sym((V * np.clip(w, 0.0, None)[:, None, :]) @ _T(V))
+
+
+def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
+               tol: float = GAME_TOL, trail: list | None = None) -> GameSolution | None:
+    """The stabilising solution at level g, or None if none was found.
+
+    ``X0``: a start below the stabilising solution with R(X0) >= 0 (the solution at a
+    higher level), default 0.  With control, Newton's method runs first (module docstring).
+    ``trail``, if given, receives the policies (K, L) of the recursion's steps whose
+    increment was accepted (not certified stabilising: for the caller to test).
+    """
+    X0 = np.zeros((prob.N, prob.n, prob.n)) if X0 is None else X0
+    if prob.m:
+        found = _newton(prob, g, X0, tol)
+        if found is not None:
+            return found
+    return _recursion(prob, g, X0, tol, [] if trail is None else trail)
+
+
+def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: list
+               ) -> GameSolution | None:
+    """The Lanzon-Feng-Anderson-Rotkowitz recursion from X (module docstring)."""
+    first = None
+    with np.errstate(all="ignore"):
+        for step in range(1, GAME_MAXITER + 1):
+            found = prob.policies(X, g)
+            if found is None:
+                return None
+            K, L, terms = found
+            W, residual = _residual(terms)
+            if not np.isfinite(residual):
+                return None
+            Acl = prob.loop(K, L)
+            W = _psd_part(W)
+            Z = _increment(prob, Acl, X, W)
+            if Z is None:
+                return None
+            trail.append((K, L))
+            del trail[:-TRAIL]
+            X = sym(X + Z)
+            size = float(np.linalg.norm(X))
+            first = size if first is None else first
+            if not np.isfinite(size) or size > GAME_BLOWUP * max(first, 1e-300):
+                return None
+            if float(np.linalg.norm(Z)) <= tol * size or residual <= 1e-3 * tol:
+                return _accept(prob, g, X, step)
+    return None
+
+
+def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
+               ) -> np.ndarray | None:
+    """Z_k: the sign-definite equation of one step (LQ with control, else Lyapunov)."""
+    if not prob.m:
+        Z = solve_cost(Acl, prob.G, prob.discrete, W)
+        low = np.linalg.eigvalsh(Z)[:, 0] if np.all(np.isfinite(Z)) else [-np.inf]
+        # With the loop stable and W >= 0 the solution is >= 0: anything else shows that the
+        # loop is not stable, so no stabilising solution exists at this level.
+        if np.min(low) < -1e-9 * max(float(np.linalg.norm(Z)), 1e-300):
+            return None
+        return Z
+    from ._solver import lqr
+
+    R = prob.R
+    if prob.discrete:
+        R = sym(R + _T(prob.B) @ prob.coupling(X) @ prob.B)
+    sys = MarkovJumpSystem(Acl, prob.B, np.eye(prob.n), prob.G,
+                           dt=1.0 if prob.discrete else 0.0)
+    try:
+        return sym(np.stack(lqr(sys, W, R).P))
+    except (InfeasibleError, ValueError, np.linalg.LinAlgError):
+        return None
+
+
+def _newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSolution | None:
+    """Newton's method on R from X: each step the cost of the current saddle policies."""
+    previous = np.inf
+    with np.errstate(all="ignore"):
+        for step in range(1, GAME_MAXITER + 1):
+            found = prob.policies(X, g)
+            if found is None:
+                return None
+            K, L, terms = found
+            _, residual = _residual(terms)
+            if not np.isfinite(residual) or (step > 8 and residual > 0.5 * previous):
+                return None
+            if residual <= 1e-3 * tol and step > 1:
+                return _accept(prob, g, X, step)
+            previous = residual
+            new = solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g))
+            if not np.all(np.isfinite(new)):
+                return None
+            change = float(np.linalg.norm(new - X))
+            X = new
+            if change <= tol * float(np.linalg.norm(X)):
+                return _accept(prob, g, X, step)
+    return None
+
+
+def _accept(prob: GameProblem, g: float, X: np.ndarray, steps: int) -> GameSolution | None:
+    """The solution if X >= 0, the sign conditions hold and the loop is MS stable."""
+    found = prob.policies(X, g)
+    if found is None:
+        return None
+    K, L, terms = found
+    _, residual = _residual(terms)
+    low = np.linalg.eigvalsh(X)[:, 0].min()
+    if low < -1e-9 * float(np.linalg.norm(X)) or not prob.stable(prob.loop(K, L)):
+        return None
+    return GameSolution(X, K, L, steps, residual)
