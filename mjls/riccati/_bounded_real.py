@@ -28,9 +28,11 @@ from ._game import GameProblem, GameSolution, solve_game
 
 _EPS = np.finfo(float).eps
 
-#: Relative regularisation of the level test, eps = REGULARISATION * max(1, ||C_i||^2),
-#: raised 100-fold (up to REGULARISATION_MAX) while the first level's check fails.
-REGULARISATION = 1e-12
+#: Relative regularisation of the level test, eps = REGULARISATION * g0 / g_x with g0 a
+#: lower value of the norm and g_x one of the gain from w to x (both squared), so that
+#: it moves the level by about that fraction; raised 100-fold (up to REGULARISATION_MAX)
+#: while the first level's check fails.
+REGULARISATION = 1e-11
 REGULARISATION_MAX = 1e-4
 
 #: Smallest relative width of the bisection's own bracket tried before giving up.
@@ -113,12 +115,14 @@ def _T(stack: np.ndarray) -> np.ndarray:
 
 
 def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: float,
-                         lower_value) -> Bracket:
+                         lower_value, state_gain: float) -> Bracket:
     """Bracket [lower, upper] of the norm with (upper - lower) <= rtol * upper.
 
     ``lower`` is a certified lower value to start from (> 0); ``lower_value(L)``
     returns a WorstCaseDisturbance for the policies ``L`` (its ``gain`` an exact lower
-    value).  Raises SolverError when the bracket cannot be narrowed to ``rtol``.
+    value); ``state_gain`` a lower value of the gain from w to x, which sets the
+    regularisation (its effect on the level is about REGULARISATION relative).  Raises
+    SolverError when the bracket cannot be narrowed to ``rtol``.
     """
     dense = A.shape[0] * A.shape[1] ** 2 <= DENSE_LIMIT
 
@@ -127,7 +131,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                             1.0 if discrete else 0.0) > 0
 
     data = (A, E, C, F, G)
-    size = max(1.0, float(max(np.linalg.norm(Ci, 2) for Ci in C)) ** 2)
+    size = lower**2 / max(state_gain, 1e-300) ** 2
     eps = REGULARISATION * size
     floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
     below = max(lower, floor)
@@ -208,11 +212,10 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
     tau = 1.0
     if not discrete:
         tau = float(max(np.linalg.norm(Ai, 2) for Ai in A)) + float(np.abs(np.diag(G)).max())
-    # magnitudes: the norm scales with ||C|| ||E|| (F with ||C|| ||E|| too, kept relative)
-    E_in = E
-    magnitude = float(np.abs(C).max() * np.abs(E).max())
-    A, E, G = A / tau, E / (tau * np.abs(E).max()), G / tau
-    C, F = C / np.abs(C).max(), F / magnitude
+    A, E, G = A / tau, E / tau, G / tau
+    # magnitudes: the norm scales with max|C| max|E| (F is scaled with them)
+    e_size, c_size = float(np.abs(E).max()), float(np.abs(C).max())
+    E, C, F = E / e_size, C / c_size, F / (e_size * c_size)
     T = _balancing(A, E, C, G, discrete, BALANCING_FLOOR)
     Ti = np.linalg.inv(T)
     A, E, C = Ti @ A @ T, Ti @ E, C @ T
@@ -225,20 +228,23 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
             f"{gamma0:.3g} against a size of {size:.3g}): the norm is zero to rounding, "
             "which the bracket cannot resolve relatively", solver="riccati",
             status="zero to rounding")
-    scale = 1.0 / (gamma0 * magnitude)
+    scale = 1.0 / (gamma0 * e_size * c_size)
     C, F = C / gamma0, F / gamma0
 
     def lower_value(L):
         return _best_disturbance(A, E, C, F, G, L, discrete)
 
-    found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value)
+    eye = np.broadcast_to(np.eye(n), (N, n, n))
+    state_gain = _best_disturbance(A, E, eye, np.zeros((N, n, l)), G, np.zeros((N, l, n)),
+                                   discrete).gain
+    found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
     d = found.direction
     direction = d._replace(feedback=readonly(d.feedback @ Ti), gain=d.gain / scale,
                            decay=None if d.decay is None else d.decay * tau)
     upper = found.upper / scale
     lower = min(found.lower / scale, upper)
     # P = T^-T P~ T^-1 / (tau s_z^2), s_z = 1 / (max|C| gamma0) the output scaling
-    output_scale = 1.0 / (gamma0 * magnitude) * float(np.abs(E_in).max())
+    output_scale = 1.0 / (gamma0 * c_size)
     P = [readonly(sym(Ti.T @ Pi @ Ti) / (tau * output_scale**2)) for Pi in found.P]
     return dict(norm=upper, bracket=(lower, upper), P=P, direction=direction,
                 optimum=upper, backoff=0.0, verified=bool(upper - lower <= rtol * upper),
