@@ -35,6 +35,11 @@ _EPS = np.finfo(float).eps
 REGULARISATION = 1e-11
 REGULARISATION_MAX = 1e-4
 
+#: Relative width of the bisection's own bracket (its lower end only a failed level test)
+#: down to which the upper value is refined whatever ``rtol``: ``norm`` is then accurate
+#: to about this, and the certified bracket need only meet ``rtol``.
+UPPER_RTOL = 1e-8
+
 #: Smallest relative width of the bisection's own bracket tried before giving up.
 BISECTION_FLOOR = 1e-15
 
@@ -45,6 +50,10 @@ BALANCING_FLOOR = 1e-4
 #: Lower value without feedback, relative to max ||C_i|| ||E_i|| + ||F_i||, below which the
 #: disturbance counts as not reaching the output.
 ZERO_GAIN = 1e-13
+
+#: Relative level (to max ||C_i|| ||E_i|| + ||F_i||) first tried as the upper value of a
+#: norm that is zero to rounding.
+ZERO_LEVEL = 1e-8
 
 #: Factor between trial levels while no upper level has been found.
 GROWTH = 4.0
@@ -163,7 +172,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                           "stabilising solution was found", solver="riccati",
                           status="no upper level")
     upper = gamma
-    target = rtol / 8
+    target = min(rtol / 8, UPPER_RTOL)
     direction = lower_value(best.L)
     trail: list = []
     while True:
@@ -222,21 +231,24 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
     gamma0 = _best_disturbance(A, E, C, F, G, np.zeros((N, l, n)), discrete).gain
     size = max(np.linalg.norm(Ci, 2) * np.linalg.norm(Ei, 2) + np.linalg.norm(Fi, 2)
                for Ci, Ei, Fi in zip(C, E, F, strict=True))
+    eye = np.broadcast_to(np.eye(n), (N, n, n))
+    state_gain = _best_disturbance(A, E, eye, np.zeros((N, n, l)), G, np.zeros((N, l, n)),
+                                   discrete).gain
     if not gamma0 > ZERO_GAIN * size:
-        raise SolverError(
-            f"the disturbance reaches the output only at the rounding level (lower value "
-            f"{gamma0:.3g} against a size of {size:.3g}): the norm is zero to rounding, "
-            "which the bracket cannot resolve relatively", solver="riccati",
-            status="zero to rounding")
+        # w reaches z at most at the rounding level: only an upper value can be certified.
+        upper, P = _small_upper(A, E, C, F, G, discrete, size, state_gain)
+        magnitude = e_size * c_size
+        return dict(norm=upper * magnitude, bracket=(0.0, upper * magnitude),
+                    P=[readonly(sym(Ti.T @ Pi @ Ti) * c_size**2 / tau) for Pi in P],
+                    direction=None, optimum=0.0, backoff=0.0, verified=False,
+                    status="zero to rounding: upper value only", solver="riccati",
+                    solve_time=time.perf_counter() - start)
     scale = 1.0 / (gamma0 * e_size * c_size)
     C, F = C / gamma0, F / gamma0
 
     def lower_value(L):
         return _best_disturbance(A, E, C, F, G, L, discrete)
 
-    eye = np.broadcast_to(np.eye(n), (N, n, n))
-    state_gain = _best_disturbance(A, E, eye, np.zeros((N, n, l)), G, np.zeros((N, l, n)),
-                                   discrete).gain
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
     d = found.direction
     direction = d._replace(feedback=readonly(d.feedback @ Ti), gain=d.gain / scale,
@@ -250,3 +262,20 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
                 optimum=upper, backoff=0.0, verified=bool(upper - lower <= rtol * upper),
                 status=f"certified ({found.levels} levels)", solver="riccati",
                 solve_time=time.perf_counter() - start)
+
+
+def _small_upper(A, E, C, F, G, discrete, size, state_gain):
+    """A certified upper value of a norm that is zero to rounding: the smallest level
+    ZERO_LEVEL * size * 10^k at which the level test passes the strict check."""
+    floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
+    gamma = max(ZERO_LEVEL * size, 2 * floor)
+    for _ in range(12):
+        # relative to the size of the loop, not to the (tiny) level: the check's margin
+        eps = REGULARISATION * size**2 / max(state_gain, 1e-300) ** 2
+        found = solve_game(_problem(A, E, C, F, G, discrete, eps), gamma**2)
+        if found is not None and strictly_feasible(found.X, gamma**2, (A, E, C, F, G),
+                                                   discrete):
+            return gamma, found.X
+        gamma *= 10
+    raise SolverError("no certified upper value of a norm that is zero to rounding",
+                      solver="riccati", status="no upper level")
