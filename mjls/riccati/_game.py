@@ -26,9 +26,10 @@ the standard completion of squares (Costa, Fragoso and Todorov 2013, ch. 7; Cost
 Fragoso and Marques 2005, ch. 8; Dragan, Morozan and Stoica 2010).  A solution is
 *stabilising* when the loop :math:`A_i + B_i K_i + E_i L_i` under the saddle-point
 policies :math:`u = K_i x`, :math:`w = L_i x` is mean-square stable; in discrete time the
-sign conditions :math:`M_{uu} > 0` and :math:`M_{ww} - M_{wu} M_{uu}^{-1} M_{uw} < 0`
-must hold as well.  With control, the feedthrough :math:`F_i` must be zero (the
-performance output of the synthesis is :math:`z = [C_{z,i} x;\ D_{u,i} u]`).
+sign conditions :math:`M_{ww} < 0` and :math:`M_{uu} - M_{uw} M_{ww}^{-1} M_{wu} > 0`
+must hold as well (the control does not see the current disturbance).  With control,
+the feedthrough :math:`F_i` must be zero (the performance output of the synthesis is
+:math:`z = [C_{z,i} x;\ D_{u,i} u]`).
 
 **The recursion** of Lanzon, Feng, Anderson and Rotkowitz (IEEE TAC 53(10), 2008) with
 its discrete-time counterpart: from :math:`X_0 = 0` (or any :math:`X_0 \ge 0` below the
@@ -37,7 +38,9 @@ level), :math:`X_{k+1} = X_k + Z_k` where :math:`Z_k` is the stabilising solutio
 Riccati equation with a *sign-definite* quadratic term: the coupled LQ equation of the
 loop :math:`A_{k,i} = A_i + B_i K_i + E_i L_i` (policies of :math:`X_k`) with input
 :math:`B_i`, state weight :math:`\mathcal{R}(X_k) \ge 0` and control weight :math:`R_i`
-(discrete time :math:`R_i + B_i^T \mathcal{E}_i(X_k) B_i`), solved by :func:`mjls.lqr`.
+(discrete time :math:`R_i + B_i^T \mathcal{E}_i(X_k) B_i`), solved by the
+Newton-Kleinman iteration of :func:`mjls.lqr` from :math:`u = 0`, which stabilises that
+loop.
 Without control it is one coupled Lyapunov equation, and the recursion is Newton's method
 (policy iteration of the maximising disturbance).  Dropping the disturbance part of the
 quadratic term leaves :math:`\mathcal{R}(X_{k+1}) \ge 0`; the iterates increase
@@ -60,10 +63,18 @@ from .._linalg import sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
+from ._newton import _newton as _newton_kleinman
 from ._newton import solve_cost
+from ._problem import _Problem
 
 #: Relative increment ||Z_k|| / ||X_k|| (Frobenius) at which an iteration has converged.
 GAME_TOL = 1e-13
+
+#: Relative residual of the game equations (backward error, as in ``lqr``) accepted.
+RESIDUAL_TOL = 1e-13
+
+#: Relative residual to which each step's LQ equation is solved.
+LQ_TOL = 1e-12
 
 #: Steps of the recursion (and, separately, of Newton's method) at one level.
 GAME_MAXITER = 80
@@ -137,8 +148,9 @@ class GameProblem:
         M[:, :m, :m] += self.R
         M[:, m:, m:] += self.FF - g * np.eye(l)
         Muu, Muw, Mww = M[:, :m, :m], M[:, :m, m:], M[:, m:, m:]
-        schur = Mww - (_T(Muw) @ np.linalg.solve(Muu, Muw) if m else 0.0)
-        if (m and not _definite(Muu)) or not _definite(-schur):
+        # u_k cannot see w_k: w maximises for given u (M_ww < 0), then u minimises
+        if not _definite(-Mww) or (m and not _definite(
+                Muu - Muw @ np.linalg.solve(Mww, _T(Muw)))):
             return None
         rhs = _T(Bb) @ EX @ A
         rhs[:, m:] += _T(self.CF)
@@ -215,11 +227,15 @@ def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: li
             W, residual = _residual(terms)
             if not np.isfinite(residual):
                 return None
+            if residual <= RESIDUAL_TOL and step > 1:
+                return _accept(prob, g, X, step - 1)
             Acl = prob.loop(K, L)
             W = _psd_part(W)
             Z = _increment(prob, Acl, X, W)
             if Z is None:
-                return None
+                # the step's own solve can fail at the rounding level of the weight
+                return _accept(prob, g, X, step - 1) if residual <= 1e3 * RESIDUAL_TOL \
+                    and step > 1 else None
             trail.append((K, L))
             del trail[:-TRAIL]
             X = sym(X + Z)
@@ -227,7 +243,7 @@ def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: li
             first = size if first is None else first
             if not np.isfinite(size) or size > GAME_BLOWUP * max(first, 1e-300):
                 return None
-            if float(np.linalg.norm(Z)) <= tol * size or residual <= 1e-3 * tol:
+            if float(np.linalg.norm(Z)) <= tol * size:
                 return _accept(prob, g, X, step)
     return None
 
@@ -243,13 +259,23 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         if np.min(low) < -1e-9 * max(float(np.linalg.norm(Z)), 1e-300):
             return None
         return Z
-    from ._solver import lqr
-
     R = prob.R
     if prob.discrete:
         R = sym(R + _T(prob.B) @ prob.coupling(X) @ prob.B)
     sys = MarkovJumpSystem(Acl, prob.B, np.eye(prob.n), prob.G,
                            dt=1.0 if prob.discrete else 0.0)
+    lq = _Problem(sys, W, R, np.zeros((prob.N, prob.n, prob.m)), 1.0)
+    if np.any(X):
+        try:
+            # u = 0 stabilises the loop of the policies of X_k > 0 (module docstring), so
+            # Newton-Kleinman needs no start-up sweeps.
+            return _newton_kleinman(lq, np.zeros((prob.N, prob.m, prob.n)), LQ_TOL,
+                                    GAME_MAXITER)[0]
+        except (InfeasibleError, np.linalg.LinAlgError):
+            # then that loop is not stable: no stabilising solution at this level
+            return None
+    from ._solver import lqr
+
     try:
         return sym(np.stack(lqr(sys, W, R).P))
     except (InfeasibleError, ValueError, np.linalg.LinAlgError):
@@ -268,7 +294,7 @@ def _newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSolut
             _, residual = _residual(terms)
             if not np.isfinite(residual) or (step > 8 and residual > 0.5 * previous):
                 return None
-            if residual <= 1e-3 * tol and step > 1:
+            if residual <= RESIDUAL_TOL and step > 1:
                 return _accept(prob, g, X, step)
             previous = residual
             new = solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g))
