@@ -175,6 +175,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
     target = min(rtol / 8, UPPER_RTOL)
     direction = lower_value(best.L)
     trail: list = []
+    gap = math.inf
     while True:
         while upper - below > target * upper:
             mid = math.sqrt(below * upper)
@@ -193,11 +194,15 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
             direction = candidate if candidate.gain > direction.gain else direction
         if upper - direction.gain <= rtol * upper:
             return Bracket(direction.gain, upper, best.X, direction, levels)
-        if target <= BISECTION_FLOOR:
+        gap, previous = upper - direction.gain, gap
+        # A round that does not narrow the gap by a tenth will not reach rtol either.
+        if target <= BISECTION_FLOOR or gap > 0.9 * previous:
             raise SolverError(
                 f"the H-infinity bracket [{direction.gain:.10g}, {upper:.10g}] (scaled) is "
-                f"wider than rtol = {rtol:.1e} after bisection to the rounding level; pass "
-                "a larger rtol, or method='lmi'", solver="riccati", status="rtol not met")
+                f"wider than rtol = {rtol:.1e}, and refining the upper value no longer "
+                "narrows it (the explicit disturbances of the lower value are not tight "
+                "enough here); pass a larger rtol, or method='lmi'", solver="riccati",
+                status="rtol not met")
         target /= 64
 
 

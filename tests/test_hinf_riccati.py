@@ -1,0 +1,340 @@
+"""H-infinity by coupled game Riccati equations: the level test, the norm, state feedback.
+
+References written here or taken from elsewhere: scipy's algebraic Riccati solvers with an
+indefinite weight (one mode), python-control's SLICOT norm (one mode), the SDP of the
+bounded real lemma (``method='lmi'``, N modes) and the SDP synthesis of
+``mjls.hinf_synthesis``.
+"""
+
+import importlib.util
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mjls
+from mjls.hinf import _brl_blocks
+from mjls.riccati._bounded_real import strictly_feasible
+from mjls.riccati._game import GameProblem, solve_game
+from mjls.riccati._hinf_feedback import hinf_state_feedback
+
+HAS_SLYCOT = importlib.util.find_spec("slycot") is not None
+SEEDS = st.integers(0, 2**32 - 1)
+DTS = st.sampled_from([0.0, 1.0])
+
+
+def stable(rng, N, n, dt, margin=0.3):
+    A = rng.normal(size=(N, n, n))
+    for i in range(N):
+        eig = np.linalg.eigvals(A[i])
+        A[i] = (A[i] * 0.8 / np.abs(eig).max() if dt
+                else A[i] - (eig.real.max() + margin) * np.eye(n))
+    return A
+
+
+def chain(rng, N, dt):
+    if dt:
+        return rng.dirichlet(np.ones(N), size=N)
+    Q = rng.uniform(0.2, 2.0, (N, N))
+    np.fill_diagonal(Q, 0.0)
+    np.fill_diagonal(Q, -Q.sum(axis=1))
+    return Q
+
+
+def one_mode(A, E, C, dt):
+    return mjls.MarkovJumpSystem(A, E, C, [[1.0]] if dt else [[0.0]], dt=dt)
+
+
+def slicot(A, E, C, dt):
+    sys = control.ss(A, E, C, np.zeros((C.shape[0], E.shape[1])), dt=dt if dt else 0)
+    return control.norm(sys, "inf", tol=1e-12, method="slycot")
+
+
+def assert_bracket(cert, reference, rtol, slack=1e-10):
+    lower, upper = cert.bracket
+    assert lower <= reference * (1 + slack) and upper >= reference * (1 - slack)
+    assert upper - lower <= rtol * upper
+    assert cert.verified and cert.solver == "riccati"
+
+
+# -- the level test -------------------------------------------------------------------------
+@settings(max_examples=10, deadline=None)
+@given(seed=SEEDS, dt=DTS)
+def test_game_riccati_one_mode_equals_scipy_with_indefinite_weight(seed, dt):
+    """One mode: the game equation is an ARE with weight diag(R, -g I) on [B, E]."""
+    rng = np.random.default_rng(seed)
+    n, m, l = 3, 2, 2
+    A = rng.normal(size=(n, n)) * (0.5 if dt else 1.0)
+    B, E, C = rng.normal(size=(n, m)), rng.normal(size=(n, l)), rng.normal(size=(2, n))
+    R = np.eye(m)
+    g = 400.0                                   # far above the optimal level
+    prob = GameProblem(A[None], B[None], E[None], C[None], np.zeros((1, 2, l)), R[None],
+                       np.array([[1.0 if dt else 0.0]]), bool(dt))
+    found = solve_game(prob, g)
+    assert found is not None
+    solver = scipy.linalg.solve_discrete_are if dt else scipy.linalg.solve_continuous_are
+    X = solver(A, np.hstack([B, E]), C.T @ C, scipy.linalg.block_diag(R, -g * np.eye(l)))
+    assert found.X[0] == pytest.approx(X, rel=1e-8, abs=1e-10 * np.abs(X).max())
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+def test_level_test_fails_below_and_passes_above_the_norm(dt):
+    rng = np.random.default_rng(3)
+    A, E, C = stable(rng, 1, 3, dt)[0], rng.normal(size=(3, 2)), rng.normal(size=(2, 3))
+    norm = slicot(A, E, C, dt) if HAS_SLYCOT else mjls.hinf_norm(one_mode(A, E, C, dt)).norm
+    prob = GameProblem(A[None], np.zeros((1, 3, 0)), E[None], C[None], np.zeros((1, 2, 2)),
+                       np.zeros((1, 0, 0)), np.array([[1.0 if dt else 0.0]]), bool(dt))
+    assert solve_game(prob, (norm * (1 + 1e-4)) ** 2) is not None
+    assert solve_game(prob, (norm * (1 - 1e-4)) ** 2) is None
+
+
+# -- hinf_norm ------------------------------------------------------------------------------
+@pytest.mark.skipif(not HAS_SLYCOT, reason="slycot is not installed")
+@settings(max_examples=6, deadline=None)
+@given(seed=SEEDS, dt=DTS, rtol=st.sampled_from([1e-3, 1e-6, 1e-8]))
+def test_one_mode_bracket_contains_slicot_and_meets_rtol(seed, dt, rtol):
+    rng = np.random.default_rng(seed)
+    A, E, C = stable(rng, 1, 4, dt)[0], rng.normal(size=(4, 2)), rng.normal(size=(3, 4))
+    assert_bracket(mjls.hinf_norm(one_mode(A, E, C, dt), rtol=rtol), slicot(A, E, C, dt), rtol)
+
+
+@pytest.mark.slow
+@settings(max_examples=5, deadline=None)
+@given(seed=SEEDS, dt=DTS)
+def test_n_modes_agree_with_the_sdp(seed, dt):
+    """Both brackets hold the norm, so they overlap; the Riccati one meets rtol = 1e-4.
+
+    At rtol = 1e-6 the bracket is met or a SolverError says it cannot be (the explicit
+    disturbances of the lower value are not always that tight with several modes).
+    """
+    rng = np.random.default_rng(seed)
+    N, n = 3, 3
+    cl = mjls.MarkovJumpSystem(stable(rng, N, n, dt), rng.normal(size=(N, n, 2)),
+                               rng.normal(size=(N, 2, n)), chain(rng, N, dt), dt=dt)
+    ric = mjls.hinf_norm(cl, rtol=1e-4)
+    lmi = mjls.hinf_norm(cl, method="lmi")
+    assert ric.bracket[1] - ric.bracket[0] <= 1e-4 * ric.bracket[1]
+    try:
+        fine = mjls.hinf_norm(cl, rtol=1e-6)
+        assert fine.bracket[1] - fine.bracket[0] <= 1e-6 * fine.bracket[1]
+    except mjls.SolverError as err:
+        assert err.status == "rtol not met"
+    assert max(ric.bracket[0], lmi.bracket[0]) <= min(ric.bracket[1], lmi.bracket[1]) * (1 + 1e-9)
+    assert ric.norm == pytest.approx(lmi.norm, rel=1e-6)
+    assert lmi.solver != "riccati" and ric.status.startswith("certified")
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+def test_certificate_is_strict_for_the_given_loop(dt):
+    """The returned P, in the user's coordinates, passes the rounding-bounded check."""
+    rng = np.random.default_rng(5)
+    N, n = 2, 3
+    A, E, C = stable(rng, N, n, dt), rng.normal(size=(N, n, 2)), rng.normal(size=(N, 2, n))
+    Q = chain(rng, N, dt)
+    cert = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, Q, dt=dt), rtol=1e-6)
+    P, g = np.stack(cert.P), cert.norm**2
+    F = np.zeros((N, 2, 2))
+    assert strictly_feasible(P, g, (A, E, C, F, Q), bool(dt))
+    for Pi, M in zip(P, _brl_blocks(P, g, A, E, C, F, Q, bool(dt), np.block), strict=True):
+        assert np.linalg.eigvalsh(Pi)[0] > 0 and np.linalg.eigvalsh(M)[-1] < 0
+
+
+# -- scalings: hypothesis families (one mode against SLICOT, N modes against the unscaled)
+def damped(zeta, dt):
+    """A lightly damped second-order mode (discrete time: sampled at 0.1)."""
+    A = np.array([[0.0, 1.0], [-1.0, -2.0 * zeta]])
+    if dt:
+        A = scipy.linalg.expm(0.1 * A)
+    return A, np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]])
+
+
+@pytest.mark.skipif(not HAS_SLYCOT, reason="slycot is not installed")
+@pytest.mark.slow
+@settings(max_examples=12, deadline=None)
+@given(seed=SEEDS, time=st.floats(-4, 4), size=st.floats(-5, 5),
+       rtol=st.sampled_from([1e-3, 1e-6, 1e-8]))
+def test_time_and_magnitude_scaling(seed, time, size, rtol):
+    rng = np.random.default_rng(seed)
+    A, E, C = stable(rng, 1, 3, 0.0)[0], rng.normal(size=(3, 1)), rng.normal(size=(2, 3))
+    A, E, C = A * 10.0**time, E * 10.0 ** (size / 2), C * 10.0 ** (size / 2)
+    assert_bracket(mjls.hinf_norm(one_mode(A, E, C, 0.0), rtol=rtol), slicot(A, E, C, 0.0), rtol)
+
+
+@pytest.mark.skipif(not HAS_SLYCOT, reason="slycot is not installed")
+@pytest.mark.slow
+@settings(max_examples=10, deadline=None)
+@given(zeta=st.floats(-3, -1), dt=DTS, rtol=st.sampled_from([1e-3, 1e-6]))
+def test_light_damping(zeta, dt, rtol):
+    A, E, C = damped(10.0**zeta, dt)
+    assert_bracket(mjls.hinf_norm(one_mode(A, E, C, dt), rtol=rtol), slicot(A, E, C, dt), rtol)
+
+
+@pytest.mark.slow
+@settings(max_examples=5, deadline=None)
+@given(seed=SEEDS, dt=DTS, time=st.floats(-4, 4), size=st.floats(-5, 5))
+def test_n_modes_scaled_contain_the_unscaled_sdp_value(seed, dt, time, size):
+    rng = np.random.default_rng(seed)
+    N, n = 2, 3
+    A, E, C = stable(rng, N, n, dt), rng.normal(size=(N, n, 1)), rng.normal(size=(N, 1, n))
+    Q = chain(rng, N, dt)
+    reference = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E, C, Q, dt=dt), method="lmi")
+    t = 1.0 if dt else 10.0**time
+    scaled = mjls.MarkovJumpSystem(A * t, E * 10.0**size, C, Q * t, dt=dt)
+    cert = mjls.hinf_norm(scaled, rtol=1e-4)
+    lower, upper = (v / 10.0**size for v in cert.bracket)
+    assert upper - lower <= 1e-4 * upper
+    assert max(lower, reference.bracket[0]) <= min(upper, reference.bracket[1]) * (1 + 1e-9)
+
+
+# -- the issue's reproducers ------------------------------------------------------------------
+A_ISSUE = np.array([[-1.0, 2.0], [0.0, -3.0]])
+E_ISSUE, C_ISSUE = np.array([[1.0], [1.0]]), np.array([[1.0, 1.0]])
+
+
+@pytest.mark.parametrize(("scale", "norm"), [(1e5, 2e-5), (1e6, 2e-6)])
+def test_fast_loop(scale, norm):
+    cert = mjls.hinf_norm(one_mode(A_ISSUE * scale, E_ISSUE, C_ISSUE, 0.0))
+    assert_bracket(cert, norm, 1e-3, slack=1e-12)
+
+
+@pytest.mark.parametrize("factor", [1e-5, 1e-4, 1e4, 1e5])
+def test_scaled_input_and_output(factor):
+    cert = mjls.hinf_norm(one_mode(A_ISSUE, E_ISSUE * factor, C_ISSUE * factor, 0.0),
+                          rtol=1e-8)
+    assert_bracket(cert, 2.0 * factor**2, 1e-8, slack=1e-12)
+
+
+def test_two_modes_scaled_by_a_million():
+    A = [A_ISSUE, np.array([[-2.0, 0.0], [1.0, -1.0]])]
+    Q = np.array([[-1.0, 1.0], [2.0, -2.0]])
+    plain = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E_ISSUE, C_ISSUE, Q), rtol=1e-4)
+    for s in (1e-6, 1e6):
+        cert = mjls.hinf_norm(mjls.MarkovJumpSystem(A, E_ISSUE * s, C_ISSUE * s, Q), rtol=1e-4)
+        assert cert.norm == pytest.approx(plain.norm * s**2, rel=1e-7)
+        assert cert.bracket[1] - cert.bracket[0] <= 1e-4 * cert.norm
+
+
+def test_zero_disturbance_input():
+    cert = mjls.hinf_norm(one_mode(A_ISSUE, np.zeros((2, 1)), C_ISSUE, 0.0))
+    assert cert.norm == 0.0 and cert.bracket == (0.0, 0.0) and cert.verified
+
+
+@pytest.mark.parametrize("rtol", [1e-3, 1e-6, 1e-8])
+def test_discrete_loop_meets_each_rtol(rtol):
+    """x+ = 0.3 x + w, z = 1.7 x: the norm is 1.7 / 0.7 = 2.428571... (doubled: 4.857...)."""
+    cert = mjls.hinf_norm(mjls.MarkovJumpSystem(0.3, 1.0, 3.4, [[1.0]], dt=1.0), rtol=rtol)
+    assert_bracket(cert, 3.4 / 0.7, rtol, slack=1e-12)
+
+
+def test_lightly_damped_loop_meets_the_default_rtol():
+    A, E, C = damped(1e-2, 0.0)
+    assert_bracket(mjls.hinf_norm(one_mode(A, E, C, 0.0)), 1 / (2e-2 * np.sqrt(1 - 1e-4)),
+                   1e-3, slack=1e-9)
+
+
+@pytest.mark.parametrize("name", ["abscissa", "radius", "damping", "jordan", "stiff"])
+def test_hard_loops_give_a_right_answer_or_a_solver_error(name):
+    """Right to rtol, or SolverError (never InfeasibleError, never a quiet verified=False)."""
+    if name == "abscissa":
+        A, E, C, dt = np.array([[-1e-7, 1.0], [0.0, -1.0]]), E_ISSUE, C_ISSUE, 0.0
+    elif name == "radius":
+        A, E, C, dt = np.array([[1 - 1e-7, 0.1], [0.0, 0.5]]), E_ISSUE, C_ISSUE, 1.0
+    elif name == "damping":
+        (A, E, C), dt = damped(1e-4, 0.0), 0.0
+    elif name == "jordan":
+        A, dt = -np.eye(6) + np.diag(10.0 * np.ones(5), 1), 0.0
+        E, C = np.eye(6)[:, [5]], np.eye(6)[[0]]
+    else:
+        A, E, C, dt = np.diag([-1e-6, -1e6]), np.ones((2, 1)), np.ones((1, 2)), 0.0
+    n = A.shape[0]
+    G = C @ np.linalg.solve((1.0 if dt else 0.0) * np.eye(n) - A, E)
+    try:
+        cert = mjls.hinf_norm(one_mode(A, E, C, dt))
+    except mjls.SolverError as err:
+        assert not isinstance(err, mjls.InfeasibleError) and err.solver == "riccati"
+        return
+    # the peak is at frequency 0 for all but the damped loop (there at 1 rad/s)
+    reference = slicot(A, E, C, dt) if HAS_SLYCOT else abs(G[0, 0])
+    assert_bracket(cert, reference, 1e-3, slack=1e-9)
+
+
+def test_backoff_is_accepted_by_both_methods():
+    cl = one_mode(A_ISSUE, E_ISSUE, C_ISSUE, 0.0)
+    assert mjls.hinf_norm(cl, backoff=0.05).norm == pytest.approx(2.0, rel=1e-3)
+    assert mjls.hinf_norm(cl, method="lmi", backoff=0.05).norm >= 2.0
+
+
+def test_default_input_of_a_loop_without_inputs():
+    """The README's loop has no inputs: the disturbance or process noise is used instead."""
+    sys = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)],
+                                [[-4, 4], [0.5, -0.5]],
+                                noise=[np.diag([1, 1]), np.diag([0.05, 0.5])])
+    cl = sys.feedback([[[0, -2.52]], [[-2.61, -1.76]]])
+    assert cl.ninputs == 0
+    cert = mjls.hinf_norm(cl)
+    assert cert.norm == pytest.approx(mjls.hinf_norm(cl, "process_noise").norm)
+    with pytest.raises(ValueError, match="'process_noise'"):
+        mjls.hinf_norm(cl, "input")
+    bare = mjls.MarkovJumpSystem(-1.0, np.zeros((1, 0)), 1.0, [[0.0]])
+    with pytest.raises(ValueError, match="no inputs, disturbance or process noise"):
+        mjls.hinf_norm(bare)
+
+
+def test_bad_method():
+    with pytest.raises(ValueError, match="method"):
+        mjls.hinf_norm(one_mode(A_ISSUE, E_ISSUE, C_ISSUE, 0.0), method="sdp")
+
+
+# -- state feedback -----------------------------------------------------------------------------
+def plant(seed, dt, N=2, n=3, m=2):
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((N, n, n)) / np.sqrt(n) * (0.9 if dt else 1.0)
+    B, W = rng.standard_normal((N, n, m)), rng.standard_normal((N, n, 2))
+    return mjls.MarkovJumpSystem(A, B, np.eye(n), chain(rng, N, dt), disturbance=W, dt=dt)
+
+
+def game_feedback(sys, rtol=1e-3):
+    N, n, m = sys.nmodes, sys.nstates, sys.ninputs
+    return hinf_state_feedback(sys.stacked.A, sys.stacked.B, sys.stacked.disturbance,
+                               np.repeat(np.eye(n)[None], N, 0),
+                               np.repeat(np.eye(m)[None], N, 0), sys.generator,
+                               sys.isdtime(), rtol=rtol)
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_state_feedback_reaches_the_sdp_optimum(seed, dt):
+    sys = plant(seed, dt)
+    res = game_feedback(sys)
+    sdp = mjls.hinf_synthesis(sys)
+    # the optimum lies in [lower, level]; the SDP's optimum is the same number
+    assert res.lower <= sdp.optimum * (1 + 1e-6) and sdp.optimum <= res.level * (1 + 1e-6)
+    assert res.level - res.lower <= 1e-3 * res.level
+    # the gains: exact mean-square test and the certified norm of the loop
+    n = sys.nstates
+    loop = mjls.MarkovJumpSystem(sys.stacked.A + sys.stacked.B @ res.gains,
+                                 sys.stacked.disturbance,
+                                 np.concatenate([np.repeat(np.eye(n)[None], 2, 0), res.gains],
+                                                axis=1), sys.generator, dt=dt)
+    assert mjls.ms_stability(loop).stable
+    assert mjls.hinf_norm(loop).norm <= res.level * (1 + 1e-6)
+
+
+@pytest.mark.slow
+def test_state_feedback_one_mode_scalar_closed_form():
+    """dx = -x + u + w, z = [x; u]: the optimum 1/sqrt(2) with K -> -1 (hinf_synthesis doc)."""
+    sys = mjls.MarkovJumpSystem([[-1.0]], [[1.0]], [[1.0]], [[0.0]], disturbance=1.0)
+    res = game_feedback(sys, rtol=1e-6)
+    assert res.lower <= 1 / np.sqrt(2) <= res.level <= 1 / np.sqrt(2) * (1 + 1e-6)
+    assert res.gains[0, 0, 0] == pytest.approx(-1.0, abs=1e-2)
+
+
+def test_state_feedback_rejects_a_singular_control_weight():
+    sys = plant(0, 0.0)
+    with pytest.raises(ValueError, match="control_weight"):
+        hinf_state_feedback(sys.stacked.A, sys.stacked.B, sys.stacked.disturbance,
+                            np.repeat(np.eye(3)[None], 2, 0), np.zeros((2, 1, 2)),
+                            sys.generator, False)
