@@ -73,6 +73,9 @@ GAME_TOL = 1e-13
 #: Relative residual of the game equations (backward error, as in ``lqr``) accepted.
 RESIDUAL_TOL = 1e-13
 
+#: GMRES restarts (of 60 iterations) allowed in a matrix-free step of the recursion.
+GAME_RESTARTS = 10
+
 #: Relative residual to which each step's LQ equation is solved.
 LQ_TOL = 1e-12
 
@@ -252,8 +255,11 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
                ) -> np.ndarray | None:
     """Z_k: the sign-definite equation of one step (LQ with control, else Lyapunov)."""
     if not prob.m:
-        Z = solve_cost(Acl, prob.G, prob.discrete, W)
-        low = np.linalg.eigvalsh(Z)[:, 0] if np.all(np.isfinite(Z)) else [-np.inf]
+        Z = solve_cost(Acl, prob.G, prob.discrete, W, GAME_RESTARTS)
+        if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
+            # matrix-free: GMRES does not converge on an unstable loop
+            return None
+        low = np.linalg.eigvalsh(Z)[:, 0]
         # With the loop stable and W >= 0 the solution is >= 0: anything else shows that the
         # loop is not stable, so no stabilising solution exists at this level.
         if np.min(low) < -1e-9 * max(float(np.linalg.norm(Z)), 1e-300):
@@ -280,6 +286,15 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         return sym(np.stack(lqr(sys, W, R).P))
     except (InfeasibleError, ValueError, np.linalg.LinAlgError):
         return None
+
+
+def _lyapunov_residual(prob: GameProblem, Acl: np.ndarray, Z: np.ndarray, W: np.ndarray
+                       ) -> float:
+    """Relative residual of the cost equation of the loop Acl at Z (see solve_cost)."""
+    EZ = prob.coupling(Z)
+    terms = [_T(Acl) @ EZ @ Acl, -Z, W] if prob.discrete else [_T(Acl) @ Z, Z @ Acl, EZ, W]
+    _, residual = _residual(terms)
+    return residual
 
 
 def _newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSolution | None:
