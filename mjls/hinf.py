@@ -137,6 +137,9 @@ GRAMIAN_RTOL = 1e-7
 
 _INPUTS = ("input", "disturbance", "process_noise")
 
+#: GMRES restarts (of 60 iterations) for one matrix-free Gramian of the lower value.
+GRAMIAN_RESTARTS = 20
+
 #: Slow poles of the worst-case loop that get a matched excitation in the lower value.
 MATCHED = 3
 
@@ -199,7 +202,11 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
     N, n = A.shape[0], A.shape[1]
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
     if N * n * n > DENSE_LIMIT:
-        out = [solve_cost(A, Q, discrete, R) for R in [*weights, *probe]]
+        out = [solve_cost(A, Q, discrete, R, GRAMIAN_RESTARTS) for R in [*weights, *probe]]
+        # an unconverged solve is no exact Gramian: the caller skips it
+        if not all(_gramian_residual(A, Q, discrete, Z, R) <= 1e-10
+                   for Z, R in zip(out, [*weights, *probe], strict=True)):
+            return None
     else:
         # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i +
         # sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix.
@@ -215,6 +222,15 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
                       and np.linalg.eigvalsh(out[-1])[:, 0].min() > 0):
         return None
     return out[:len(weights)]
+
+
+def _gramian_residual(A, Q, discrete, Z, R) -> float:
+    """Relative residual of the Gramian equation solved by ``mjls.riccati.solve_cost``."""
+    At = np.swapaxes(A, 1, 2)
+    EZ = _expect(Q, Z)
+    terms = [At @ EZ @ A, -Z, R] if discrete else [At @ Z, Z @ A, EZ, R]
+    scale = sum(float(np.linalg.norm(t)) for t in terms)
+    return float(np.linalg.norm(sum(terms))) / scale if scale > 0 else 0.0
 
 
 def _expect(Q: np.ndarray, Z: np.ndarray) -> np.ndarray:
@@ -303,7 +319,10 @@ def _excitation_forms(A, E, C, F, Q, L, discrete):
     Acl, Ccl = A + E @ L, C + F @ L
     Lt, Et = np.swapaxes(L, 1, 2), np.swapaxes(E, 1, 2)
     if discrete:
-        Zz, Zw = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, Lt @ L], True, check=False)
+        found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, Lt @ L], True, check=False)
+        if found is None:
+            return []
+        Zz, Zw = found
         return [(np.swapaxes(F, 1, 2) @ F + Et @ _expect(Q, Zz) @ E,
                  np.eye(l) + Et @ _expect(Q, Zw) @ E, None)]
     forms = []
@@ -313,9 +332,10 @@ def _excitation_forms(A, E, C, F, Q, L, discrete):
     for a in _DECAYS * scale:
         Aa = np.zeros((N, n + l, n + l))
         Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n:, n:] = Acl, E, -a * np.eye(l)
-        Zz, Zw = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
-                           False, check=False)
-        forms.append((Zz[:, n:, n:], Zw[:, n:, n:], float(a)))
+        found = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
+                          False, check=False)
+        if found is not None:
+            forms.append((found[0][:, n:, n:], found[1][:, n:, n:], float(a)))
     return forms
 
 
