@@ -11,6 +11,14 @@ min and median wall time over the repeats, verification included:
 4. H2 state feedback (:func:`mjls.h2_synthesis`) against the coupled Riccati solver
    :func:`mjls.lqr` on the same n = 10, N = 4 system: the time ratio, measured in one run,
    and the largest gain difference.
+
+``python benchmarks/bench_hinf.py --riccati [repeats]`` (default 1) measures instead:
+
+5. :func:`mjls.hinf_norm` by coupled Riccati level tests (``method='riccati'``) against the
+   SDP (``method='lmi'``, up to n N = 40) for growing n and N, continuous time;
+6. H-infinity state feedback by the game Riccati equations
+   (``mjls.riccati._hinf_feedback.hinf_state_feedback``) against :func:`mjls.lqr` on the
+   same plant (n = 20, N = 8, m = 3, continuous and discrete time): the time ratio.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import numpy as np
 
 import mjls
 from mjls.acc.hinf import hinf_design
+from mjls.riccati._hinf_feedback import hinf_state_feedback
 
 
 def chain(rng, N: int, discrete: bool) -> np.ndarray:
@@ -102,5 +111,45 @@ def main(repeat: int = 5) -> None:
           f"{statistics.median(ratios):.1f}; largest gain difference {diff:.1e}")
 
 
+def riccati(repeat: int = 1) -> None:
+    for n, N in ((4, 2), (10, 4), (20, 4), (20, 8), (40, 8)):
+        loop = stable_loop(False, n=n, N=N)
+        methods = ("riccati", "lmi") if n * N <= 40 else ("riccati",)
+        for method in methods:
+            stats = timed(lambda loop=loop, m=method: mjls.hinf_norm(loop, method=m), repeat)
+            lo, hi = stats[2].bracket
+            report(f"hinf_norm {method} n={n} N={N}", stats)
+            print(f"    norm {hi:.8g}, bracket width {(hi - lo) / hi:.1e}")
+    for discrete in (False, True):
+        plant = open_loop(n=20, N=8, m=3)
+        if discrete:
+            A = plant.stacked.A
+            rho = max(np.abs(np.linalg.eigvals(Ai)).max() for Ai in A)
+            plant = mjls.MarkovJumpSystem(1.2 * A / rho, plant.stacked.B, np.eye(20),
+                                          chain(np.random.default_rng(2), 8, True),
+                                          disturbance=plant.stacked.disturbance, dt=1.0)
+        N, n, m = 8, 20, 3
+        game, lq = [], []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            res = hinf_state_feedback(plant.stacked.A, plant.stacked.B,
+                                      plant.stacked.disturbance,
+                                      np.repeat(np.eye(n)[None], N, 0),
+                                      np.repeat(np.eye(m)[None], N, 0), plant.generator,
+                                      discrete)
+            game.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            mjls.lqr(plant, np.eye(n), np.eye(m))
+            lq.append(time.perf_counter() - start)
+        kind = "discrete" if discrete else "continuous"
+        report(f"hinf state feedback (game) n=20 N=8 m=3 {kind}", (min(game), min(game)))
+        report("lqr, same plant", (min(lq), min(lq)))
+        print(f"    level {res.level:.6g} (optimum >= {res.lower:.6g}), achieved "
+              f"{res.norm:.6g}; time ratio {min(game) / min(lq):.1f}")
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5)
+    if len(sys.argv) > 1 and sys.argv[1] == "--riccati":
+        riccati(int(sys.argv[2]) if len(sys.argv) > 2 else 1)
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 5)
