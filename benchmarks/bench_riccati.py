@@ -96,9 +96,9 @@ def _ratio_line(label: str, old: np.ndarray, new: np.ndarray) -> str:
 
 
 def _with_settings(settings: dict, func):
-    from mjls.riccati import _newton, _solver, _startup
+    from mjls.riccati import _solver, newton, startup
 
-    home = {"STARTUP_TEST": _startup, "SWEEP_METHOD": _startup, "NEWTON_FORCING": _newton,
+    home = {"STARTUP_TEST": startup, "SWEEP_METHOD": startup, "NEWTON_FORCING": newton,
             "DISCRETE_METHOD": _solver}
 
     def run():

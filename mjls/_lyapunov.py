@@ -115,7 +115,7 @@ BISECTION_STEPS = 120
 #: on a loaded machine: see ``benchmarks/bench_moments.py --threads``.
 KRYLOV_BLAS_THREADS: int | None = 1
 
-_EPS = np.finfo(float).eps
+EPS = np.finfo(float).eps
 
 
 #: Unknowns below which the BLAS thread limit is skipped: OpenBLAS runs a product of
@@ -180,7 +180,7 @@ def _kron_sums(A: np.ndarray) -> np.ndarray:
     return K.reshape(N, n * n, n * n)
 
 
-def _matrix(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
+def moment_matrix(A: np.ndarray, Q: np.ndarray, discrete: bool) -> np.ndarray:
     N, m = A.shape[0], A.shape[1] ** 2
     if discrete:
         blocks = (A[:, :, None, :, None] * A[:, None, :, None, :]).reshape(N, m, m)
@@ -201,7 +201,7 @@ def operator_matrix(sys: Any) -> np.ndarray:
     ``blockdiag(I kron A_i + A_i kron I) + Q^T kron I`` in continuous time and
     ``(P^T kron I) blockdiag(A_i kron A_i)`` in discrete time.
     """
-    return _matrix(sys.stacked.A, sys.generator, sys.isdtime())
+    return moment_matrix(sys.stacked.A, sys.generator, sys.isdtime())
 
 
 def operator_sparse(sys: Any) -> scipy.sparse.csr_matrix:
@@ -289,7 +289,7 @@ class DenseOperator:
         self.N, self.n = A.shape[0], A.shape[1]
         self.pi = None if discrete or self.N == 1 else _unique_pi(Q)
         if self.pi is None:
-            self.M = _matrix(A, Q, discrete)
+            self.M = moment_matrix(A, Q, discrete)
         else:
             self.ref = int(np.argmax(self.pi))
             self.rest = np.array([k for k in range(self.N) if k != self.ref])
@@ -350,7 +350,7 @@ class DenseOperator:
             E = Ms @ V - B
             # Rounding of the residual: dot products of at most `terms` nonzero products.
             terms = 2 * self.n * self.N + self.N + 2
-            bound = terms * _EPS * (np.abs(Ms) @ np.abs(V) + np.abs(B))
+            bound = terms * EPS * (np.abs(Ms) @ np.abs(V) + np.abs(B))
         out = []
         for k in range(len(rhs)):
             res = self._modes_abs(E[:, k]) + self._modes_abs(bound[:, k])
@@ -386,7 +386,7 @@ def _dense_perron(A: np.ndarray, Q: np.ndarray, discrete: bool
     rejects).
     """
     N, n = A.shape[0], A.shape[1]
-    M = _matrix(A, Q, discrete)
+    M = moment_matrix(A, Q, discrete)
     if M.shape[0] <= SMALL_EIG:
         eig, vecs = np.linalg.eig(M)
         best = int(np.argmax(np.abs(eig) if discrete else eig.real))
@@ -443,7 +443,7 @@ class Shifted:
                     E = _apply(self.A, self.Q, self.discrete, X) - shift * X - R
                     norms = np.linalg.norm(X, axis=(1, 2))
                     res = (np.linalg.norm(E, axis=(1, 2))
-                           + 8 * n * _EPS * (self._scale + abs(shift)) * norms.max())
+                           + 8 * n * EPS * (self._scale + abs(shift)) * norms.max())
                 res = float(res.max()) if np.all(np.isfinite(res)) else np.inf
                 if res < CERTIFICATE_RESIDUAL:
                     break
@@ -516,7 +516,7 @@ def certificate_sign(X: np.ndarray, residual: float) -> int:
     if not (residual < CERTIFICATE_RESIDUAL and np.all(np.isfinite(X))):
         return 0
     low = np.linalg.eigvalsh(sym(X))[:, 0]
-    margin = 64 * X.shape[1] * _EPS * np.linalg.norm(X, axis=(1, 2))
+    margin = 64 * X.shape[1] * EPS * np.linalg.norm(X, axis=(1, 2))
     if np.all(low > margin):
         return 1
     return -1 if np.any(low < -margin) else 0
@@ -594,10 +594,10 @@ def collatz_wielandt(A: np.ndarray, Q: np.ndarray, discrete: bool, V: np.ndarray
         w = np.linalg.eigvalsh(Linv @ LV @ np.swapaxes(Linv, 1, 2))
         err = _apply(np.abs(A), np.abs(Q), discrete, np.abs(V))
         k = 2 * n + N if discrete else n + N + 2
-        gamma = k * _EPS / (1 - k * _EPS)
+        gamma = k * EPS / (1 - k * EPS)
         wmax = np.abs(w).max(axis=1)
         pad = ((1 + 1e-6) * gamma * _frobenius(err)
-               + 2 * n * _EPS * (_frobenius(LV) + wmax * _frobenius(V))) / low
+               + 2 * n * EPS * (_frobenius(LV) + wmax * _frobenius(V))) / low
         lo, hi = float(np.min(w[:, 0] - pad)), float(np.max(w[:, -1] + pad))
     if not (np.isfinite(lo) and np.isfinite(hi)):
         return None

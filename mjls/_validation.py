@@ -343,8 +343,14 @@ def input_stack(sys: Any, value: Any, default: str) -> np.ndarray:
     else:
         stack = as_mode_stack(value, "input", sys.nmodes, (sys.nstates, None))
     if stack.shape[2] == 0:
-        raise ValueError(f"input must have at least one column; {name!r} of this system has none"
-                         if isinstance(name, str) else "input must have at least one column")
+        if not isinstance(name, str):
+            raise ValueError("input must have at least one column")
+        others = [k for k, v in zip(INPUT_STACKS, (sys.stacked.B, sys.stacked.disturbance,
+                                                   sys.stacked.process_noise), strict=True)
+                  if v.shape[2]]
+        raise ValueError(f"input must have at least one column; {name!r} of this system has "
+                         "none" + (f" (these have: {', '.join(map(repr, others))})"
+                                   if others else ""))
     return np.asarray(stack, dtype=float)
 
 

@@ -37,7 +37,7 @@ error with :func:`warnings.simplefilter` ``("error", mjls.MeasurementOutlierWarn
 **The transition-matrix convention.**  ``sys.generator`` is row-stochastic,
 :math:`p_{ij} = P(r_{k+1} = j \mid r_k = i)`, so the predicted mode probabilities are
 :math:`\bar c = \mu P`; ``tests/test_imm.py`` checks them for an asymmetric :math:`P` (the
-transposed reading fails it).  (filterpy's ``IMMEstimator`` docstring states the opposite
+mT reading fails it).  (filterpy's ``IMMEstimator`` docstring states the opposite
 convention for its ``M`` while its code uses this one.)
 
 **Timing.**  The mode probabilities are mixed through :math:`P` before each prediction and

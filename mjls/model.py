@@ -491,10 +491,10 @@ class MarkovJumpSystem:
     def _header(self) -> str:
         time = "continuous-time" if self.isctime() else f"discrete-time (dt={self.dt})"
         label = f" {self.name!r}" if self.name else ""
-        counts = [_count(self.nmodes, "mode"), _count(self.nstates, "state"),
-                  _count(self.ninputs, "input"), _count(self.noutputs, "output")]
+        counts = [plural(self.nmodes, "mode"), plural(self.nstates, "state"),
+                  plural(self.ninputs, "input"), plural(self.noutputs, "output")]
         if self.ndisturbances:
-            counts.append(_count(self.ndisturbances, "disturbance"))
+            counts.append(plural(self.ndisturbances, "disturbance"))
         return f"MarkovJumpSystem{label}: {time}, " + ", ".join(counts)
 
     def describe(self, full: bool = False, html: bool = False) -> str:
@@ -683,7 +683,7 @@ def _html_row(named: list[tuple[str, np.ndarray]]) -> str:
             f"gap:0.3em 1.5em;margin-left:1em'>{items}</div>")
 
 
-def _count(k: int, noun: str) -> str:
+def plural(k: int, noun: str) -> str:
     return f"{k} {noun}{'' if k == 1 else 's'}"
 
 

@@ -61,7 +61,7 @@ from ._validation import (
     disturbance_function,
 )
 from ._vanloan import Triple, interval_maps
-from .model import MarkovJumpSystem, _count, check_system
+from .model import MarkovJumpSystem, check_system, plural
 
 __all__ = [
     "MomentResponse",
@@ -344,8 +344,8 @@ class MomentResponse:
         N = self.mode_probabilities.shape[0]
         shapes = ", ".join(f"{name} {getattr(self, name).shape}" for name in
                            ("mean", "cov", "second_moment", "mode_probabilities"))
-        return (f"MomentResponse: {_count(n, 'state')}, {_count(N, 'mode')}, "
-                f"{_count(T, 'time point')} in [{self.time[0]:.4g}, {self.time[-1]:.4g}]\n"
+        return (f"MomentResponse: {plural(n, 'state')}, {plural(N, 'mode')}, "
+                f"{plural(T, 'time point')} in [{self.time[0]:.4g}, {self.time[-1]:.4g}]\n"
                 f"  {shapes}\n"
                 f"  at t = {self.time[-1]:.4g}: E|x|^2 = {self.mean_square[-1]:.4g}, "
                 f"trace Cov = {np.trace(self.cov[:, :, -1]):.4g}")

@@ -141,9 +141,9 @@ def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[s
     ``mjls._lyapunov``, ``mjls._validation``, ...) to all of mjls, ``mjls.lmi._common`` to
     ``mjls.lmi``; inside its package it is imported like any other module, and its public
     names with it.  A private *name* (a function, class or constant, ``_input_stack``,
-    ``_Problem``) belongs to its module alone and is never imported, not even by a sibling
+    ``Problem``) belongs to its module alone and is never imported, not even by a sibling
     module of the same package.  So refused: ``from ..hinf import _input_stack``,
-    ``from ._problem import _Problem``, ``from .._lyapunov import _matrix``, and a private
+    ``from ._problem import Problem``, ``from .._lyapunov import moment_matrix``, and a private
     module from outside its package (``from ..lmi._common import PGC_MARGIN`` in
     ``mjls.detector``).
     """
@@ -175,32 +175,7 @@ def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[s
 
 
 #: Private imports in modules whose rework is pending elsewhere; each names why it stays.
-PRIVATE_IMPORTS_ALLOWED = {
-    # The Riccati solver's pieces share its problem object and helpers across the files of
-    # one algorithm; the package is being reworked for the Riccati-based designs.
-    "riccati/_newton.py": ("from mjls.riccati._problem import _T",
-                           "from mjls.riccati._problem import _matrix_free",
-                           "from mjls.riccati._problem import _Problem"),
-    "riccati/_solver.py": ("from mjls.riccati._newton import _newton_verified",
-                           "from mjls.riccati._problem import _T",
-                           "from mjls.riccati._problem import _check_discount",
-                           "from mjls.riccati._problem import _check_weights",
-                           "from mjls.riccati._problem import _frozen",
-                           "from mjls.riccati._problem import _Problem",
-                           "from mjls.riccati._startup import _startup"),
-    "riccati/_startup.py": ("from mjls.riccati._problem import _EPS",
-                            "from mjls.riccati._problem import _T",
-                            "from mjls.riccati._problem import _matrix_free",
-                            "from mjls.riccati._problem import _Problem"),
-    # The bounded real lemma builds the dense second-moment operator; the H-infinity
-    # module is being replaced by the Riccati-based level test.
-    "hinf.py": ("from mjls._lyapunov import _matrix",),
-    # The count check of the model's constructor, shared with the moment functions.
-    "moments.py": ("from mjls.model import _count",),
-    # The check that a system and a detector agree, owned by the detector loop.
-    "detector/norms.py": ("from mjls.detector.loop import _check_pair",),
-    "detector/synthesis.py": ("from mjls.detector.loop import _check_pair",),
-}
+PRIVATE_IMPORTS_ALLOWED: dict[str, tuple[str, ...]] = {}
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=_ids)

@@ -44,7 +44,7 @@ def sample_data(dsys, steps, rng, x0=(-5.0, -4.0), mode0=1):
 class TestTransitionConvention:
     def test_predicted_mode_probabilities_are_mu_times_P(self):
         # identical modes: the measurements say nothing about the mode, so after k updates
-        # mu = mu0 P^k with P row-stochastic (filterpy's code); the transposed reading of
+        # mu = mu0 P^k with P row-stochastic (filterpy's code); the mT reading of
         # its docstring would give P[:, 0] / sum instead of the row P[0, :]
         P = np.array([[0.9, 0.1], [0.6, 0.4]])
         sys = mjls.MarkovJumpSystem(0.5, 1.0, 1.0, P, dt=1, noise=1.0, process_noise=1.0)

@@ -94,7 +94,7 @@ def test_inexact_newton_in_discrete_time():
 def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
     sys = unstable_system(1)
     reference = solve(sys, {"NEWTON_FORCING": 0.0})
-    newton, forcings = _newton._newton, []
+    newton, forcings = _newton.newton, []
 
     def failing(prob, K, tol, maxiter, forcing=0.0, P=None):
         forcings.append(forcing)
@@ -102,7 +102,7 @@ def test_failed_inexact_newton_falls_back_to_exact_steps(monkeypatch):
             raise InfeasibleError("inexact step failed", status="numerical failure")
         return newton(prob, K, tol, maxiter, forcing, P)
 
-    monkeypatch.setattr(_newton, "_newton", failing)
+    monkeypatch.setattr(_newton, "newton", failing)
     res = mjls.lqr(sys, np.eye(sys.nstates), np.eye(sys.ninputs))
     assert forcings == [_newton.NEWTON_FORCING, 0.0]
     assert_same(res, reference, rel=1e-12)

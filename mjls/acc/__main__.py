@@ -42,7 +42,7 @@ LIMITS = {
 MAX_SAMPLES = 20_000_000
 
 
-def _integer(name: str):
+def integer_argument(name: str):
     low, high = LIMITS[name]
 
     def parse(text: str) -> int:
@@ -91,9 +91,9 @@ def _parser() -> argparse.ArgumentParser:
              "that dead-reckon through a misdetection; 'paper': the paper's four "
              "controllers, per-sample N(0, sigma^2) noise, perception-unaware baselines")
     add("--out", default="acc-results", help="output folder (default: ./acc-results)")
-    add("--paths", type=_integer("paths"), default=500,
+    add("--paths", type=integer_argument("paths"), default=500,
         help="Monte Carlo paths per scenario and controller (default: 500)")
-    add("--seed", type=_integer("seed"), default=0, help="seed, >= 0 (default: 0)")
+    add("--seed", type=integer_argument("seed"), default=0, help="seed, >= 0 (default: 0)")
     add("--scenario", default="all", choices=[str(k) for k in sorted(SCENARIOS)] + ["all"],
         help="scenario 1, 2, 3 or all (default: all)")
     add("--horizon", type=_seconds("horizon", open_low=True), default=20.0,
@@ -106,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     add("--engine", default="continuous", choices=["continuous", "discrete"],
         help="simulate the continuous-time plant under the zero-order-hold controller "
              "loop (default) or its exact discrete-time equivalent at the sample times")
-    add("--jobs", type=_integer("jobs"), default=default_jobs(),
+    add("--jobs", type=integer_argument("jobs"), default=default_jobs(),
         help="processes for the (scenario, controller) jobs; 1 runs them one after the "
              "other; the results do not depend on it (default: the number of cores)")
     return parser
@@ -125,7 +125,7 @@ def _check_grid(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
                      "paths, a shorter --horizon or a longer --sample-period)")
 
 
-def _check_out(parser: argparse.ArgumentParser, text: str) -> Path:
+def check_out(parser: argparse.ArgumentParser, text: str) -> Path:
     """The output folder must be, or be creatable as, a writable directory."""
     if not text.strip():
         parser.error("argument --out: must name a folder, got an empty path")
@@ -175,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     _check_grid(parser, args)
-    folder = _check_out(parser, args.out)
+    folder = check_out(parser, args.out)
     from .report import TERMINAL_WIDTH, terminal_report
     from .study import run_study, write_results
 

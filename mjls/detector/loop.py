@@ -41,7 +41,7 @@ def _check_timebase(dt: float | bool, detector: Detector, what: str) -> None:
             "detector steps once per sample; build it with that dt")
 
 
-def _check_pair(sys: Any, detector: Any) -> tuple[MarkovJumpSystem, Detector]:
+def check_pair(sys: Any, detector: Any) -> tuple[MarkovJumpSystem, Detector]:
     """The system and a detector of its modes with the same time base (every design's check)."""
     sys = check_system(sys, "sys")
     if not isinstance(detector, Detector):
@@ -104,7 +104,7 @@ def detector_feedback(sys: MarkovJumpSystem, detector: Detector, gains: Any
     >>> bool(mjls.ms_stability(cl).stable)
     True
     """
-    sys, detector = _check_pair(sys, detector)
+    sys, detector = check_pair(sys, detector)
     K = _output_gains(sys, detector, gains)
     chain = detector.joint(sys.generator)
     arrays = sys.stacked
@@ -177,7 +177,7 @@ class DetectorGain(Controller):
 
     def check_system(self, sys: MarkovJumpSystem) -> None:
         """Check modes, time domain and gain shapes against ``sys``."""
-        _check_pair(sys, self.detector)
+        check_pair(sys, self.detector)
         _output_gains(sys, self.detector, list(self.gains))
 
     def reset(self, n_paths: int, rng: np.random.Generator) -> None:

@@ -52,13 +52,13 @@ from ..norm_synthesis import (
     norm_design,
 )
 from .detectors import Detector
-from .loop import _check_pair, detector_feedback
+from .loop import check_pair, detector_feedback
 
 
 def _design(sys: Any, detector: Any, criterion, input: Any, output: Any,
             control_weight: Any, solver: str | None, solver_options: dict | None,
             caller: str, default_input: str, sample_period: Any) -> NormSynthesis:
-    sys, detector = _check_pair(sys, detector)
+    sys, detector = check_pair(sys, detector)
     period = check_period(sys, sample_period)
     sharing = GainSharing.by_output(sys, detector, partial(detector_feedback, sys, detector))
     problem = DesignProblem.of(sys, criterion, sharing, "output", input, output,

@@ -22,7 +22,7 @@ from ..lmi import PGC_MARGIN, SSC_MARGIN
 from ..lmi.synthesis import lyapunov_figures
 from ..model import MarkovJumpSystem, check_system
 from .detectors import Detector, JointChain
-from .loop import _check_pair, detector_feedback
+from .loop import check_pair, detector_feedback
 
 # The strictness margins (SSC relative to S >= I, PGC relative to 1/gamma3_bar) and the
 # verification tolerances are those of mjls.lmi.
@@ -107,7 +107,7 @@ def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
                 solver_options: dict | None, caller: str,
                 sample_period: float | None) -> DetectorSynthesisResult:
     cp = require_cvxpy(caller)
-    sys, detector = _check_pair(check_system(sys, "sys", time="continuous"), detector)
+    sys, detector = check_pair(check_system(sys, "sys", time="continuous"), detector)
     period = check_period(sys, sample_period)
     margin = check_positive(margin, "margin")
     criterion = Stabilising(margin) if gammas is None else \

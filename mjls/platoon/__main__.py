@@ -14,7 +14,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from ..acc.__main__ import MAX_SAMPLES, _check_out, _integer
+from ..acc.__main__ import MAX_SAMPLES, check_out, integer_argument
 from ..acc.model import SCENARIOS
 from .model import MAX_VEHICLES
 
@@ -54,13 +54,13 @@ def _parser() -> argparse.ArgumentParser:
     add("--vehicles", type=_vehicles, default=[3, 4],
         help="number of followers K, or several separated by commas (default: 3,4)")
     add("--out", default="platoon-results", help="output folder (default: ./platoon-results)")
-    add("--paths", type=_integer("paths"), default=300,
+    add("--paths", type=integer_argument("paths"), default=300,
         help="Monte Carlo paths per platoon size, scenario and design (default: 300)")
-    add("--seed", type=_integer("seed"), default=0, help="seed, >= 0 (default: 0)")
+    add("--seed", type=integer_argument("seed"), default=0, help="seed, >= 0 (default: 0)")
     add("--scenario", default="all", choices=[str(k) for k in sorted(SCENARIOS)] + ["all"],
         help="ACC scenario 1, 2, 3, or all = 2 and 3 (leader acceleration sin t, low and "
              "high misdetection rate; default: all)")
-    add("--jobs", type=_integer("jobs"), default=default_jobs(),
+    add("--jobs", type=integer_argument("jobs"), default=default_jobs(),
         help="processes for the runs; the results do not depend on it (default: the number "
              "of cores)")
     return parser
@@ -88,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.paths * SAMPLES > MAX_SAMPLES:
         parser.error(f"argument --paths: {args.paths} paths x {SAMPLES} samples is more than "
                      f"the {MAX_SAMPLES} stored samples allowed per run")
-    folder = _check_out(parser, args.out)
+    folder = check_out(parser, args.out)
     from .report import verdict
     from .study import DEFAULT_SCENARIOS, run_study, write_results
 

@@ -94,7 +94,7 @@ returned that have not been verified.
 
 The package's private modules: ``_solver`` (``lqr``, its result and the discrete-time
 value iteration), ``_problem`` (the weights' checks and the problem in solver form),
-``_startup`` (phase 1 and its stability tests) and ``_newton`` (phase 2).
+``startup`` (phase 1 and its stability tests) and ``newton`` (phase 2).
 
 References
 ----------
@@ -109,6 +109,11 @@ F. Feitzinger, T. Hylla and E. W. Sachs, "Inexact Kleinman-Newton method for Ric
 equations", SIAM J. Matrix Analysis and Applications 31(2), 2009.
 """
 
+from ._bounded_real import riccati_certificate as riccati_certificate
+from ._newton import solve_cost as solve_cost
 from ._solver import LQRResult, lqr
 
 __all__ = ["LQRResult", "lqr"]
+
+# The coupled Lyapunov cost solve and the Riccati level test of the bounded real lemma are
+# shared with mjls.hinf; they are not part of the public API.

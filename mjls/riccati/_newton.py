@@ -8,13 +8,14 @@ import scipy.sparse.linalg
 
 from .._linalg import sym
 from .._lyapunov import (
+    DENSE_LIMIT,
     gmres_shifted,
-    operator_matrix,
+    moment_matrix,
     single_thread,
 )
 from ..exceptions import InfeasibleError
 from ..moments import StabilityResult, ms_stability
-from ._problem import _T, _matrix_free, _Problem
+from ._problem import Problem, matrix_free, mT
 
 #: Relative residual asked of GMRES in the matrix-free coupled Lyapunov solves.
 LYAPUNOV_RTOL = 1e-12
@@ -36,7 +37,7 @@ NEWTON_FORCING = 0.1
 
 
 # -- phase 2: Newton-Kleinman ------------------------------------------------------------------
-def _newton_verified(prob: _Problem, K: np.ndarray, Y: np.ndarray | None, tol: float,
+def newton_verified(prob: Problem, K: np.ndarray, Y: np.ndarray | None, tol: float,
                      maxiter: int) -> tuple[np.ndarray, np.ndarray, int, float, StabilityResult]:
     """Newton-Kleinman from the stabilising start-up gains K, then the exact stability test.
 
@@ -45,19 +46,19 @@ def _newton_verified(prob: _Problem, K: np.ndarray, Y: np.ndarray | None, tol: f
     fail or end on gains that are not stabilising, the exact iteration runs from K.
     Returns (P, K, steps, residual, verdict); the caller raises on an unstable verdict.
     """
-    if NEWTON_FORCING > 0.0 and _matrix_free(prob):
+    if NEWTON_FORCING > 0.0 and matrix_free(prob):
         try:
-            P, gains, steps, residual = _newton(prob, K, tol, maxiter, NEWTON_FORCING, Y)
+            P, gains, steps, residual = newton(prob, K, tol, maxiter, NEWTON_FORCING, Y)
             verdict = ms_stability(prob.loop(gains))
             if verdict.stable:
                 return P, gains, steps, residual, verdict
         except InfeasibleError:
             pass
-    P, gains, steps, residual = _newton(prob, K, tol, maxiter)
+    P, gains, steps, residual = newton(prob, K, tol, maxiter)
     return P, gains, steps, residual, ms_stability(prob.loop(gains))
 
 
-def _newton(prob: _Problem, K: np.ndarray, tol: float, maxiter: int, forcing: float = 0.0,
+def newton(prob: Problem, K: np.ndarray, tol: float, maxiter: int, forcing: float = 0.0,
             P: np.ndarray | None = None):
     """Policy evaluation and improvement from stabilising gains until the residual <= tol.
 
@@ -93,7 +94,7 @@ def _forcing(forcing: float, residual: float) -> float:
     return max(LYAPUNOV_RTOL, forcing * min(1.0, residual))
 
 
-def _evaluate(prob: _Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
+def _evaluate(prob: Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
               x0: np.ndarray | None = None) -> np.ndarray:
     """Cost matrices of stabilising gains K, checked to solve their cost equation.
 
@@ -113,25 +114,31 @@ def _evaluate(prob: _Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
     return P
 
 
-def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
+def _cost_solve(prob: Problem, K: np.ndarray, W: np.ndarray, restarts: int,
                 rtol: float = LYAPUNOV_RTOL, x0: np.ndarray | None = None) -> np.ndarray:
-    """Solve the cost equation of u = K x with stage weight W (NaN if the solve breaks down).
+    """Solve the cost equation of u = K x with stage weight W (see :func:`solve_cost`)."""
+    return solve_cost(prob.loop_matrices(K), prob.G, prob.discrete, W, restarts, rtol, x0)
 
-    Continuous: Acl_i^T Y_i + Y_i Acl_i + sum_j q_ij Y_j + W_i = 0.
-    Discrete: Y_i = W_i + Acl_i^T E_i(Y) Acl_i.
+
+def solve_cost(A: np.ndarray, G: np.ndarray, discrete: bool, W: np.ndarray,
+               restarts: int = NEWTON_RESTARTS, rtol: float = LYAPUNOV_RTOL,
+               x0: np.ndarray | None = None) -> np.ndarray:
+    """Solve the cost equation of the loop ``A`` with stage weight W (NaN on breakdown).
+
+    Continuous: A_i^T Y_i + Y_i A_i + sum_j q_ij Y_j + W_i = 0.
+    Discrete: Y_i = W_i + A_i^T E_i(Y) A_i.
 
     The operator is the adjoint of the loop's second-moment operator: a Kronecker solve up
     to ``DENSE_LIMIT`` unknowns (its matrix is the transpose of ``operator_matrix``),
     matrix-free GMRES to the relative residual ``rtol`` from ``x0`` (default 0) with at
     most ``restarts`` restarts of 60 beyond.
     """
-    N, n = prob.N, prob.n
-    loop = prob.loop(K)
-    sign = 1.0 if prob.discrete else -1.0
+    N, n = A.shape[0], A.shape[1]
+    sign = 1.0 if discrete else -1.0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if not _matrix_free(prob):
-            M = operator_matrix(loop).T
-            if prob.discrete:
+        if N * n**2 <= DENSE_LIMIT:
+            M = moment_matrix(A, G, discrete).T
+            if discrete:
                 M = np.eye(M.shape[0]) - M
             try:
                 with single_thread():
@@ -139,29 +146,29 @@ def _cost_solve(prob: _Problem, K: np.ndarray, W: np.ndarray, restarts: int,
             except np.linalg.LinAlgError:
                 return np.full((N, n, n), np.nan)
         else:
-            Y = _cost_solve_iterative(prob, loop.stacked.A, sign * W, restarts, rtol, x0)
+            Y = _cost_solve_iterative(A, G, discrete, sign * W, restarts, rtol, x0)
     return sym(Y)
 
 
-def _cost_solve_iterative(prob: _Problem, Acl: np.ndarray, rhs: np.ndarray,
+def _cost_solve_iterative(Acl: np.ndarray, G: np.ndarray, discrete: bool, rhs: np.ndarray,
                           restarts: int, rtol: float = LYAPUNOV_RTOL,
                           x0: np.ndarray | None = None) -> np.ndarray:
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
 
-    Continuous time: L* is the second-moment operator of the transposed loop with the
-    transposed generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
+    Continuous time: L* is the second-moment operator of the mT loop with the
+    mT generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
     on its regular splitting (one Lyapunov operator per mode; for a mean-square stable
     loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
     GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
-    if not prob.discrete:
-        return gmres_shifted(_T(Acl), prob.G.T, False, 0.0, rhs, rtol=rtol,
+    if not discrete:
+        return gmres_shifted(mT(Acl), G.T, False, 0.0, rhs, rtol=rtol,
                              maxiter=restarts, x0=x0)[0]
     shape, dim = rhs.shape, rhs.size
 
     def matvec(v: np.ndarray) -> np.ndarray:
         Y = v.reshape(shape)
-        return (Y - _T(Acl) @ prob.coupling(Y) @ Acl).reshape(-1)
+        return (Y - mT(Acl) @ np.einsum("ij,jab->iab", G, Y) @ Acl).reshape(-1)
 
     op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
     with single_thread():

@@ -16,11 +16,11 @@ from ..model import MarkovJumpSystem
 #: Relative tolerance of the symmetry and semidefiniteness checks on the weights.
 WEIGHT_RTOL = 1e-10
 
-_EPS = np.finfo(float).eps
+EPS = np.finfo(float).eps
 
 
 # -- validation --------------------------------------------------------------------------------
-def _check_discount(discount: Any, sys: MarkovJumpSystem) -> float:
+def check_discount(discount: Any, sys: MarkovJumpSystem) -> float:
     beta = check_positive(discount, "discount")
     if sys.isctime() and beta != 1.0:
         raise ValueError(
@@ -41,7 +41,7 @@ def _check_symmetric(stack: np.ndarray, name: str) -> np.ndarray:
     return sym(stack)
 
 
-def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
+def check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
     nm, n, m = sys.nmodes, sys.nstates, sys.ninputs
     Qs = _check_symmetric(as_mode_stack(Q, "Q", nm, (n, n)), "Q")
     Rs = _check_symmetric(as_mode_stack(R, "R", nm, (m, m)), "R")
@@ -61,12 +61,12 @@ def _check_weights(sys: MarkovJumpSystem, Q: Any, R: Any, N: Any):
     return Qs, Rs, Ns
 
 
-def _frozen(stack: np.ndarray) -> tuple[np.ndarray, ...]:
+def frozen(stack: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple(readonly(stack))
 
 
 # -- the problem in solver form ------------------------------------------------------------
-class _Problem:
+class Problem:
     """Stacked data; discrete-time matrices scaled by sqrt(discount) (module docstring)."""
 
     def __init__(self, sys: MarkovJumpSystem, Q: np.ndarray, R: np.ndarray, S: np.ndarray,
@@ -86,18 +86,18 @@ class _Problem:
 
     def gains_and_residual(self, P: np.ndarray) -> tuple[np.ndarray, float]:
         """Optimal gains for P and the relative residual of the Riccati equations at P."""
-        A, B, AT, BT = self.A, self.B, _T(self.A), _T(self.B)
+        A, B, AT, BT = self.A, self.B, mT(self.A), mT(self.B)
         coupled = self.coupling(P)
         if self.discrete:
             H = self.R + BT @ coupled @ B
-            F = BT @ coupled @ A + _T(self.S)
+            F = BT @ coupled @ A + mT(self.S)
             terms = [AT @ coupled @ A, -P]
         else:
             H = self.R
-            F = BT @ P + _T(self.S)
+            F = BT @ P + mT(self.S)
             terms = [AT @ P + P @ A, coupled]
         K = -np.linalg.solve(H, F)
-        terms += [self.Q, _T(F) @ K]
+        terms += [self.Q, mT(F) @ K]
         scale = sum(np.linalg.norm(t) for t in terms)
         residual = np.linalg.norm(sum(terms))
         return K, float(residual / scale) if scale > 0 else 0.0
@@ -113,7 +113,7 @@ class _Problem:
     def stage_weight(self, K: np.ndarray) -> np.ndarray:
         """Q + K^T R K + S K + K^T S^T: the stage cost of u = K x."""
         SK = self.S @ K
-        return self.Q + _T(K) @ self.R @ K + SK + _T(SK)
+        return self.Q + mT(K) @ self.R @ K + SK + mT(SK)
 
     def lyapunov(self, P: np.ndarray, K: np.ndarray) -> np.ndarray:
         """Adjoint moment operator of the loop at P: negative definite certifies stability.
@@ -123,14 +123,14 @@ class _Problem:
         """
         Acl = self.loop_matrices(K)
         if self.discrete:
-            return _T(Acl) @ self.coupling(P) @ Acl - P
-        return _T(Acl) @ P + P @ Acl + self.coupling(P)
+            return mT(Acl) @ self.coupling(P) @ Acl - P
+        return mT(Acl) @ P + P @ Acl + self.coupling(P)
 
 
-def _T(stack: np.ndarray) -> np.ndarray:
+def mT(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
-def _matrix_free(prob: _Problem) -> bool:
+def matrix_free(prob: Problem) -> bool:
     """Whether the coupled Lyapunov equations are solved by GMRES (beyond DENSE_LIMIT)."""
     return prob.N * prob.n**2 > DENSE_LIMIT

@@ -14,9 +14,9 @@ from ..design.result import DesignResult
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
-from ._newton import _newton_verified
-from ._problem import _T, _check_discount, _check_weights, _frozen, _Problem
-from ._startup import _startup
+from ._newton import newton_verified
+from ._problem import Problem, check_discount, check_weights, frozen, mT
+from ._startup import startup
 
 #: Default relative residual of the coupled Riccati equations at which `lqr` stops.
 RICCATI_TOL = 1e-12
@@ -289,16 +289,16 @@ def lqr(
         raise ValueError("sys must have at least one input (m >= 1), got m = 0")
     tol = check_positive(tol, "tol")
     maxiter = check_int(maxiter, "maxiter")
-    beta = _check_discount(discount, sys)
-    prob = _Problem(sys, *_check_weights(sys, Q, R, N), beta)
+    beta = check_discount(discount, sys)
+    prob = Problem(sys, *check_weights(sys, Q, R, N), beta)
     found = _value_iteration(prob, tol) if prob.discrete and DISCRETE_METHOD == "auto" else None
     verdict = None if found is None else ms_stability(prob.loop(found[1]))
     if verdict is not None and verdict.stable:
         P, K, sweeps, residual = found
         newton, method = 0, "value iteration"
     else:
-        K, sweeps, Y = _startup(prob, int(maxiter))
-        P, K, newton, residual, verdict = _newton_verified(prob, K, Y, tol, int(maxiter))
+        K, sweeps, Y = startup(prob, int(maxiter))
+        P, K, newton, residual, verdict = newton_verified(prob, K, Y, tol, int(maxiter))
         method = "newton"
     if not verdict.stable:
         raise InfeasibleError(
@@ -306,16 +306,16 @@ def lqr(
             f"(log spectral radius / abscissa {verdict.abscissa:.3g})",
             margin=-verdict.abscissa,
         )
-    gains = _frozen(K)
+    gains = frozen(K)
     return LQRResult(
         gains=gains, closed_loop=close_state_feedback(sys, gains), criterion="LQR",
-        feedback="state", abscissa=verdict.abscissa, certificate=_frozen(P), P=_frozen(P),
+        feedback="state", abscissa=verdict.abscissa, certificate=frozen(P), P=frozen(P),
         residual=residual, iterations=newton, startup_iterations=sweeps, stability=verdict,
         discount=beta, system=sys, iteration=method,
     )
 
 
-def _value_iteration(prob: _Problem, tol: float):
+def _value_iteration(prob: Problem, tol: float):
     """Discrete time: iterate the coupled Riccati map from P = 0 until the residual <= tol.
 
     ``P <- W(K(P)) + Acl^T E(P) Acl`` with ``K(P)`` the optimal gains for P: the value
@@ -332,5 +332,5 @@ def _value_iteration(prob: _Problem, tol: float):
             if residual <= tol and step > 1:
                 return P, K, step - 1, residual
             Acl = prob.loop_matrices(K)
-            P = sym(prob.stage_weight(K) + _T(Acl) @ prob.coupling(P) @ Acl)
+            P = sym(prob.stage_weight(K) + mT(Acl) @ prob.coupling(P) @ Acl)
     return None

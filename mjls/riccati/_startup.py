@@ -13,7 +13,7 @@ from .._lyapunov import (
     gmres_shifted,
 )
 from ..exceptions import InfeasibleError
-from ._problem import _EPS, _T, WEIGHT_RTOL, _matrix_free, _Problem
+from ._problem import EPS, WEIGHT_RTOL, Problem, matrix_free, mT
 
 #: Start-up stability test of matrix-free continuous-time problems: ``"cost"`` certifies
 #: from loose solves of the gains' cost equation (reused as the first Newton iterate),
@@ -36,7 +36,7 @@ KLEINMAN_STEPS = 30
 KLEINMAN_RTOL = 1e-13
 
 
-def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
+def _stabilises(prob: Problem, K: np.ndarray) -> bool:
     """Exact mean-square stability test of u = K x through one coupled Lyapunov solve.
 
     The loop is stable if and only if the shifted equation of its moment operator with
@@ -44,7 +44,7 @@ def _stabilises(prob: _Problem, K: np.ndarray) -> bool:
     from the residual of the computed solution, so a loose solve suffices and an
     inconclusive one counts as "no" (the sweeps go on).
     """
-    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, not _matrix_free(prob),
+    return decide_below(prob.loop_matrices(K), prob.G, prob.discrete, not matrix_free(prob),
                         1.0 if prob.discrete else 0.0) > 0
 
 
@@ -62,9 +62,9 @@ class _StartupTest:
     first Newton iterate, for the true weights only), else None.
     """
 
-    def __init__(self, prob: _Problem, shift: float) -> None:
+    def __init__(self, prob: Problem, shift: float) -> None:
         self.prob, self.shift = prob, shift
-        self.cost = STARTUP_TEST == "cost" and not prob.discrete and _matrix_free(prob)
+        self.cost = STARTUP_TEST == "cost" and not prob.discrete and matrix_free(prob)
         self.quick = True
         self.slow = 0
         self.Y: np.ndarray | None = None
@@ -91,12 +91,12 @@ class _StartupTest:
         return _stabilises(self.prob, K)
 
 
-def _quick_sign(prob: _Problem, K: np.ndarray) -> int:
+def _quick_sign(prob: Problem, K: np.ndarray) -> int:
     """The solve-free part of the exact test (continuous time, matrix-free): +1, -1 or 0."""
     return decide_below(prob.loop_matrices(K), prob.G, False, False, 0.0, solve=False)
 
 
-def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
+def _cost_certificate(prob: Problem, K: np.ndarray, shift: float
                       ) -> tuple[int, np.ndarray | None, bool]:
     """Decide the stability of u = K x (continuous time) from loose solves of its cost.
 
@@ -114,7 +114,7 @@ def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
     Returns (+1, Y, True), (-1, None, True) or (0, None, converged): undecided, with
     ``converged`` False if GMRES did not reach a tolerance within ``STARTUP_RESTARTS``.
     """
-    At, Gt = _T(prob.loop_matrices(K)), prob.G.T
+    At, Gt = mT(prob.loop_matrices(K)), prob.G.T
     W = prob.stage_weight(K) + shift * np.eye(prob.n)
     low_w = np.linalg.eigvalsh(W)[:, 0]
     Y = None
@@ -130,7 +130,7 @@ def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
         with np.errstate(over="ignore", invalid="ignore"):
             E = np.linalg.norm(prob.lyapunov(Y, K) + W, axis=(1, 2))
             low_y = np.linalg.eigvalsh(Y)[:, 0]
-        margin = 64 * prob.n * _EPS * np.linalg.norm(Y, axis=(1, 2))
+        margin = 64 * prob.n * EPS * np.linalg.norm(Y, axis=(1, 2))
         if np.any(low_y < -margin) and np.all(E < 0.5 * low_w):
             return -1, None, True
         if info != 0:
@@ -139,14 +139,14 @@ def _cost_certificate(prob: _Problem, K: np.ndarray, shift: float
 
 
 # -- phase 1: decoupled Riccati sweeps ---------------------------------------------------------
-def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int, np.ndarray | None]:
+def startup(prob: Problem, maxiter: int) -> tuple[np.ndarray, int, np.ndarray | None]:
     """Decoupled Riccati sweeps from P = 0 until their gains are stabilising.
 
     Returns the gains, the number of sweeps and the gains' cost matrices if the stability
     test computed them (see :class:`_StartupTest`), else None.
     """
     N, n = prob.N, prob.n
-    schur = sym(prob.Q - prob.S @ np.linalg.solve(prob.R, _T(prob.S)))
+    schur = sym(prob.Q - prob.S @ np.linalg.solve(prob.R, mT(prob.S)))
     scale = max(1.0, max(np.linalg.norm(Qi, 2) for Qi in prob.Q))
     singular = np.linalg.eigvalsh(schur).min() <= WEIGHT_RTOL * scale
     shift = scale if singular else 0.0
@@ -182,7 +182,7 @@ def _startup(prob: _Problem, maxiter: int) -> tuple[np.ndarray, int, np.ndarray 
     )
 
 
-def _decoupled_riccati(prob: _Problem, i: int, qii: float, coupled: np.ndarray,
+def _decoupled_riccati(prob: Problem, i: int, qii: float, coupled: np.ndarray,
                        Qi: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
     """Mode i's Riccati equation with the other modes frozen in ``coupled``.
 
