@@ -13,7 +13,9 @@ thin entry point over the same four pieces and one pipeline:
 * :mod:`~mjls.design.criteria` -- the **criterion**: stabilising (SSC), guaranteed cost
   (PGC), H2 (Gramian), H-infinity (bounded real lemma); each builds the loop it judges and
   verifies it by exact analysis.
-* :mod:`~mjls.design.congruence` -- the **formulations** in congruence form.
+* :mod:`~mjls.design.congruence` -- the **formulations** in congruence form, and
+  :mod:`~mjls.design.forward` those with a linear (forward, moment) or lifted coupling,
+  whose cones do not grow with the number of loop states.
 * :mod:`~mjls.design.pipeline` -- the **pipeline**: build -> solve (status policy of
   :mod:`mjls._sdp`) -> refine -> re-check -> recover -> close the loop -> verify.
 * :mod:`~mjls.design.result` -- the one result type, :class:`DesignResult`, with its
@@ -24,6 +26,10 @@ thin entry point over the same four pieces and one pipeline:
 
 ``name``
     The :attr:`DesignResult.method` it produces (``'lmi-congruence'``, ``'lmi-forward'``).
+``unit``
+    The user's unit of the objective: the level at the optimum is ``unit`` times the
+    square root of the objective's value (1 when the formulation works in the user's
+    data; the forward forms solve balanced data).
 ``build(cp) -> (constraints, objective)``
     Create the cvxpy variables, keep them, and return the constraint list and the
     expression to *minimise* (a norm design minimises the squared norm).
@@ -41,8 +47,8 @@ thin entry point over the same four pieces and one pipeline:
     The certificate the criterion verifies (the Lyapunov stack :math:`P = S^{-1}` of the
     Lyapunov criteria) or reports.
 ``level(optimum) -> float or None``
-    The promised value of the criterion from the square root of the objective's optimum
-    (None for criteria without a level).
+    The promised value of the criterion from the level at the optimum (None for criteria
+    without a level).
 
 Modules of this package have public names so that the analysis and entry-point modules may
 import them; the package's public API is :class:`DesignResult` and :class:`SolverFacts`,

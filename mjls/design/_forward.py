@@ -78,6 +78,7 @@ change exact in floating point, and the gains and level are those of the user's 
 * ``level()``: the promised value in the user's units (H2 norm, H-infinity level), or
   None (stabilisation);
 * ``cones``: the sizes of the PSD cones (for reports); ``name``: e.g. ``'forward-h2'``;
+* ``unit``: the user's unit of the level, ``level = unit * sqrt(objective)``;
 * ``problem()``: the cvxpy problem of the above.
 
 The caller solves it (solver choice, status policy), recovers the gains and verifies the
@@ -137,6 +138,7 @@ class Formulation:
     cones: tuple
     _gains: Callable[[], np.ndarray] = field(repr=False)
     _level: Callable[[], float | None] = field(repr=False)
+    unit: float = 1.0     # level = unit * sqrt(objective) for the norm designs
 
     def gains(self) -> np.ndarray:
         """The (G, m, p) gain stack ``u = K_g y`` from the variables' values."""
@@ -290,7 +292,8 @@ class _GainMap:
 def _psd(cp, M, size: int, cones: list, margin: float = 0.0):
     """M >= margin I as a cvxpy constraint; record the cone size."""
     cones.append(size)
-    return M >> margin * np.eye(size) if margin else M >> 0
+    # the margin may be a cvxpy variable (the centred H-infinity problem)
+    return M >> 0 if isinstance(margin, float) and margin == 0 else M >> margin * np.eye(size)
 
 
 def _neg(cp, M, size: int, cones: list, margin: float):
@@ -511,7 +514,8 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
     def level():
         return math.sqrt(max(float(objective.value), 0.0)) * d.wscale * d.zscale
     return Formulation("forward-h2", {**form.variables(), "X": X, **extra_vars}, cons,
-                       objective, tuple(cones), lambda: d.user_gains(form.gm.gains()), level)
+                       objective, tuple(cones), lambda: d.user_gains(form.gm.gains()), level,
+                       unit=d.wscale * d.zscale)
 
 
 # -- H-infinity: the congruence form with a lifted coupling ------------------------------------
@@ -557,7 +561,7 @@ def _edges(d: _Data) -> dict:
 
 def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
          discrete: bool = False, index: Any = None, gamma: float | None = None,
-         margin: float = HINF_MARGIN) -> Formulation:
+         margin: float = HINF_MARGIN, centred: bool = False) -> Formulation:
     r"""H-infinity gains in the congruence form with a lifted coupling (module docstring).
 
     The loop :math:`\dot x = (A_a + B_a K_g C_a) x + E_a w`,
@@ -580,6 +584,10 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
         Fixed level (user units); default: minimise it.
     margin : float
         Strictness of the LMIs in scaled units (``HINF_MARGIN``).
+    centred : bool
+        With ``gamma``: seek the most strictly feasible point at that level instead, the
+        largest :math:`s \le 1` with :math:`S_a \ge sI` and every bounded real block
+        :math:`\le -sI` (``margin`` is then unused; the objective is :math:`-s`).
 
     Returns
     -------
@@ -596,6 +604,10 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     d = _Data(A, B, C, Q, discrete, index, inputs=E, Cz=np.eye(np.shape(A)[-1]) if Cz is None
               else Cz, Du=Du, white=False)
     margin = check_positive(margin, "margin")
+    if centred and gamma is None:
+        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
+    s = cp.Variable(name="s") if centred else None
+    margin = margin if s is None else s
     n, cones, edges = d.n, [], _edges(d)
     S = [cp.Variable((n, n), symmetric=True, name=f"S{a}") for a in range(d.N)]
     gm = _GainMap(cp, d, S)
@@ -620,6 +632,9 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
             M, size = _hinf_ct_block(cp, d, S, gm.Z, Rmap.get(a, {}), a, t)
         cons.append(_neg(cp, M, size, cones, margin))
     objective = t if gamma is None else None
+    if s is not None:
+        cons.append(s <= 1)
+        objective = -s
 
     def level():
         value = float(t.value) if gamma is None else t
@@ -628,5 +643,5 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     if d.discrete:
         variables["Phi"] = Phi
     return Formulation("lifted-hinf", variables, cons, objective, tuple(cones),
-                       lambda: d.user_gains(gm.gains()), level)
+                       lambda: d.user_gains(gm.gains()), level, unit=unit)
 

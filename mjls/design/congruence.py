@@ -88,6 +88,7 @@ class CongruenceLMI:
     """Propositions 2 and 3 on the loop states, with the gain variables shared by index."""
 
     name = "lmi-congruence"
+    unit = 1.0
 
     def __init__(self, problem, dilation: float | None = None) -> None:
         if dilation is not None and problem.domain.discrete:
@@ -258,6 +259,7 @@ class CongruenceNorm:
     """The H2 / H-infinity LMIs in (Y_a, U_a) on the loop states (module docstring)."""
 
     name = "lmi-congruence"
+    unit = 1.0
 
     def __init__(self, problem) -> None:
         self.problem = problem

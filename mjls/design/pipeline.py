@@ -31,6 +31,7 @@ class Formulation(Protocol):
     """What the pipeline needs of a formulation (see the package docstring)."""
 
     name: str
+    unit: float
 
     def build(self, cp) -> tuple[list, Any]: ...
 
@@ -75,7 +76,7 @@ def design(problem, formulation: Formulation, cp, solver: str,
     status, elapsed = (solve_tight if tight else run)(compiled, solver, solver_options,
                                                       what, cp)
     judge(status, what, solver)
-    optimum = _root(compiled.objective.value)
+    optimum = formulation.unit * _root(compiled.objective.value)
     elapsed += formulation.refine(cp, solver, solver_options, what)
     facts = SolverFacts.of(compiled, solver, status, elapsed)
     return finish(problem, formulation, compiled, facts, what, solver_options, optimum)
@@ -90,7 +91,8 @@ def finish(problem, formulation: Formulation, compiled, facts: SolverFacts, what
            solver_options: dict | None = None, optimum: float | None = None) -> Design:
     """Judge, re-check, recover, close the loop and verify it; SolverError on a bad answer.
 
-    ``optimum`` is the square root of the objective at the solve (default: its value now).
+    ``optimum`` is the level at the solve, ``unit`` times the square root of the
+    objective (default: its value now).
     """
     judge(facts.status, what, facts.name)
     if any(v.value is None for v in compiled.variables()):
@@ -106,7 +108,8 @@ def finish(problem, formulation: Formulation, compiled, facts: SolverFacts, what
                           status=facts.status) from None
     criterion = problem.criterion
     cl = criterion.loop(problem, gains)
-    optimum = _root(compiled.objective.value) if optimum is None else optimum
+    optimum = (formulation.unit * _root(compiled.objective.value) if optimum is None
+               else optimum)
     level = formulation.level(optimum)
     check = criterion.verify(problem, cl, formulation.certificate(), level, what, facts,
                              solver_options)

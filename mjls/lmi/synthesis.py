@@ -91,8 +91,9 @@ import numpy as np
 from .. import _report
 from .._linalg import readonly
 from .._sdp import require_cvxpy, resolve_solver
-from .._validation import check_positive
-from ..design.criteria import GuaranteedCost, LyapunovCheck
+from .._validation import check_option, check_positive
+from ..design.criteria import GuaranteedCost, LyapunovCheck, Stabilising
+from ..design.forward import FORM_DOC, FORMS, run_form
 from ..design.pipeline import (
     SAMPLE_PERIOD_DOC,
     Design,
@@ -101,6 +102,7 @@ from ..design.pipeline import (
     finish,
     verify_sampled,
 )
+from ..design.problem import DesignProblem, GainSharing
 from ..design.result import DesignResult, SolverFacts, frozen_gains
 from ..model import MarkovJumpSystem, check_system
 from ._common import PGC_MARGIN, SSC_MARGIN, check_vertices, conservatism
@@ -123,9 +125,10 @@ class SynthesisResult(DesignResult):
         :math:`K_i = F_i Y_i^{-1}`, each (m, p), for ``u = K_i y``
         (``sys.feedback(result.gains)`` closes the loop).
     S, Y, F : tuple of ndarray
-        The LMI variables.
+        The LMI variables (empty for ``form='forward'``, whose variables are moments).
     P : tuple of ndarray
-        :math:`P_i = S_i^{-1}`, the Lyapunov matrices of the certificate.
+        :math:`P_i = S_i^{-1}`, the Lyapunov matrices of the certificate (with
+        ``form='forward'`` the coupled Lyapunov solution of the recovered loop).
     gamma1, gamma2, gamma3 : float or None
         PGC design values :math:`\bar\gamma_{1,2,3}`, the arguments of
         :func:`pgc_synthesis` (None for SSC).
@@ -254,9 +257,13 @@ def lyapunov_figures(problem, design_: Design, F: np.ndarray, what: str,
     return certificate, rho, gamma4, bound, certificate.c1 / (rho * certificate.gamma2)
 
 
-def _result(lmi: SynthesisLMI, design_: Design, what: str) -> SynthesisResult:
-    problem = lmi.design_problem
-    S, Y, F, _ = lmi.formulation.values()
+def _result(lmi: SynthesisLMI, design_: Design, what: str, problem=None,
+            formulation=None) -> SynthesisResult:
+    """The result of a solved design: ``lmi``'s, or that of ``problem``, ``formulation``."""
+    problem = lmi.design_problem if problem is None else problem
+    formulation = lmi.formulation if formulation is None else formulation
+    S, Y, F, _ = (formulation.values() if formulation.name == "lmi-congruence"
+                  else ((), (), (), None))
     certificate, rho, gamma4, bound, proven = lyapunov_figures(problem, design_, F, what)
     criterion = problem.criterion
     pgc = isinstance(criterion, GuaranteedCost)
@@ -264,7 +271,7 @@ def _result(lmi: SynthesisLMI, design_: Design, what: str) -> SynthesisResult:
     verdicts = design_.check.verdicts
     return SynthesisResult(
         gains=frozen_gains(design_.gains), closed_loop=design_.closed_loop,
-        criterion=criterion.name, feedback="output", method=lmi.formulation.name,
+        criterion=criterion.name, feedback="output", method=formulation.name,
         abscissa=verdicts[0].abscissa, certificate=certificate, solver=design_.solver,
         S=frozen_gains(S), Y=frozen_gains(Y), F=frozen_gains(F), P=certificate.P,
         gamma1=g1, gamma2=g2, gamma3=g3, gamma4=gamma4, bound=bound, proven_bound=proven,
@@ -273,6 +280,15 @@ def _result(lmi: SynthesisLMI, design_: Design, what: str) -> SynthesisResult:
         generators=tuple(readonly(Q) for Q in lmi.vertices), margin=lmi.margin,
         dt=lmi.sys.dt,
     )
+
+
+@dataclass(frozen=True)
+class _Mode:
+    """What :func:`_result` reads of a :class:`SynthesisLMI` when none was compiled."""
+
+    sys: MarkovJumpSystem
+    vertices: np.ndarray
+    margin: float
 
 
 def verify_synthesis(lmi: SynthesisLMI, status: str, solver: str, solve_time: float,
@@ -295,6 +311,7 @@ def ssc_synthesis(
     generators: Sequence[Any] | None = None,
     solver_options: dict | None = None,
     sample_period: float | None = None,
+    form: str = "congruence",
 ) -> SynthesisResult:
     r"""Stochastic stabilising control by LMIs: Proposition 2 (paper equations 23 and 24).
 
@@ -327,6 +344,11 @@ def ssc_synthesis(
     solver_options : dict, optional
         Keyword arguments passed to ``cvxpy.Problem.solve``.
     %s
+    %s
+        Default ``'congruence'``: Proposition 2 itself, whose certificate and gains are
+        the paper's.  With ``'forward'`` the result's ``S``, ``Y``, ``F`` are empty and
+        ``P`` is the coupled Lyapunov solution of the recovered loop
+        (:mod:`mjls.design.forward`); ``generators`` needs ``'congruence'``.
 
     Returns
     -------
@@ -373,10 +395,20 @@ def ssc_synthesis(
     margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
-    lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
-    done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
-                  "SSC synthesis", compiled=lmi.problem)
-    return verify_sampled(_result(lmi, done, "SSC synthesis"), sys, period)
+    form = check_option(form, "form", FORMS)
+    if form == "congruence" or (form == "auto" and generators is not None):
+        lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
+        done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
+                      "SSC synthesis", compiled=lmi.problem)
+        return verify_sampled(_result(lmi, done, "SSC synthesis"), sys, period)
+    problem = DesignProblem.of(sys, Stabilising(margin),
+                               GainSharing.mode_dependent(sys, vertices))
+    lmi = _Mode(sys=sys, vertices=vertices, margin=margin)
+
+    def attempt(formulation):
+        done = design(problem, formulation, cp, solver, solver_options, "SSC synthesis")
+        return _result(lmi, done, "SSC synthesis", problem, formulation)
+    return verify_sampled(run_form(form, problem, attempt), sys, period)
 
 
 def pgc_synthesis(
@@ -482,5 +514,5 @@ def pgc_synthesis(
     return verify_sampled(_result(lmi, done, "PGC synthesis"), sys, period)
 
 
-ssc_synthesis.__doc__ = ssc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
+ssc_synthesis.__doc__ = ssc_synthesis.__doc__ % (SAMPLE_PERIOD_DOC, FORM_DOC)
 pgc_synthesis.__doc__ = pgc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
