@@ -86,8 +86,8 @@ import numpy as np
 
 from ._sdp import require_cvxpy, resolve_solver
 from ._validation import check_option, check_positive
-from .design.congruence import CongruenceNorm
 from .design.criteria import BoundedReal, Gramian
+from .design.forward import FORM_DOC, run_form
 from .design.pipeline import SAMPLE_PERIOD_DOC, Design, check_period, design, verify_sampled
 from .design.problem import DesignProblem, GainSharing
 from .design.result import DesignResult, frozen_gains
@@ -122,7 +122,8 @@ class NormSynthesis(DesignResult):
     r"""Verified gains from :func:`hinf_synthesis`, :func:`h2_synthesis` or their detector forms.
 
     A :class:`mjls.DesignResult` (``criterion`` ``'H2'`` or ``'Hinf'``, ``method``
-    ``'lmi-congruence'`` or, for H2 state feedback, ``'riccati'``; ``certificate`` the
+    ``'lmi-congruence'``, ``'lmi-forward'`` or, for H2 state feedback, ``'riccati'``;
+    ``certificate`` the
     Lyapunov stack ``P``) with the design's numbers.
 
     Attributes
@@ -149,7 +150,8 @@ class NormSynthesis(DesignResult):
         The H-infinity certificate of the achieved loop (None for H2).
     P : tuple of ndarray
         :math:`P_i = Y_i^{-1}` from the synthesis (the coupled Riccati solution with
-        ``method='riccati'``).
+        ``method='riccati'``; with ``form='forward'`` the coupled Lyapunov solution of
+        the recovered loop, :mod:`mjls.design.forward`).
     abscissa : float
         Exact mean-square abscissa of the loop (< 0).
     closed_loop : MarkovJumpSystem
@@ -216,7 +218,7 @@ class NormSynthesis(DesignResult):
                 ("optimal", str(self.optimal), condition)]
 
 
-def norm_result(problem: DesignProblem, formulation: CongruenceNorm, done: Design,
+def norm_result(problem: DesignProblem, formulation, done: Design,
                 outputs: tuple | None = None) -> NormSynthesis:
     """The :class:`NormSynthesis` of a norm design that passed the pipeline."""
     criterion = problem.criterion
@@ -231,16 +233,23 @@ def norm_result(problem: DesignProblem, formulation: CongruenceNorm, done: Desig
 
 
 def norm_design(problem: DesignProblem, solver: str | None, solver_options: dict | None,
-                caller: str, outputs: tuple | None = None) -> NormSynthesis:
-    """Run the pipeline on a norm problem (solved under :func:`mjls._sdp.solve_tight`)."""
+                caller: str, outputs: tuple | None = None, form: Any = "congruence",
+                dilation: float | None = None) -> NormSynthesis:
+    """Run the pipeline on a norm problem (solved under :func:`mjls._sdp.solve_tight`).
+
+    ``form`` as :data:`mjls.design.forward.FORM_DOC`; ``dilation`` that of the forward
+    H2 form (None: undilated).
+    """
     cp = require_cvxpy(caller)
     solver = resolve_solver(cp, solver)
     name = "H-infinity" if isinstance(problem.criterion, BoundedReal) else "H2"
     what = (f"detector-based {name} synthesis" if outputs is not None
             else f"{name} {problem.feedback}-feedback synthesis")
-    formulation = CongruenceNorm(problem)
-    done = design(problem, formulation, cp, solver, solver_options, what, tight=True)
-    return norm_result(problem, formulation, done, outputs)
+
+    def attempt(formulation):
+        done = design(problem, formulation, cp, solver, solver_options, what, tight=True)
+        return norm_result(problem, formulation, done, outputs)
+    return run_form(form, problem, attempt, forward_dilation=dilation)
 
 
 def riccati_h2(problem: DesignProblem) -> NormSynthesis:
@@ -328,6 +337,8 @@ _DOCS = {
         On bad arguments.
     ImportError
         If cvxpy is not installed (not needed by ``method='riccati'``).""",
+    "form": "\n    " + FORM_DOC + """
+        Default ``'congruence'``.""",
 }
 
 
@@ -344,6 +355,7 @@ def hinf_synthesis(
     backoff: float = HINF_SYNTH_BACKOFF,
     solver_options: dict | None = None,
     sample_period: float | None = None,
+    form: str = "congruence",
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H-infinity norm from w to z.
 
@@ -362,7 +374,7 @@ def hinf_synthesis(
         Strictness margin of the LMIs (default ``HINF_SYNTH_MARGIN`` = 1e-8).%(rtol)s
     backoff : float
         Relative step of the level above the optimum (default ``HINF_SYNTH_BACKOFF`` =
-        1e-3); ``.optimum`` holds :math:`\gamma^*`.%(options)s
+        1e-3); ``.optimum`` holds :math:`\gamma^*`.%(options)s%(form)s
 
     Returns
     -------
@@ -390,7 +402,7 @@ def hinf_synthesis(
     problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
                             "disturbance")
     period = check_period(problem.sys, sample_period)
-    result = norm_design(problem, solver, solver_options, "hinf_synthesis")
+    result = norm_design(problem, solver, solver_options, "hinf_synthesis", form=form)
     return verify_sampled(result, problem.sys, period)
 
 
@@ -407,6 +419,7 @@ def h2_synthesis(
     rtol: float = NORM_RTOL,
     solver_options: dict | None = None,
     sample_period: float | None = None,
+    form: str = "congruence",
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H2 norm from white noise to z.
 
@@ -431,7 +444,8 @@ def h2_synthesis(
     margin : float
         Strictness margin of the LMIs (default ``NORM_MARGIN`` = 1e-10).%(rtol)s
         With ``method='riccati'``: the accepted relative difference between the exact
-        norm of the loop and the Riccati value.%(options)s
+        norm of the loop and the Riccati value.%(options)s%(form)s
+        With ``method='lmi'`` only.
 
     Returns
     -------
@@ -463,8 +477,10 @@ def h2_synthesis(
                             "process_noise")
     period = check_period(problem.sys, sample_period)
     method = _h2_method(method, problem.feedback, solver, solver_options)
+    if method == "riccati" and form != "congruence":
+        raise ValueError("form applies to method='lmi' only; method='riccati' solves no SDP")
     result = (riccati_h2(problem) if method == "riccati"
-              else norm_design(problem, solver, solver_options, "h2_synthesis"))
+              else norm_design(problem, solver, solver_options, "h2_synthesis", form=form))
     return verify_sampled(result, problem.sys, period)
 
 

@@ -33,7 +33,7 @@ from .._linalg import sym
 from .._lyapunov import operator_matrix
 from .._sdp import Checks, is_candidate, judge, solve_tight
 from .._validation import check_option
-from ..exceptions import SolverError
+from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem
 from . import _forward
 from .criteria import BoundedReal, Gramian
@@ -179,8 +179,8 @@ FORM_DOC = """form : {'congruence', 'forward', 'auto'}
         linear-coupling forms, whose cones have size about 2n for any N: the forward
         (moment) form for stabilisation and H2, the congruence bounded real lemma with a
         lifted coupling (one 2n cone per chain edge) for H-infinity.  ``'auto'``: the
-        forward form, and the congruence form if that fails numerically
-        (:class:`mjls.SolverError`).  Each is a sufficient condition for output feedback
+        forward form, and the congruence form if that fails numerically or is infeasible
+        (both are sufficient conditions).  Each is a sufficient condition for output feedback
         and returns gains verified the same way; ``.method`` says which one produced
         them (``'lmi-congruence'`` or ``'lmi-forward'``)."""
 
@@ -190,8 +190,10 @@ def run_form(form: Any, problem, attempt, dilation: float | None = None,
     """``attempt(formulation)`` with the formulation(s) of ``form`` (``FORM_DOC``).
 
     ``dilation`` is the congruence form's, ``forward_dilation`` the forward form's (None:
-    undilated).  ``'auto'`` falls back to the congruence form on a :class:`mjls.SolverError` of the
-    forward one, and designs over several generators in the congruence form directly.
+    undilated).  ``'auto'`` falls back to the congruence form when the forward one fails
+    numerically or is infeasible (both forms are sufficient conditions for output
+    feedback, so an infeasible forward LMI proves nothing about the other), and designs
+    over several generators in the congruence form directly.
     """
     form = check_option(form, "form", FORMS)
     if form == "congruence" or (form == "auto" and len(problem.sharing.generators) > 1):
@@ -200,5 +202,5 @@ def run_form(form: Any, problem, attempt, dilation: float | None = None,
         return attempt(formulation_for(problem, "forward", forward_dilation))
     try:
         return attempt(formulation_for(problem, "forward", forward_dilation))
-    except SolverError:
+    except (SolverError, InfeasibleError):
         return attempt(formulation_for(problem, "congruence", dilation))

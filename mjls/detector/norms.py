@@ -40,6 +40,7 @@ from typing import Any
 
 from .._validation import check_positive
 from ..design.criteria import BoundedReal, Gramian
+from ..design.forward import DETECTOR_DILATION, FORM_DOC
 from ..design.pipeline import SAMPLE_PERIOD_DOC, check_period, verify_sampled
 from ..design.problem import DesignProblem, GainSharing
 from ..model import MarkovJumpSystem
@@ -57,14 +58,16 @@ from .loop import _check_pair, detector_feedback
 
 def _design(sys: Any, detector: Any, criterion, input: Any, output: Any,
             control_weight: Any, solver: str | None, solver_options: dict | None,
-            caller: str, default_input: str, sample_period: Any) -> NormSynthesis:
+            caller: str, default_input: str, sample_period: Any,
+            form: Any) -> NormSynthesis:
     sys, detector = _check_pair(sys, detector)
     period = check_period(sys, sample_period)
     sharing = GainSharing.by_output(sys, detector, partial(detector_feedback, sys, detector))
     problem = DesignProblem.of(sys, criterion, sharing, "output", input, output,
                                control_weight, default_input)
     result = norm_design(problem, solver, solver_options, caller,
-                         outputs=tuple(detector.output_names))
+                         outputs=tuple(detector.output_names), form=form,
+                         dilation=DETECTOR_DILATION)
     return verify_sampled(result, sys, period, detector)
 
 
@@ -93,7 +96,9 @@ _DOCS = {"head": """
         ``NORM_RTOL`` = 1e-5).""", "tail": """
     solver_options : dict, optional
         Keyword arguments for ``cvxpy.Problem.solve``.
-    """ + SAMPLE_PERIOD_DOC, "returns": """
+    """ + SAMPLE_PERIOD_DOC + "\n    " + FORM_DOC + """
+        Default ``'congruence'``.  The forward H2 form is the dilated one with
+        :math:`\\epsilon` = ``DETECTOR_DILATION`` = 3.""", "returns": """
     NormSynthesis
         ``.gains`` one (m, p) gain per detector output (``u = K_l y``); ``.level`` the
         promised norm, ``.norm`` the achieved one by analysis of ``.closed_loop``, the
@@ -118,7 +123,7 @@ def detector_hinf_synthesis(
     control_weight: Any = None, solver: str | None = None,
     margin: float = HINF_SYNTH_MARGIN, rtol: float = NORM_RTOL,
     backoff: float = HINF_SYNTH_BACKOFF, solver_options: dict | None = None,
-    sample_period: float | None = None,
+    sample_period: float | None = None, form: str = "congruence",
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H-infinity norm.
 
@@ -156,14 +161,15 @@ def detector_hinf_synthesis(
     criterion = BoundedReal(check_positive(margin, "margin"), check_positive(rtol, "rtol"),
                             check_positive(backoff, "backoff"))
     return _design(sys, detector, criterion, input, output, control_weight, solver,
-                   solver_options, "detector_hinf_synthesis", "disturbance", sample_period)
+                   solver_options, "detector_hinf_synthesis", "disturbance", sample_period,
+                   form)
 
 
 def detector_h2_synthesis(
     sys: MarkovJumpSystem, detector: Detector, *, input: Any = None, output: Any = None,
     control_weight: Any = None, solver: str | None = None, margin: float = NORM_MARGIN,
     rtol: float = NORM_RTOL, solver_options: dict | None = None,
-    sample_period: float | None = None,
+    sample_period: float | None = None, form: str = "congruence",
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H2 norm.
 
@@ -199,7 +205,8 @@ def detector_h2_synthesis(
     """
     criterion = Gramian(check_positive(margin, "margin"), check_positive(rtol, "rtol"))
     return _design(sys, detector, criterion, input, output, control_weight, solver,
-                   solver_options, "detector_h2_synthesis", "process_noise", sample_period)
+                   solver_options, "detector_h2_synthesis", "process_noise", sample_period,
+                   form)
 
 
 detector_hinf_synthesis.__doc__ = detector_hinf_synthesis.__doc__ % _DOCS

@@ -13,8 +13,8 @@ from typing import Any
 from .. import _report
 from .._sdp import require_cvxpy, resolve_solver
 from .._validation import check_positive
-from ..design.congruence import CongruenceLMI
 from ..design.criteria import GuaranteedCost, Stabilising
+from ..design.forward import DETECTOR_DILATION, FORM_DOC, run_form
 from ..design.pipeline import SAMPLE_PERIOD_DOC, check_period, design, verify_sampled
 from ..design.problem import DesignProblem, GainSharing
 from ..design.result import DesignResult, frozen_gains
@@ -105,7 +105,8 @@ class DetectorSynthesisResult(DesignResult):
 def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
                 dilation: float | None, solver: str | None,
                 solver_options: dict | None, caller: str,
-                sample_period: float | None) -> DetectorSynthesisResult:
+                sample_period: float | None, form: Any = "congruence"
+                ) -> DetectorSynthesisResult:
     cp = require_cvxpy(caller)
     sys, detector = _check_pair(check_system(sys, "sys", time="continuous"), detector)
     period = check_period(sys, sample_period)
@@ -117,28 +118,39 @@ def _synthesise(sys: Any, detector: Any, gammas: tuple | None, margin: float,
     solver = resolve_solver(cp, solver)
     sharing = GainSharing.by_output(sys, detector, partial(detector_feedback, sys, detector))
     problem = DesignProblem.of(sys, criterion, sharing)
-    formulation = CongruenceLMI(problem, dilation)
     what = f"detector-based {'SSC' if gammas is None else 'PGC'} synthesis"
-    done = design(problem, formulation, cp, solver, solver_options, what)
-    S, Y, F, _ = formulation.values()
+    forward_dilation = DETECTOR_DILATION if dilation is None else dilation
+
+    def attempt(formulation):
+        return _result(sys, detector, problem, formulation,
+                       design(problem, formulation, cp, solver, solver_options, what), what)
+    result = run_form(form, problem, attempt, dilation, forward_dilation)
+    return verify_sampled(result, sys, period, detector)
+
+
+def _result(sys, detector, problem, formulation, done, what: str) -> DetectorSynthesisResult:
+    gammas = problem.criterion.design if isinstance(problem.criterion, GuaranteedCost) \
+        else None
+    S, Y, F, _ = (formulation.values() if formulation.name == "lmi-congruence"
+                  else ((), (), (), None))
     certificate, rho, gamma4, bound, proven = lyapunov_figures(problem, done, F, what)
-    result = DetectorSynthesisResult(
+    return DetectorSynthesisResult(
         gains=frozen_gains(done.gains), closed_loop=done.closed_loop,
-        criterion=criterion.name, feedback="output", method=formulation.name,
+        criterion=problem.criterion.name, feedback="output", method=formulation.name,
         abscissa=done.check.verdicts[0].abscissa, certificate=certificate,
         solver=done.solver, outputs=tuple(detector.output_names),
         S=frozen_gains(S), P=certificate.P, Y=frozen_gains(Y), F=frozen_gains(F),
         gamma4=gamma4, bound=bound if gammas is not None else None, proven_bound=proven,
         decay_rate=rho, exact=certificate.exact, chain=detector.joint(sys.generator),
         detector=detector)
-    return verify_sampled(result, sys, period, detector)
 
 
 def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
                            solver: str | None = None, margin: float = SSC_MARGIN,
                            dilation: float | None = None,
                            solver_options: dict | None = None,
-                           sample_period: float | None = None) -> DetectorSynthesisResult:
+                           sample_period: float | None = None,
+                           form: str = "congruence") -> DetectorSynthesisResult:
     r"""Stabilising gains indexed by the detector output (Proposition 2 on the joint chain).
 
     The LMIs of eq. 24 for every joint state :math:`a = (i, \ell)` with the generator of
@@ -162,9 +174,14 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
         :mod:`mjls.design.congruence`): the product :math:`A_i S_a` is replaced by
         :math:`A_i V_\ell` with a slack :math:`V_\ell` shared by the output, which frees
         :math:`S_a` from the structural constraint; None (default) for the plain form.
+        With ``form='forward'`` the slack parameter of the dilated forward form
+        (:mod:`mjls.design._forward`), default (None) ``DETECTOR_DILATION`` = 3.
     solver_options : dict, optional
         Keyword arguments of ``cvxpy.Problem.solve``.
     %s
+    %s
+        Default ``'congruence'``.  With ``'forward'`` the result's ``S``, ``Y``, ``F``
+        are empty and ``P`` is the coupled Lyapunov solution of the recovered joint loop.
 
     Returns
     -------
@@ -191,7 +208,7 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
     (1, True, True)
     """
     return _synthesise(sys, detector, None, margin, dilation, solver, solver_options,
-                       "detector_ssc_synthesis", sample_period)
+                       "detector_ssc_synthesis", sample_period, form)
 
 
 def detector_pgc_synthesis(sys: MarkovJumpSystem, detector: Detector, gamma1: float,
@@ -259,5 +276,6 @@ def detector_pgc_synthesis(sys: MarkovJumpSystem, detector: Detector, gamma1: fl
                        solver_options, "detector_pgc_synthesis", sample_period)
 
 
-detector_ssc_synthesis.__doc__ = detector_ssc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
+detector_ssc_synthesis.__doc__ = detector_ssc_synthesis.__doc__ % (SAMPLE_PERIOD_DOC,
+                                                                    FORM_DOC)
 detector_pgc_synthesis.__doc__ = detector_pgc_synthesis.__doc__ % SAMPLE_PERIOD_DOC
