@@ -181,13 +181,16 @@ def test_output_feedback_designs_hold_under_scaling(kind, s):
     assert h2.level == pytest.approx(base.level, rel=1e-3)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("s", [1e-3, 1e3])
 @pytest.mark.parametrize("kind", ["input", "output", "time"])
 def test_output_feedback_hinf_holds_under_scaling(kind, s):
     sys, weight = _scaled(SYS, kind, s)
     res = mjls.hinf_synthesis(sys, feedback="output", form="forward", control_weight=weight)
     _check(res, "lmi-forward")
+    base = mjls.hinf_synthesis(SYS, feedback="output", form="forward")
+    # the achieved norm; the SDP optimum is an infimum approached by high gain, and how
+    # close the solver gets to it is not scale-invariant (11 % at the time scale 1e-3)
+    assert res.norm == pytest.approx(base.norm, rel=1e-2)
 
 
 # -- the sizes of the issue ---------------------------------------------------------------------
