@@ -107,6 +107,7 @@ from .._validation import (
     check_positive,
     real_array,
 )
+from .congruence import shared_output
 
 __all__ = ["Formulation", "h2", "hinf", "stabilisation"]
 
@@ -120,9 +121,6 @@ H2_MARGIN = 1e-10
 
 #: Strictness margin of the H-infinity LMIs, scaled coordinates.
 HINF_MARGIN = 1e-9
-
-#: Relative singular-value threshold for the outputs a group of modes sees.
-RANK_RTOL = 1e-12
 
 _COUPLINGS = ("lifted", "schur")
 
@@ -239,7 +237,11 @@ def _gain_index(index, N: int) -> np.ndarray:
 
 # -- the gains: Z_a = K_g C_a W_a --------------------------------------------------------------
 class _GainMap:
-    """The products Z_a = K_{g(a)} C_a W_a, their constraints and the gain recovery."""
+    """The products Z_a = K_{g(a)} C_a W_a, their constraints and the gain recovery.
+
+    A gain of one loop state with injective C_a has Z_a free; every other gain has the
+    output structure of :func:`mjls.design.congruence.shared_output`.
+    """
 
     def __init__(self, cp, d: _Data, W: list):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
@@ -258,21 +260,14 @@ class _GainMap:
             self.Z[a] = Z
             self.free.append(Z)
             return ("free", a, Z, np.linalg.pinv(d.C[a]))
-        U, s, _ = np.linalg.svd(np.concatenate(list(d.C[members]), axis=1))
-        r = int(np.sum(s > RANK_RTOL * max(s.max(initial=0.0), np.finfo(float).tiny)))
-        U = U[:, :r]
-        if r == 0:
-            for a in members:
-                self.Z[a] = np.zeros((m, n))
-            return None
-        Y = cp.Variable((r, r), name=f"Y{members[0]}")
-        F = cp.Variable((m, r), name=f"F{members[0]}")
-        self.free.append(F)
-        for a in members:
-            Chat = U.T @ d.C[a]
-            self.constraints.append(Chat @ self.W[a] == Y @ Chat)
-            self.Z[a] = F @ Chat
-        return ("shared", Y, F, U)
+        cons, products, gain, F = shared_output(cp, d.C[members],
+                                                [self.W[a] for a in members], m,
+                                                f"{members[0]}")
+        self.constraints += cons
+        self.free += [] if F is None else [F]
+        for a, product in zip(members, products, strict=True):
+            self.Z[a] = product
+        return ("shared", gain)
 
     def gains(self) -> np.ndarray:
         K = np.zeros((len(self._parts), self.m, self.p))
@@ -284,8 +279,7 @@ class _GainMap:
                 W = np.asarray(self.W[a].value)
                 K[g] = np.linalg.solve(W.T, Z.value.T).T @ Cpinv
             else:
-                _, Y, F, U = part
-                K[g] = np.linalg.solve(Y.value.T, F.value.T).T @ U.T
+                K[g] = part[1]()
         return K
 
 

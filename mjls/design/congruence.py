@@ -255,6 +255,32 @@ def output_structure(cp, C: np.ndarray, Y, m: int, name: str):
     return cons, (G @ Vr.T if G is not None else np.zeros((m, C.shape[1]))), gain
 
 
+def shared_output(cp, C: np.ndarray, X: list, m: int, name: str):
+    r"""Constraints, products :math:`K C_a X_a` and the gain recovery of one shared gain.
+
+    For the loop states a that share ``u = K y`` (measurements ``C[a]``, Lyapunov-type
+    variables ``X[a]``): with :math:`U` an orthonormal basis of the outputs some member
+    sees and :math:`\hat C_a = U^T C_a`, impose :math:`\hat C_a X_a = Y \hat C_a` and
+    write :math:`K C_a X_a = F \hat C_a`; then :math:`K = F Y^{-1} U^T` (zero on the
+    outputs no member sees).  Every form's output structure (congruence, forward, lifted)
+    is this one.  Returns the constraints, the products, ``gain()`` and the variable
+    :math:`F` (None when no member measures anything).
+    """
+    p = C.shape[1]
+    Uc, sv, _ = np.linalg.svd(np.concatenate(list(C), axis=1))
+    r = int(np.sum(sv > RANK_RTOL * max(sv.max(initial=0.0), np.finfo(float).tiny)))
+    if r == 0:  # every C_a of the gain is zero: no measurement, no gain
+        return [], [np.zeros((m, C.shape[2]))] * len(C), lambda: np.zeros((m, p)), None
+    U = Uc[:, :r]
+    Y, F = cp.Variable((r, r), name=f"Z{name}"), cp.Variable((m, r), name=f"G{name}")
+    hats = [U.T @ Ca for Ca in C]
+    cons = [hat @ Xa == Y @ hat for hat, Xa in zip(hats, X, strict=True)]
+
+    def gain():
+        return np.linalg.solve(Y.value.T, F.value.T).T @ U.T
+    return cons, [F @ hat for hat in hats], gain, F
+
+
 class CongruenceNorm:
     """The H2 / H-infinity LMIs in (Y_a, U_a) on the loop states (module docstring)."""
 
@@ -291,21 +317,12 @@ class CongruenceNorm:
                 cons += more
                 self._recover.append(gain)
                 continue
-            ranges = np.concatenate([d.Cfb[a] for a in members], axis=1)
-            Uc, sv, _ = np.linalg.svd(ranges)
-            r = int(np.sum(sv > RANK_RTOL * max(sv.max(initial=0.0), 1e-300)))
-            if r == 0:  # every C_i of the gain is zero: no measurement, no gain
-                for a in members:
-                    self.U[a] = np.zeros((m, n))
-                self._recover.append(lambda: np.zeros((m, p)))
-                continue
-            V = Uc[:, :r]
-            Z, G = cp.Variable((r, r), name=f"Z{g}"), cp.Variable((m, r), name=f"G{g}")
-            for a in members:
-                cons.append(d.Cfb[a] @ self.Y[a] == V @ Z @ (V.T @ d.Cfb[a]))
-                self.U[a] = G @ (V.T @ d.Cfb[a])
-            self._recover.append(
-                lambda Z=Z, G=G, V=V: np.linalg.solve(Z.value.T, G.value.T).T @ V.T)
+            more, products, gain, _ = shared_output(cp, d.Cfb[members],
+                                                 [self.Y[a] for a in members], m, f"{g}")
+            cons += more
+            for a, product in zip(members, products, strict=True):
+                self.U[a] = product
+            self._recover.append(gain)
         return cons
 
     def _block(self, cp, a: int, t):
