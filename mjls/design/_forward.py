@@ -78,6 +78,7 @@ change exact in floating point, and the gains and level are those of the user's 
 * ``level()``: the promised value in the user's units (H2 norm, H-infinity level), or
   None (stabilisation);
 * ``cones``: the sizes of the PSD cones (for reports); ``name``: e.g. ``'forward-h2'``;
+* ``unit``: the user's unit of the level, ``level = unit * sqrt(objective)``;
 * ``problem()``: the cvxpy problem of the above.
 
 The caller solves it (solver choice, status policy), recovers the gains and verifies the
@@ -106,6 +107,7 @@ from .._validation import (
     check_positive,
     real_array,
 )
+from .congruence import shared_output
 
 __all__ = ["Formulation", "h2", "hinf", "stabilisation"]
 
@@ -119,9 +121,6 @@ H2_MARGIN = 1e-10
 
 #: Strictness margin of the H-infinity LMIs, scaled coordinates.
 HINF_MARGIN = 1e-9
-
-#: Relative singular-value threshold for the outputs a group of modes sees.
-RANK_RTOL = 1e-12
 
 _COUPLINGS = ("lifted", "schur")
 
@@ -137,6 +136,7 @@ class Formulation:
     cones: tuple
     _gains: Callable[[], np.ndarray] = field(repr=False)
     _level: Callable[[], float | None] = field(repr=False)
+    unit: float = 1.0     # level = unit * sqrt(objective) for the norm designs
 
     def gains(self) -> np.ndarray:
         """The (G, m, p) gain stack ``u = K_g y`` from the variables' values."""
@@ -237,7 +237,11 @@ def _gain_index(index, N: int) -> np.ndarray:
 
 # -- the gains: Z_a = K_g C_a W_a --------------------------------------------------------------
 class _GainMap:
-    """The products Z_a = K_{g(a)} C_a W_a, their constraints and the gain recovery."""
+    """The products Z_a = K_{g(a)} C_a W_a, their constraints and the gain recovery.
+
+    A gain of one loop state with injective C_a has Z_a free; every other gain has the
+    output structure of :func:`mjls.design.congruence.shared_output`.
+    """
 
     def __init__(self, cp, d: _Data, W: list):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
@@ -256,21 +260,14 @@ class _GainMap:
             self.Z[a] = Z
             self.free.append(Z)
             return ("free", a, Z, np.linalg.pinv(d.C[a]))
-        U, s, _ = np.linalg.svd(np.concatenate(list(d.C[members]), axis=1))
-        r = int(np.sum(s > RANK_RTOL * max(s.max(initial=0.0), np.finfo(float).tiny)))
-        U = U[:, :r]
-        if r == 0:
-            for a in members:
-                self.Z[a] = np.zeros((m, n))
-            return None
-        Y = cp.Variable((r, r), name=f"Y{members[0]}")
-        F = cp.Variable((m, r), name=f"F{members[0]}")
-        self.free.append(F)
-        for a in members:
-            Chat = U.T @ d.C[a]
-            self.constraints.append(Chat @ self.W[a] == Y @ Chat)
-            self.Z[a] = F @ Chat
-        return ("shared", Y, F, U)
+        cons, products, gain, F = shared_output(cp, d.C[members],
+                                                [self.W[a] for a in members], m,
+                                                f"{members[0]}")
+        self.constraints += cons
+        self.free += [] if F is None else [F]
+        for a, product in zip(members, products, strict=True):
+            self.Z[a] = product
+        return ("shared", gain)
 
     def gains(self) -> np.ndarray:
         K = np.zeros((len(self._parts), self.m, self.p))
@@ -282,15 +279,15 @@ class _GainMap:
                 W = np.asarray(self.W[a].value)
                 K[g] = np.linalg.solve(W.T, Z.value.T).T @ Cpinv
             else:
-                _, Y, F, U = part
-                K[g] = np.linalg.solve(Y.value.T, F.value.T).T @ U.T
+                K[g] = part[1]()
         return K
 
 
 def _psd(cp, M, size: int, cones: list, margin: float = 0.0):
     """M >= margin I as a cvxpy constraint; record the cone size."""
     cones.append(size)
-    return M >> margin * np.eye(size) if margin else M >> 0
+    # the margin may be a cvxpy variable (the centred H-infinity problem)
+    return M >> 0 if isinstance(margin, float) and margin == 0 else M >> margin * np.eye(size)
 
 
 def _neg(cp, M, size: int, cones: list, margin: float):
@@ -511,7 +508,8 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
     def level():
         return math.sqrt(max(float(objective.value), 0.0)) * d.wscale * d.zscale
     return Formulation("forward-h2", {**form.variables(), "X": X, **extra_vars}, cons,
-                       objective, tuple(cones), lambda: d.user_gains(form.gm.gains()), level)
+                       objective, tuple(cones), lambda: d.user_gains(form.gm.gains()), level,
+                       unit=d.wscale * d.zscale)
 
 
 # -- H-infinity: the congruence form with a lifted coupling ------------------------------------
@@ -557,7 +555,7 @@ def _edges(d: _Data) -> dict:
 
 def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
          discrete: bool = False, index: Any = None, gamma: float | None = None,
-         margin: float = HINF_MARGIN) -> Formulation:
+         margin: float = HINF_MARGIN, centred: bool = False) -> Formulation:
     r"""H-infinity gains in the congruence form with a lifted coupling (module docstring).
 
     The loop :math:`\dot x = (A_a + B_a K_g C_a) x + E_a w`,
@@ -580,6 +578,10 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
         Fixed level (user units); default: minimise it.
     margin : float
         Strictness of the LMIs in scaled units (``HINF_MARGIN``).
+    centred : bool
+        With ``gamma``: seek the most strictly feasible point at that level instead, the
+        largest :math:`s \le 1` with :math:`S_a \ge sI` and every bounded real block
+        :math:`\le -sI` (``margin`` is then unused; the objective is :math:`-s`).
 
     Returns
     -------
@@ -596,6 +598,10 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     d = _Data(A, B, C, Q, discrete, index, inputs=E, Cz=np.eye(np.shape(A)[-1]) if Cz is None
               else Cz, Du=Du, white=False)
     margin = check_positive(margin, "margin")
+    if centred and gamma is None:
+        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
+    s = cp.Variable(name="s") if centred else None
+    margin = margin if s is None else s
     n, cones, edges = d.n, [], _edges(d)
     S = [cp.Variable((n, n), symmetric=True, name=f"S{a}") for a in range(d.N)]
     gm = _GainMap(cp, d, S)
@@ -620,6 +626,9 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
             M, size = _hinf_ct_block(cp, d, S, gm.Z, Rmap.get(a, {}), a, t)
         cons.append(_neg(cp, M, size, cones, margin))
     objective = t if gamma is None else None
+    if s is not None:
+        cons.append(s <= 1)
+        objective = -s
 
     def level():
         value = float(t.value) if gamma is None else t
@@ -628,5 +637,5 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     if d.discrete:
         variables["Phi"] = Phi
     return Formulation("lifted-hinf", variables, cons, objective, tuple(cones),
-                       lambda: d.user_gains(gm.gains()), level)
+                       lambda: d.user_gains(gm.gains()), level, unit=unit)
 
