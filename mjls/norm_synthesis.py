@@ -289,6 +289,34 @@ def riccati_h2(problem: DesignProblem) -> NormSynthesis:
         margin=criterion.margin, rtol=criterion.rtol)
 
 
+def riccati_hinf(problem: DesignProblem) -> NormSynthesis:
+    r"""H-infinity state feedback from the coupled game Riccati equations, verified.
+
+    The level is bisected on the game equations (``mjls.riccati.hinf_state_feedback``) to
+    the criterion's ``backoff``; the gains of the lowest level at which they were solved
+    are verified by the exact mean-square test and :func:`mjls.hinf_norm` of the closed
+    loop, whose certified upper value must not exceed the level.  A level at which the
+    iteration finds no stabilising solution is not a proof that none exists (near an
+    optimum that needs high gains it can miss one), so the result is achieved and
+    certified but not claimed optimal (``optimal`` False, ``optimum`` = ``level``).
+    """
+    from .riccati import hinf_state_feedback
+
+    criterion = problem.criterion
+    game = hinf_state_feedback(problem.A, problem.B, problem.W, problem.Cz, problem.Du,
+                               problem.sharing.generator, problem.sys.isdtime(),
+                               rtol=criterion.backoff)
+    gains = np.asarray(game.gains)
+    cl = criterion.loop(problem, gains)
+    verdict = ms_stability(cl)
+    return NormSynthesis(
+        gains=frozen_gains(gains), closed_loop=cl, criterion=criterion.name,
+        feedback="state", method="riccati", norm=game.norm, level=game.level,
+        abscissa=verdict.abscissa, certificate=game.analysis, solver=None,
+        optimum=game.level, analysis=game.analysis, P=tuple(game.P), optimal=False,
+        margin=criterion.margin, rtol=criterion.rtol)
+
+
 def _mode_problem(sys: Any, criterion, feedback: Any, input: Any, output: Any,
                   control_weight: Any, default_input: str) -> DesignProblem:
     sys = check_system(sys, "sys")
@@ -356,6 +384,7 @@ def hinf_synthesis(
     solver_options: dict | None = None,
     sample_period: float | None = None,
     form: str = "congruence",
+    method: str | None = None,
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H-infinity norm from w to z.
 
@@ -375,6 +404,13 @@ def hinf_synthesis(
     backoff : float
         Relative step of the level above the optimum (default ``HINF_SYNTH_BACKOFF`` =
         1e-3); ``.optimum`` holds :math:`\gamma^*`.%(options)s%(form)s
+    method : {None, 'lmi', 'riccati', 'auto'}
+        State feedback only: ``'lmi'`` the synthesis SDP; ``'riccati'`` the coupled game
+        Riccati equations (Costa, Fragoso and Todorov 2013, ch. 7), the level bisected to
+        ``backoff`` relative; the level is certified achieved but, unlike the SDP's, not
+        proven optimal (``.optimal`` False); no SDP is solved, and ``solver``, ``margin`` and ``form`` do not apply; ``'auto'``
+        (the default for state feedback, ``None``) the SDP, and the game equations when it
+        fails numerically (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
 
     Returns
     -------
@@ -402,8 +438,28 @@ def hinf_synthesis(
     problem = _mode_problem(sys, criterion, feedback, input, output, control_weight,
                             "disturbance")
     period = check_period(problem.sys, sample_period)
-    result = norm_design(problem, solver, solver_options, "hinf_synthesis", form=form)
+    method = _hinf_method(method, problem.feedback)
+    if method == "riccati":
+        result = riccati_hinf(problem)
+    else:
+        try:
+            result = norm_design(problem, solver, solver_options, "hinf_synthesis", form=form)
+        except SolverError:
+            if method != "auto":
+                raise
+            result = riccati_hinf(problem)
     return verify_sampled(result, problem.sys, period)
+
+
+def _hinf_method(method: Any, feedback: str) -> str:
+    if method is None:
+        return "auto" if feedback == "state" else "lmi"
+    method = check_option(method, "method", ("lmi", "riccati", "auto"))
+    if method != "lmi" and feedback != "state":
+        raise ValueError(f"method={method!r} needs feedback='state' (the game Riccati "
+                         "equations give state feedback); use method='lmi' for output "
+                         "feedback")
+    return method
 
 
 def h2_synthesis(

@@ -110,6 +110,7 @@ equations", SIAM J. Matrix Analysis and Applications 31(2), 2009.
 """
 
 from ._bounded_real import riccati_certificate as riccati_certificate
+from ._hinf_feedback import hinf_state_feedback as hinf_state_feedback
 from ._newton import solve_cost as solve_cost
 from ._solver import LQRResult, lqr
 
