@@ -408,9 +408,9 @@ def hinf_synthesis(
         State feedback only: ``'lmi'`` the synthesis SDP; ``'riccati'`` the coupled game
         Riccati equations (Costa, Fragoso and Todorov 2013, ch. 7), the level bisected to
         ``backoff`` relative; the level is certified achieved but, unlike the SDP's, not
-        proven optimal (``.optimal`` False); no SDP is solved, and ``solver``, ``margin`` and ``form`` do not apply; ``'auto'``
-        (the default for state feedback, ``None``) the SDP, and the game equations when it
-        fails numerically (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
+        proven optimal (``.optimal`` False); no SDP is solved, and ``solver``,
+        ``margin`` and ``form`` do not apply; ``'auto'`` (the default for state feedback,
+        ``None``) the SDP, and the game equations when it fails numerically (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
 
     Returns
     -------
