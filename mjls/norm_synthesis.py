@@ -410,7 +410,8 @@ def hinf_synthesis(
         ``backoff`` relative; the level is certified achieved but, unlike the SDP's, not
         proven optimal (``.optimal`` False); no SDP is solved, and ``solver``,
         ``margin`` and ``form`` do not apply; ``'auto'`` (the default for state feedback,
-        ``None``) the SDP, and the game equations when it fails numerically (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
+        ``None``) the SDP, and the game equations when it fails numerically
+        (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
 
     Returns
     -------
