@@ -20,18 +20,16 @@ from ..model import MarkovJumpSystem
 
 
 class SynthesisLMI:
-    """The cvxpy problem of Proposition 2 (``kind='ssc'``) or 3 (``'pgc'``), built once.
+    """The cvxpy problem of Proposition 2 (``Stabilising``) or 3 (``GuaranteedCost``), once.
 
-    ``kind`` chooses the criterion of the compiled problem; PGC design values are set (and
-    reset) with :meth:`set_design`.
+    A :class:`~mjls.design.criteria.GuaranteedCost` criterion's design values are
+    ``cvxpy.Parameter`` objects of the compiled problem, set (and reset) with
+    :meth:`set_design`.
     """
 
-    def __init__(self, cp, sys: MarkovJumpSystem, vertices: np.ndarray, kind: str,
-                 margin: float) -> None:
-        self.sys, self.vertices, self.margin = sys, vertices, margin
-        # placeholder design values: the compiled problem takes them as parameters
-        criterion = Stabilising(margin) if kind == "ssc" else GuaranteedCost(1.0, 1.0, 1.0,
-                                                                             margin)
+    def __init__(self, cp, sys: MarkovJumpSystem, vertices: np.ndarray,
+                 criterion: Stabilising | GuaranteedCost) -> None:
+        self.sys, self.vertices, self.margin = sys, vertices, criterion.margin
         self.design_problem = DesignProblem.of(
             sys, criterion, GainSharing.mode_dependent(sys, vertices))
         self.formulation = CongruenceLMI(self.design_problem)

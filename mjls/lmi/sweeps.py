@@ -21,6 +21,7 @@ import numpy as np
 from .. import _report
 from .._sdp import require_cvxpy, resolve_solver, solve
 from .._validation import check_positive
+from ..design.criteria import GuaranteedCost
 from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem, check_system
 from ._common import PGC_MARGIN, check_vertices
@@ -258,7 +259,8 @@ def pgc_sweep(
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
     start = time.perf_counter()
-    lmi = SynthesisLMI(cp, sys, vertices, "pgc", margin)
+    # the design values are parameters of the compiled problem, set point by point
+    lmi = SynthesisLMI(cp, sys, vertices, GuaranteedCost(g1s[0], g2s[0], g3s[0], margin))
     table, results = [], []
     for design in itertools.product(g1s, g2s, g3s):
         row, result = _sweep_point(cp, lmi, design, solver, solver_options)

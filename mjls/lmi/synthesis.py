@@ -397,7 +397,7 @@ def ssc_synthesis(
     vertices = check_vertices(sys, generators)
     form = check_option(form, "form", FORMS)
     if form == "congruence" or (form == "auto" and generators is not None):
-        lmi = SynthesisLMI(cp, sys, vertices, "ssc", margin)
+        lmi = SynthesisLMI(cp, sys, vertices, Stabilising(margin))
         done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
                       "SSC synthesis", compiled=lmi.problem)
         return verify_sampled(_result(lmi, done, "SSC synthesis"), sys, period)
@@ -507,7 +507,7 @@ def pgc_synthesis(
     criterion = GuaranteedCost.checked(gamma1, gamma2, gamma3, margin, sys.isdtime())
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
-    lmi = SynthesisLMI(cp, sys, vertices, "pgc", margin)
+    lmi = SynthesisLMI(cp, sys, vertices, criterion)
     lmi.set_design(*criterion.design)
     done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
                   "PGC synthesis", compiled=lmi.problem)
