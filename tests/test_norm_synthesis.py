@@ -178,7 +178,7 @@ def test_unverified_gains_are_never_returned(monkeypatch):
 
     monkeypatch.setattr(criteria, "hinf_norm", pessimist)
     with pytest.raises(mjls.SolverError, match="exceeds the promised level"):
-        mjls.hinf_synthesis(sys)
+        mjls.hinf_synthesis(sys, method="lmi")
 
 
 def test_unstabilisable_system_raises():

@@ -82,9 +82,11 @@ def test_flow_maps_are_exact_for_stiffness_ratios_up_to_1e12(fast, ratio, h, fra
                                                              seed):
     # Eigenvalues -10^fast and -10^(fast - ratio), optionally coupled by a random rotation
     # (then compared normwise in the rotated frame, where entries mix both scales).
-    # Tolerance: 100 ulp relative for decoupled states; coupled, 100 ulp times
-    # (1 + ||A|| s), the condition number of the exponential of a normal matrix (the
-    # rotated A itself carries rounding errors of ulp ||A||).
+    # Tolerance: 100 ulp times (1 + |a| s), the relative condition number of exp(a s) in
+    # a s (a s itself carries a rounding error of ulp |a s|: exp(-100) is computed to
+    # about 106 ulp by any method), relative for decoupled states; coupled, normwise with
+    # the condition number (1 + ||A|| s) of the exponential of a normal matrix (the rotated
+    # A itself carries rounding errors of ulp ||A||).
     rng = np.random.default_rng(seed)
     a = -np.array([10.0**fast, 10.0 ** (fast - ratio)])
     G = rng.standard_normal((2, 2))
@@ -98,7 +100,7 @@ def test_flow_maps_are_exact_for_stiffness_ratios_up_to_1e12(fast, ratio, h, fra
     maps = flow.maps(np.array([0]), np.array([s]))
     phi, sig, gam = _closed_form(a, W, b, s)
     ulp = np.finfo(float).eps
-    tol = 100 * ulp * ((1 + np.abs(a).max() * s) if rotate else 1.0)
+    tol = 100 * ulp * (1 + np.abs(a).max() * s)
     for got, want in ((maps.phi[0], R @ phi @ R.T), (maps.sig[0], R @ sig @ R.T),
                       (maps.gam[0], R @ gam)):
         assert np.all(np.isfinite(got))
