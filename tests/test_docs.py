@@ -258,12 +258,12 @@ def test_docs_build_treats_notebook_stderr_as_an_error():
 
 
 def test_ci_runs_both_readme_test_commands():
-    """The default and the complete test command of the README, word for word in CI."""
+    """The default and the slow-test command of the README, word for word in CI."""
     readme = (ROOT / "README.md").read_text()
     ci = (ROOT / ".ci" / "run").read_text().replace("\\\n", "")
     commands = [line.strip() for line in readme.splitlines()
                 if "python -m pytest" in line and not line.lstrip().startswith("#")]
-    assert len(commands) == 2 and commands[1].endswith('pytest -m ""')
+    assert len(commands) == 2 and commands[1].endswith("pytest -m slow")
     for command in commands:
         assert command in ci
 
