@@ -102,8 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("Designs")
     for (K, name), design in study.designs.items():
         print(f"  K = {K} {name}: {design}")
-    for name, reason in study.unavailable.items():
-        print(f"  {name}: unavailable ({reason})")
+    for (K, name), reason in study.unavailable.items():
+        print(f"  K = {K} {name}: unavailable ({reason})")
     print()
     for run in study.runs:
         print(f"K = {run.vehicles} scenario {run.scenario} {run.design}: {verdict(run)}")

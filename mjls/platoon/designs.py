@@ -11,9 +11,8 @@ follower k may depend on:
     block-diagonal, block k = the ACC gain of flag ``factors[i, k]``.
 ``decentralised``
     Block-diagonal as well, block k depending on follower k's flag only, but tuned on the
-    whole platoon (PGC-like or H-infinity criterion): a structured design
-    (:func:`decentralised_design`, needs ``mjls.tune`` with
-    ``GainStructure.decentralised``).
+    whole platoon by :func:`mjls.tune` with :meth:`mjls.GainStructure.decentralised`
+    (:func:`decentralised_design`): the H2 cost with the PGC decay rate, or H-infinity.
 ``centralised``
     A full gain per joint mode (every car knows every flag and every measurement), by
     :func:`mjls.pgc_synthesis` on the platoon: the bound on what information buys.
@@ -31,19 +30,20 @@ import numpy as np
 import scipy.linalg
 
 from .._validation import check_int, check_option
-from ..acc.setting import PGC_GAMMAS, Setting, pgc_design
+from ..acc.setting import LQ_WEIGHTS, PGC_GAMMAS, Setting, pgc_design
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability
 from .model import gap_output, platoon_chain, platoon_model, scenario_of
 
 __all__ = [
+    "CONTROL_WEIGHT",
     "CRITERIA",
     "DESIGN_SCENARIO",
+    "HINF_EVALUATIONS",
     "PlatoonDesign",
     "blocks",
     "centralised_design",
-    "decentralised_available",
     "decentralised_design",
     "gap_errors",
     "isolated_design",
@@ -55,6 +55,14 @@ DESIGN_SCENARIO = 1
 
 #: Criteria of the structured own-flag design.
 CRITERIA = ("PGC", "Hinf")
+
+#: Weight of the command in the own-flag designs' performance output: the square root of
+#: the ACC study's Bryson-rule weight (:data:`~mjls.acc.setting.LQ_WEIGHTS`, R = 1/9: 3 m/s^2
+#: acceptable), so 1 m of gap error costs as much as 3 m/s^2 of command.
+CONTROL_WEIGHT = float(np.sqrt(LQ_WEIGHTS[1][0, 0]))
+
+#: :func:`mjls.hinf_norm` calls of the H-infinity own-flag design's polish.
+HINF_EVALUATIONS = 12
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,67 +204,60 @@ def centralised_design(vehicles: int) -> PlatoonDesign:
     return _verified("centralised PGC", "all flags", np.asarray(result.gains), plant)
 
 
-def decentralised_available() -> bool:
-    """Whether the structured tuner the own-flag design needs is installed.
-
-    Examples
-    --------
-    >>> from mjls.platoon import decentralised_available
-    >>> isinstance(decentralised_available(), bool)
-    True
-    """
-    import mjls
-
-    return callable(getattr(mjls, "tune", None)) and hasattr(mjls, "GainStructure")
-
-
 def decentralised_design(vehicles: int, criterion: str = "PGC") -> PlatoonDesign:
     r"""Own-flag gains tuned on the whole platoon: block k of joint mode i uses flag k only.
 
-    The gain structure is :meth:`mjls.GainStructure.decentralised` on the joint chain's
-    factors with follower k's block (:func:`blocks`): its input row and its two measurement
-    columns.  ``criterion='PGC'`` tunes the paper's PGC criterion with the design numbers
-    :data:`~mjls.acc.setting.PGC_GAMMAS`; ``'Hinf'`` the H-infinity norm from the leader's
-    acceleration to the gap errors of all followers.
+    :func:`mjls.tune` on the design model with the structure
+    :meth:`mjls.GainStructure.decentralised` on the joint chain's factors and follower k's
+    block (:func:`blocks`: its input row and its two measurement columns), started from the
+    :func:`isolated_design` gains (stabilising, and of that structure).  The performance
+    output is ``z = [gap errors; R^(1/2) u]`` (:func:`gap_errors`, the ACC study's
+    Bryson-rule control weight :data:`CONTROL_WEIGHT`): without the control weight the
+    gap-error optimum drives the gains to hundreds of m/s^2 per metre, since only the
+    measurement noise they pass on limits them.
+
+    ``criterion='PGC'``, the PGC-like design: the exact stationary H2 cost of ``z`` under the
+    model's measurement noise (the only noise of the platoon model) with the decay-rate
+    constraint of the paper's PGC design, mean-square abscissa at most ``-gamma1``,
+    ``gamma1`` = :data:`~mjls.acc.setting.PGC_GAMMAS`\ ``[0]`` = 0.8 (``decay=``).  That is the
+    rate the isolated and centralised PGC designs certify (their Lyapunov function decays at
+    ``gamma1``), so the three designs meet the same decay requirement; the isolated start
+    satisfies it with room (abscissa -1.69).  ``'Hinf'``: the certified H-infinity norm of
+    :func:`mjls.tune` from the leader's acceleration (``input='disturbance'``) to ``z``; that
+    criterion also counts the measurement noise as a disturbance input, and it is polished
+    with only :data:`HINF_EVALUATIONS` calls of :func:`mjls.hinf_norm` (each takes seconds
+    at K = 3), so it is essentially the H2 surrogate of :func:`mjls.tune`, certified.
 
     Raises
     ------
-    ImportError
-        If the structured tuner (``mjls.tune``, ``mjls.GainStructure``) is not installed
-        (:func:`decentralised_available`).
+    mjls.SolverError
+        If the tuner fails (no stabilising start, or the tuned gains fail its exact test).
     mjls.InfeasibleError
         If the tuned gains do not stabilise the platoon.
 
     Examples
     --------
-    >>> from mjls.platoon import decentralised_available, decentralised_design
-    >>> if decentralised_available():
-    ...     design = decentralised_design(2)
-    ...     print(design.information)
-    ... else:
-    ...     print("own flag")
-    own flag
+    >>> from mjls.platoon import decentralised_design
+    >>> design = decentralised_design(2)
+    >>> design.information, design.gains.shape, bool(design.abscissa <= -0.8)
+    ('own flag', (4, 2, 4), True)
     """
-    import mjls
+    from ..tuning import GainStructure, tune
 
     K = check_int(vehicles, "vehicles")
     criterion = check_option(criterion, "criterion", CRITERIA)
-    if not decentralised_available():
-        raise ImportError("the own-flag platoon design needs mjls.tune and mjls.GainStructure "
-                          "(structured gain tuning), which this version of mjls lacks")
     plant = platoon_model(K, DESIGN_SCENARIO)
     chain = platoon_chain(K, scenario_of(DESIGN_SCENARIO).generator)
-    structure = mjls.GainStructure.decentralised(chain.factors, blocks(K))
+    structure = GainStructure.decentralised(chain.factors, blocks(K))
+    common = dict(feedback="output", structure=structure, output=gap_errors(K),
+                  control_weight=CONTROL_WEIGHT * np.eye(K),
+                  initial=isolated_design(K).gains, restarts=0)
     if criterion == "PGC":
-        options = {"gammas": PGC_GAMMAS}
+        result = tune(plant, criterion="h2", decay=PGC_GAMMAS[0], **common)
     else:
-        options = {"input": "disturbance", "output": gap_errors(K)}
-    result = mjls.tune(plant, criterion=criterion, structure=structure, feedback="output",
-                       **options)
-    # the loop's gains are per joint mode whatever the result's own indexing of them
-    loop_gains = getattr(result.closed_loop, "gains", None)
-    gains = np.asarray(result.gains if loop_gains is None else loop_gains)
-    return _verified(f"decentralised {criterion}", "own flag", gains, plant)
+        result = tune(plant, criterion="hinf", input="disturbance",
+                      hinf_evaluations=HINF_EVALUATIONS, **common)
+    return _verified(f"decentralised {criterion}", "own flag", np.stack(result.gains), plant)
 
 
 def gap_errors(vehicles: int) -> np.ndarray:

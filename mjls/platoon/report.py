@@ -137,8 +137,8 @@ def metrics_markdown(study: PlatoonStudy) -> str:
         level = get_scenario(run.scenario).misdetection
         lines.append(f"| {run.vehicles} | {run.scenario} ({level}) | {run.design} "
                      f"| {verdict(run)} |")
-    for name, reason in study.unavailable.items():
-        lines.append(f"| all | all | {name} | unavailable: {reason} |")
+    for (K, name), reason in study.unavailable.items():
+        lines.append(f"| {K} | all | {name} | unavailable: {reason} |")
     lines += ["", "## Per follower", "",
               "| K | scenario | design | k | L2 gain | stationary RMS [m] | RMS gap error MC "
               "[m] | exact [m] | late amplitude [m] | min gap [m] | collisions |",

@@ -45,16 +45,16 @@ import scipy.linalg
 from .._threads import blas_threads
 from .._validation import check_int
 from ..acc.setting import time_grid
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem
 from ..moments import moment_response, ms_stability, steady_state_moment
 from ..simulation import simulate
 from .baseline import PlatoonIDM
 from .designs import (
+    CRITERIA,
     PlatoonDesign,
     centralised_design,
-    decentralised_available,
     decentralised_design,
     isolated_design,
 )
@@ -70,6 +70,7 @@ from .model import (
 __all__ = [
     "DEFAULT_SCENARIOS",
     "DEFAULT_VEHICLES",
+    "MAX_HINF_VEHICLES",
     "REACH_RTOL",
     "SAMPLE_PERIOD",
     "STRING_RTOL",
@@ -94,6 +95,11 @@ SAMPLE_PERIOD = 0.05
 #: relative size of ``output @ V`` below which an output is out of its reach
 #: (:func:`follower_gains`).
 REACH_RTOL = 1e-10
+
+#: Largest platoon for which the study runs the H-infinity own-flag design: its
+#: derivative-free polish calls :func:`mjls.hinf_norm` on the whole platoon, seconds per
+#: call at K = 3 and far more at K = 4.
+MAX_HINF_VEHICLES = 3
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
 #: gains (``mjls.hinf_norm``'s default ``rtol``).
@@ -196,7 +202,7 @@ class PlatoonStudy:
     designs : dict
         ``(K, name) -> PlatoonDesign``.
     unavailable : dict
-        ``name -> reason`` for designs that could not be computed.
+        ``(K, name) -> reason`` for designs that were not run or failed.
     seed, n_paths, horizon : int, int, float
 
     Examples
@@ -204,7 +210,7 @@ class PlatoonStudy:
     >>> from mjls.platoon.study import run_study
     >>> study = run_study([1], [2], n_paths=10, horizon=1.0)
     >>> [run.design for run in study.runs]
-    ['isolated PGC', 'centralised PGC', 'IDM']
+    ['isolated PGC', 'centralised PGC', 'decentralised PGC', 'decentralised Hinf', 'IDM']
     """
 
     runs: list[DesignRun]
@@ -270,7 +276,7 @@ def _gain(loop: MarkovJumpSystem, output: np.ndarray, solver: str | None) -> flo
         return 0.0
     try:
         return float(hinf_norm(loop, input="disturbance", output=output, solver=solver).norm)
-    except InfeasibleError:
+    except (InfeasibleError, SolverError):
         return math.nan
 
 
@@ -398,20 +404,25 @@ def _summarise(job: _Job, sim: Any, facts: dict, seconds: float, cpu: float) -> 
 
 def _designs(vehicles: Sequence[int], say) -> tuple[dict, dict]:
     designs: dict[tuple[int, str], PlatoonDesign] = {}
-    unavailable: dict[str, str] = {}
+    unavailable: dict[tuple[int, str], str] = {}
     makers = [("isolated PGC", isolated_design), ("centralised PGC", centralised_design)]
+    makers += [(f"decentralised {c}", lambda K, c=c: decentralised_design(K, c))
+               for c in CRITERIA]
     for K in vehicles:
         for name, make in makers:
+            if name == "decentralised Hinf" and K > MAX_HINF_VEHICLES:
+                unavailable[K, name] = (f"run for K <= {MAX_HINF_VEHICLES} only: its polish "
+                                        f"calls mjls.hinf_norm on the whole platoon")
+                continue
             start = _time.perf_counter()
-            designs[K, name] = make(K)
+            try:
+                designs[K, name] = make(K)
+            except (InfeasibleError, SolverError) as err:
+                unavailable[K, name] = str(err).split("\n")[0]
+                say(f"K = {K} {name}: failed ({unavailable[K, name]})")
+                continue
             say(f"K = {K} {name}: designed and verified in "
                 f"{_time.perf_counter() - start:.2f} s")
-        for criterion in ("PGC", "Hinf"):
-            name = f"decentralised {criterion}"
-            if not decentralised_available():
-                unavailable[name] = "needs mjls.tune (structured gains), not installed"
-                continue
-            designs[K, name] = decentralised_design(K, criterion)
     return designs, unavailable
 
 
