@@ -251,9 +251,10 @@ def decentralised_design(vehicles: int, criterion: str = "PGC") -> PlatoonDesign
     structure = GainStructure.decentralised(chain.factors, blocks(K))
     common = dict(feedback="output", structure=structure, output=gap_errors(K),
                   control_weight=CONTROL_WEIGHT * np.eye(K),
-                  initial=isolated_design(K).gains, restarts=0)
+                  initial=isolated_design(K).gains, rng=0)
     if criterion == "PGC":
-        result = tune(plant, criterion="h2", decay=PGC_GAMMAS[0], **common)
+        # one run: the restarts cost a minute at K = 4 and the start is already good
+        result = tune(plant, criterion="h2", decay=PGC_GAMMAS[0], restarts=0, **common)
     else:
         result = tune(plant, criterion="hinf", input="disturbance",
                       hinf_evaluations=HINF_EVALUATIONS, **common)
