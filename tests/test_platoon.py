@@ -13,11 +13,12 @@ import pytest
 import mjls
 from mjls.acc import LOW_MISDETECTION, acc_system, get_scenario
 from mjls.acc.baselines import IDMController
-from mjls.acc.setting import Setting, pgc_design
+from mjls.acc.setting import PGC_GAMMAS, Setting, pgc_design
 from mjls.platoon import (
+    blocks,
     centralised_design,
-    decentralised_available,
     decentralised_design,
+    gap_errors,
     gap_output,
     initial_mode,
     isolated_design,
@@ -27,6 +28,7 @@ from mjls.platoon import (
 )
 from mjls.platoon.__main__ import main
 from mjls.platoon.baseline import PlatoonIDM
+from mjls.platoon.designs import CONTROL_WEIGHT, DESIGN_SCENARIO
 from mjls.platoon.report import verdict
 from mjls.platoon.study import (
     _prefix_gains,
@@ -191,12 +193,79 @@ def test_stationary_rms_two_ways():
             mjls.h2_norm(loop, gap_output(3, k)), rel=1e-8)
 
 
-@pytest.mark.skipif(decentralised_available(), reason="the structured tuner is installed")
-def test_own_flag_design_needs_the_tuner():
-    with pytest.raises(ImportError, match=r"mjls\.tune"):
-        decentralised_design(2)
+def test_own_flag_design_refuses_an_unknown_criterion():
     with pytest.raises(ValueError, match="criterion"):
         decentralised_design(2, "LQR")
+
+
+def _own_flag_cost(gains, K):
+    """Root of the stationary E|gap errors|^2 + E|CONTROL_WEIGHT K_i C_i x|^2 under the
+    measurement noise, from the per-mode second moments of the platoon loop (independent of
+    the tuner's cost code)."""
+    plant = platoon_model(K, DESIGN_SCENARIO)
+    X = mjls.steady_state_moment(plant.feedback(gains), per_mode=True)
+    Cz = gap_errors(K)
+    gap = np.einsum("ab,ibc,ac->", Cz, X, Cz)
+    U = CONTROL_WEIGHT * np.asarray(gains) @ plant.stacked.C
+    control = np.einsum("iab,ibc,iac->", U, X, U)
+    return float(np.sqrt(gap + control))
+
+
+def _assert_own_flag_structure(gains, K):
+    factors = platoon_chain(K, LOW_MISDETECTION).factors
+    for i, row in enumerate(factors):
+        mask = np.zeros(gains.shape[1:], dtype=bool)
+        for k, (rows, cols) in enumerate(blocks(K)):
+            mask[np.ix_(rows, cols)] = True
+            same_flag = np.flatnonzero(factors[:, k] == row[k])
+            block = gains[i][np.ix_(rows, cols)]
+            for j in same_flag:      # block k depends on follower k's flag only
+                assert np.array_equal(gains[j][np.ix_(rows, cols)], block)
+        assert not np.any(gains[i][~mask])           # block-diagonal
+    # and it does depend on the flag: the misdetected gain ignores the blind gap channel
+    assert np.any(gains[0] != gains[-1])
+
+
+def _check_own_flag(K, criterion):
+    design = decentralised_design(K, criterion)
+    _assert_own_flag_structure(design.gains, K)
+    stability = mjls.ms_stability(platoon_model(K, DESIGN_SCENARIO).feedback(design.gains))
+    assert stability.stable and stability.abscissa == pytest.approx(design.abscissa)
+    return design
+
+
+def test_own_flag_pgc_like_design_two_followers():
+    K = 2
+    design = _check_own_flag(K, "PGC")
+    # the decay-rate constraint of the paper's PGC design holds
+    assert design.abscissa <= -PGC_GAMMAS[0]
+    isolated = isolated_design(K)
+    assert _own_flag_cost(design.gains, K) <= _own_flag_cost(isolated.gains, K)
+    # more information: the full mode-dependent gain tuned on the same criterion from the
+    # own-flag gains does at least as well (the centralised PGC design has another
+    # criterion, so only its decay rate is comparable)
+    full = mjls.tune(platoon_model(K, DESIGN_SCENARIO), decay=PGC_GAMMAS[0],
+                     output=gap_errors(K), control_weight=CONTROL_WEIGHT * np.eye(K),
+                     initial=design.gains, restarts=0)
+    assert _own_flag_cost(np.stack(full.gains), K) <= _own_flag_cost(design.gains, K) * (1 + 1e-9)
+    assert full.norm == pytest.approx(_own_flag_cost(np.stack(full.gains), K), rel=1e-6)
+    assert centralised_design(K).abscissa <= -PGC_GAMMAS[0]
+
+
+@pytest.mark.slow
+def test_own_flag_pgc_like_design_three_followers():
+    design = _check_own_flag(3, "PGC")
+    assert design.abscissa <= -PGC_GAMMAS[0]
+    assert _own_flag_cost(design.gains, 3) < _own_flag_cost(isolated_design(3).gains, 3)
+
+
+@pytest.mark.slow
+def test_own_flag_hinf_design():
+    K = 1
+    design = _check_own_flag(K, "Hinf")
+    # the study's certified gain of it is hinf_norm's on its loop
+    loop = platoon_model(K, DESIGN_SCENARIO).feedback(design.gains)
+    _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(K, 1))
 
 
 def test_string_stability_verdict():
