@@ -524,8 +524,10 @@ def write_results(study: PlatoonStudy, out: str | Path) -> list[Path]:
     >>> study = run_study([1], [2], n_paths=10, horizon=1.0)
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     names = sorted(p.name for p in write_results(study, tmp))
-    >>> names[:3]
-    ['gaps_K1_s2_IDM.png', 'gaps_K1_s2_centralised_PGC.png', 'gaps_K1_s2_isolated_PGC.png']
+    >>> [name for name in names if name.startswith("gaps")]  # doctest: +NORMALIZE_WHITESPACE
+    ['gaps_K1_s2_IDM.png', 'gaps_K1_s2_centralised_PGC.png',
+     'gaps_K1_s2_decentralised_Hinf.png', 'gaps_K1_s2_decentralised_PGC.png',
+     'gaps_K1_s2_isolated_PGC.png']
     """
     from .figures import plot_gain_profile, plot_gap_bands, plot_platoon_modes
     from .report import metrics_markdown, write_metrics_csv
