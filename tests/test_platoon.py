@@ -252,20 +252,27 @@ def test_own_flag_pgc_like_design_two_followers():
     assert centralised_design(K).abscissa <= -PGC_GAMMAS[0]
 
 
-@pytest.mark.slow
 def test_own_flag_pgc_like_design_three_followers():
     design = _check_own_flag(3, "PGC")
     assert design.abscissa <= -PGC_GAMMAS[0]
     assert _own_flag_cost(design.gains, 3) < _own_flag_cost(isolated_design(3).gains, 3)
 
 
-@pytest.mark.slow
-def test_own_flag_hinf_design():
-    K = 1
-    design = _check_own_flag(K, "Hinf")
+def test_own_flag_hinf_design_one_follower():
+    design = _check_own_flag(1, "Hinf")
     # the study's certified gain of it is hinf_norm's on its loop
-    loop = platoon_model(K, DESIGN_SCENARIO).feedback(design.gains)
-    _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(K, 1))
+    loop = platoon_model(1, DESIGN_SCENARIO).feedback(design.gains)
+    _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(1, 1))
+
+
+@pytest.mark.slow
+def test_own_flag_hinf_design_three_followers():
+    """The H-infinity own-flag design the study runs (tens of seconds)."""
+    design = _check_own_flag(3, "Hinf")
+    loop = platoon_model(3, DESIGN_SCENARIO).feedback(design.gains)
+    assert _prefix_gains(design.gains, 2) is not None    # own flags: the short platoon holds
+    reported = follower_gains(design.gains, DESIGN_SCENARIO)
+    _check_gain(reported[2], loop, gap_output(3, 3))
 
 
 def test_string_stability_verdict():
