@@ -159,8 +159,10 @@ class NormSynthesis(DesignResult):
         :math:`E_i` (H-infinity) or none (H2), process noise the H2 noise input, outputs
         :math:`C_{cl,i}`.
     optimal : bool
-        True for state feedback (the synthesis is the optimum over the gains), False for
-        output feedback (sufficient condition).  (``exact`` is a deprecated alias.)
+        True for state feedback by the SDP or (H2) the Riccati equations: the synthesis is
+        the optimum over the gains; False for output feedback (sufficient condition) and
+        for H-infinity state feedback by the game Riccati equations (the level is achieved,
+        not proven optimal).  (``exact`` is a deprecated alias.)
     margin, rtol : float
         Strictness margin and verification tolerance used.
     solver : SolverFacts or None
@@ -210,6 +212,8 @@ class NormSynthesis(DesignResult):
         rows = [(name, value, sign if g == 0 else "")
                 for g, (name, value, _) in enumerate(self._gain_rows())]
         condition = ("optimal (state feedback)" if self.optimal
+                     else "level achieved, not proven optimal (game Riccati)"
+                     if self.method == "riccati"
                      else "sufficient (structural constraint C Y = Yhat C)")
         return [*rows,
                 ("level", f"{self.level:.6g}", "promised level"),

@@ -128,7 +128,7 @@ def test_synthesis_is_verified_by_independent_analysis(seed, dt, feedback, crite
         # lemma evaluated here, a lower one by the explicit disturbance's exact gain
         assert bounded_real_lemma_holds(cl, achieved.P, res.norm * (1 + 1e-5))
         assert achieved.direction.gain <= res.norm * (1 + 1e-9)
-        if feedback == "state":   # exact synthesis: no gain beats its optimum
+        if res.optimal:   # exact synthesis: no gain beats its optimum
             assert res.optimum <= achieved.bracket[1] * (1 + 1e-5)
     else:
         assert mjls.h2_norm(cl) <= res.level * (1 + res.rtol)

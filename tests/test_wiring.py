@@ -158,3 +158,14 @@ def test_sample_period_needs_continuous_time():
                                process_noise=1.0)
     with pytest.raises(ValueError, match="continuous"):
         mjls.h2_synthesis(dt, sample_period=0.1)
+
+
+def test_lqr_checks_the_sampled_loop():
+    # a fast mode: the LQ gain that stabilises it in continuous time fails when held 1 s
+    sys = mjls.MarkovJumpSystem([[[2.0]], [[1.0]]], 1.0, 1.0, [[-1, 1], [1, -1]])
+    res = mjls.lqr(sys, 100.0, 0.01, sample_period=1e-4)
+    assert mjls.check_sampled(sys, res.gains, 1e-4, feedback="state").stable
+    with pytest.raises(mjls.InfeasibleError, match="not mean-square stable"):
+        mjls.lqr(sys, 100.0, 0.01, sample_period=1.0)
+    with pytest.raises(ValueError, match="sample_period"):
+        mjls.lqr(sys, 1.0, 1.0, sample_period=-1.0)

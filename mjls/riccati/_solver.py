@@ -205,6 +205,7 @@ def lqr(
     discount: float = 1.0,
     tol: float = RICCATI_TOL,
     maxiter: int = RICCATI_MAXITER,
+    sample_period: float | None = None,
 ) -> LQRResult:
     r"""Mode-dependent optimal LQ state feedback ``u = K_i x``.
 
@@ -234,6 +235,11 @@ def lqr(
         ``RICCATI_TOL`` = 1e-12; see :attr:`LQRResult.residual`).
     maxiter : int
         Maximum number of start-up sweeps, and separately of Newton steps (default 100).
+    sample_period : float, optional
+        Continuous time only: also verify the gains on the loop that runs when they are
+        applied every ``sample_period`` seconds through a zero-order hold
+        (:func:`mjls.check_sampled`, the exact mean-square test of the sampled loop), and
+        raise if it is unstable.  Default None: no sampled-loop check.
 
     Returns
     -------
@@ -249,7 +255,8 @@ def lqr(
         the joint weight is not positive semidefinite, or ``discount``, ``tol`` or
         ``maxiter`` is out of range.
     InfeasibleError
-        If the system is not mean-square stabilisable by mode-dependent state feedback
+        If the gains are mean-square unstable at ``sample_period``, or if the system is
+        not mean-square stabilisable by mode-dependent state feedback
         (a mode's decoupled Riccati equation has no stabilising solution, or the sweeps
         grow without reaching a stabilising gain within ``maxiter``), or if the Newton
         iteration does not reach ``tol``, or the final loop fails the exact stability test.
@@ -284,7 +291,11 @@ def lqr(
     Both modes share A and B here, so the gains equal the single-mode LQR gain; the
     closed loop is then ``sys.feedback(res.gains)`` because ``C_i = I``.
     """
+    # the design layer (and its sampled-loop check) builds on this solver
+    from ..design.pipeline import check_period, verify_sampled
+
     check_system(sys, "sys")
+    period = check_period(sys, sample_period)
     if sys.ninputs == 0:
         raise ValueError("sys must have at least one input (m >= 1), got m = 0")
     tol = check_positive(tol, "tol")
@@ -307,12 +318,12 @@ def lqr(
             margin=-verdict.abscissa,
         )
     gains = frozen(K)
-    return LQRResult(
+    return verify_sampled(LQRResult(
         gains=gains, closed_loop=close_state_feedback(sys, gains), criterion="LQR",
         feedback="state", abscissa=verdict.abscissa, certificate=frozen(P), P=frozen(P),
         residual=residual, iterations=newton, startup_iterations=sweeps, stability=verdict,
         discount=beta, system=sys, iteration=method,
-    )
+    ), sys, period)
 
 
 def _value_iteration(prob: Problem, tol: float):
