@@ -120,6 +120,9 @@ def test_n_modes_agree_with_the_sdp(seed, dt):
     cl = mjls.MarkovJumpSystem(stable(rng, N, n, dt), rng.normal(size=(N, n, 2)),
                                rng.normal(size=(N, 2, n)), chain(rng, N, dt), dt=dt)
     lmi = mjls.hinf_norm(cl, method="lmi")
+    if not np.isfinite(lmi.norm):   # the draw is not mean-square stable: both say so
+        assert np.isinf(riccati_norm(cl).norm)
+        return
     for rtol in (1e-4, 1e-6):
         try:
             ric = riccati_norm(cl, rtol=rtol)
