@@ -165,54 +165,7 @@ def hinf_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
     function of the block form used; with a detector they share the filter variables
     across joint states with the same output, which is sufficient only.
 
-    Parameters
-    ----------
-    sys : MarkovJumpSystem
-        The plant, continuous or discrete time, mean-square stable (the error loop
-        contains its state).  ``w`` enters its state through ``sys.disturbance`` (E_i)
-        and the measurement is ``y = C_i x + D_i w`` with ``C_i`` = ``sys.C``.
-    estimate : array_like
-        ``L_i`` (r, n), one for all modes or a sequence of N: the signal
-        ``z = L_i x + F_i w`` to estimate.
-    detector : Detector, optional
-        What the filter sees of the mode.  None (default): the mode itself, one filter
-        per mode; :meth:`Detector.mode_independent`: one filter for every mode; any other
-        detector (same number of modes and time domain as ``sys``): one filter per output.
-    estimate_feedthrough : array_like, optional
-        ``F_i`` (r, q) (default zero).
-    measurement_feedthrough : array_like, optional
-        ``D_i`` (p, q) (default zero: a noise-free measurement).
-    order : int, optional
-        Filter order; only None or ``sys.nstates`` (full order) is supported.
-    rtol : float
-        The certified norm may exceed :attr:`FilterDesign.level` by this fraction
-        (default ``FILTER_RTOL`` = 1e-3).
-    backoff : float
-        First relative step above the LMI optimum (default ``FILTER_BACKOFF`` = 1e-3).
-    solver : str, optional
-        An installed cvxpy SDP solver (default ``'CLARABEL'``).
-    solver_options : dict, optional
-        Keyword arguments for ``cvxpy.Problem.solve``.
-
-    Returns
-    -------
-    FilterDesign
-        The filter stacks, the certified ``norm``, the LMI ``level`` and the
-        ``error_loop`` that certified it.
-
-    Raises
-    ------
-    ValueError
-        On bad arguments, a plant that is not mean-square stable, a detector of another
-        size or time domain, or ``order`` other than full.
-    mjls.InfeasibleError
-        If the solver proves the LMIs infeasible (the conditions are sufficient when the
-        filter does not see the mode: that does not prove that no filter exists).
-    mjls.SolverError
-        If the solver fails numerically, or the recovered filter fails the certification.
-    ImportError
-        If cvxpy is not installed.
-
+%(shared)s
     Examples
     --------
     One mode: a noisy measurement of a first-order lag.  At frequency 0 any filter leaves
@@ -247,7 +200,21 @@ def h2_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
     filter indexed by the current mode (the Kalman filter told the whole mode path does
     better, with time-varying gains).
 
-    Parameters
+%(shared)s
+    Examples
+    --------
+    >>> import mjls
+    >>> sys = mjls.MarkovJumpSystem(-1.0, 0.0, 1.0, [[0.0]], disturbance=[[1.0, 0.0]])
+    >>> design = mjls.h2_filter(sys, 1.0, measurement_feedthrough=[[0.0, 1.0]])
+    >>> print(f"{design.norm:.4f}")  # Kalman filter error: sqrt(sqrt(2) - 1)
+    0.6436
+    """
+    return _design(sys, estimate, detector, estimate_feedthrough, measurement_feedthrough,
+                   order, rtol, backoff, solver, solver_options, h2=True)
+
+
+# the arguments, results and errors the two filter designs share
+_SHARED = """    Parameters
     ----------
     sys : MarkovJumpSystem
         The plant, continuous or discrete time, mean-square stable (the error loop
@@ -294,15 +261,7 @@ def h2_filter(sys: MarkovJumpSystem, estimate: Any, *, detector: Any = None,
         If the solver fails numerically, or the recovered filter fails the certification.
     ImportError
         If cvxpy is not installed.
+"""
 
-    Examples
-    --------
-    >>> import mjls
-    >>> sys = mjls.MarkovJumpSystem(-1.0, 0.0, 1.0, [[0.0]], disturbance=[[1.0, 0.0]])
-    >>> design = mjls.h2_filter(sys, 1.0, measurement_feedthrough=[[0.0, 1.0]])
-    >>> print(f"{design.norm:.4f}")  # Kalman filter error: sqrt(sqrt(2) - 1)
-    0.6436
-    """
-    return _design(sys, estimate, detector, estimate_feedthrough, measurement_feedthrough,
-                   order, rtol, backoff, solver, solver_options, h2=True)
-
+hinf_filter.__doc__ = hinf_filter.__doc__ % {"shared": _SHARED}
+h2_filter.__doc__ = h2_filter.__doc__ % {"shared": _SHARED}
