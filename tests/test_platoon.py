@@ -37,6 +37,9 @@ from mjls.platoon.study import (
     string_stable,
 )
 
+#: The designs that take under a second; the own-flag H-infinity tuning has tests of its own.
+FAST = ["isolated PGC", "centralised PGC", "decentralised PGC"]
+
 
 # -- the model ----------------------------------------------------------------------------
 @pytest.mark.parametrize("scenario", [1, 3])
@@ -283,7 +286,7 @@ def test_string_stability_verdict():
 # -- the study -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def small_study():
-    return run_study([2], [2, 3], n_paths=400, horizon=3.0, seed=5)
+    return run_study([2], [2, 3], n_paths=400, horizon=3.0, seed=5, designs=FAST)
 
 
 @pytest.mark.slow
@@ -322,10 +325,10 @@ def test_reported_numbers_recomputed_on_the_loop(small_study):
 
 @pytest.mark.slow
 def test_seeded_and_reproducible(small_study):
-    again = run_study([2], [2], n_paths=400, horizon=3.0, seed=5)
+    again = run_study([2], [2], n_paths=400, horizon=3.0, seed=5, designs=FAST)
     first = small_study.run(2, 2, "IDM")
     np.testing.assert_array_equal(again.run(2, 2, "IDM").mean, first.mean)
-    other = run_study([2], [2], n_paths=400, horizon=3.0, seed=6)
+    other = run_study([2], [2], n_paths=400, horizon=3.0, seed=6, designs=FAST)
     assert not np.array_equal(other.run(2, 2, "IDM").mean, first.mean)
 
 

@@ -45,7 +45,8 @@ def plot_gap_bands(run: DesignRun, path: str | Path) -> Path:
     >>> from pathlib import Path
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.figures import plot_gap_bands
-    >>> run = run_study([2], [2], n_paths=10, horizon=1.0).runs[0]
+    >>> run = run_study([2], [2], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]).runs[0]
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     print(plot_gap_bands(run, Path(tmp) / "g.png").name)
     g.png
@@ -72,7 +73,8 @@ def plot_platoon_modes(run: DesignRun, path: str | Path) -> Path:
     >>> from pathlib import Path
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.figures import plot_platoon_modes
-    >>> run = run_study([2], [3], n_paths=10, horizon=1.0).runs[0]
+    >>> run = run_study([2], [3], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]).runs[0]
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     print(plot_platoon_modes(run, Path(tmp) / "m.png").name)
     m.png
@@ -95,7 +97,8 @@ def plot_gain_profile(study: PlatoonStudy, vehicles: int, what: str, path: str |
     >>> from pathlib import Path
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.figures import plot_gain_profile
-    >>> study = run_study([2], [2, 3], n_paths=10, horizon=1.0)
+    >>> study = run_study([2], [2, 3], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"])
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     print(plot_gain_profile(study, 2, "l2_gain", Path(tmp) / "l2.png").name)
     l2.png

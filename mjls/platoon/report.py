@@ -40,7 +40,8 @@ def metrics_rows(study: PlatoonStudy) -> list[dict]:
     --------
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.report import metrics_rows
-    >>> rows = metrics_rows(run_study([1], [2], n_paths=10, horizon=1.0))
+    >>> rows = metrics_rows(run_study([1], [2], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]))
     >>> rows[0]["design"], round(rows[0]["l2_gain"], 3)
     ('isolated PGC', 0.48)
     """
@@ -69,7 +70,8 @@ def write_metrics_csv(study: PlatoonStudy, path: str | Path) -> Path:
     >>> from pathlib import Path
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.report import write_metrics_csv
-    >>> study = run_study([1], [2], n_paths=10, horizon=1.0)
+    >>> study = run_study([1], [2], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"])
     >>> with tempfile.TemporaryDirectory() as tmp:
     ...     text = write_metrics_csv(study, Path(tmp) / "m.csv").read_text()
     >>> text.splitlines()[0][:38]
@@ -91,7 +93,8 @@ def verdict(run: DesignRun) -> str:
     --------
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.report import verdict
-    >>> print(verdict(run_study([2], [2], n_paths=10, horizon=1.0).runs[0]))
+    >>> print(verdict(run_study([2], [2], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]).runs[0]))
     string unstable: L2 gains 0.4796, 0.6009 rise from follower 1 to 2
     """
     if not run.linear:
@@ -125,7 +128,8 @@ def metrics_markdown(study: PlatoonStudy) -> str:
     --------
     >>> from mjls.platoon.study import run_study
     >>> from mjls.platoon.report import metrics_markdown
-    >>> text = metrics_markdown(run_study([1], [2], n_paths=10, horizon=1.0))
+    >>> text = metrics_markdown(run_study([1], [2], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]))
     >>> text.splitlines()[0]
     '# Platoon study: string stability'
     """

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from .._threads import blas_threads
-from .._validation import check_int
+from .._validation import check_int, check_option
 from ..acc.setting import time_grid
 from ..exceptions import InfeasibleError, SolverError
 from ..hinf import hinf_norm
@@ -147,7 +147,8 @@ class DesignRun:
     Examples
     --------
     >>> from mjls.platoon.study import run_study
-    >>> run = run_study([2], [3], n_paths=10, horizon=1.0).run(2, 3, "IDM")
+    >>> run = run_study([2], [3], n_paths=10, horizon=1.0,
+    ...                   designs=["isolated PGC", "centralised PGC"]).run(2, 3, "IDM")
     >>> run.linear, run.string_stable, run.mean.shape
     (False, None, (2, 21))
     """
@@ -402,12 +403,20 @@ def _summarise(job: _Job, sim: Any, facts: dict, seconds: float, cpu: float) -> 
         **facts)
 
 
-def _designs(vehicles: Sequence[int], say) -> tuple[dict, dict]:
+def _makers() -> list:
+    makers = [("isolated PGC", isolated_design), ("centralised PGC", centralised_design)]
+    return makers + [(f"decentralised {c}", lambda K, c=c: decentralised_design(K, c))
+                     for c in CRITERIA]
+
+
+#: Every linear design of the study, in the order they are run (IDM runs besides).
+DESIGN_NAMES = tuple(name for name, _ in _makers())
+
+
+def _designs(vehicles: Sequence[int], say, names: Sequence[str]) -> tuple[dict, dict]:
     designs: dict[tuple[int, str], PlatoonDesign] = {}
     unavailable: dict[tuple[int, str], str] = {}
-    makers = [("isolated PGC", isolated_design), ("centralised PGC", centralised_design)]
-    makers += [(f"decentralised {c}", lambda K, c=c: decentralised_design(K, c))
-               for c in CRITERIA]
+    makers = [(name, make) for name, make in _makers() if name in names]
     for K in vehicles:
         for name, make in makers:
             if name == "decentralised Hinf" and K > MAX_HINF_VEHICLES:
@@ -439,6 +448,7 @@ def run_study(
     seed: int = 0,
     jobs: int = 1,
     progress: bool = False,
+    designs: Sequence[str] | None = None,
 ) -> PlatoonStudy:
     """Design, verify and analyse every platoon controller (module docstring).
 
@@ -458,6 +468,10 @@ def run_study(
         Processes for the runs (1: one after the other); the results do not depend on it.
     progress : bool
         Write progress lines to standard error.
+    designs : sequence of str, optional
+        The linear designs to run, names from ``DESIGN_NAMES`` (default all of them;
+        the own-flag H-infinity design's tuning takes tens of seconds at K = 3).  IDM
+        runs in any case.
 
     Returns
     -------
@@ -466,7 +480,8 @@ def run_study(
     Examples
     --------
     >>> from mjls.platoon.study import run_study
-    >>> study = run_study([2], [2], n_paths=20, horizon=2.0)
+    >>> study = run_study([2], [2], n_paths=20, horizon=2.0,
+    ...                   designs=["isolated PGC", "centralised PGC"])
     >>> run = study.run(2, 2, "isolated PGC")
     >>> run.stable, run.l2_gain.round(3), run.string_stable
     (True, array([0.48 , 0.601]), False)
@@ -478,8 +493,11 @@ def run_study(
     jobs = check_int(jobs, "jobs")
     time_grid(horizon, SAMPLE_PERIOD)
     say = _stderr if progress else (lambda message: None)
+    names = DESIGN_NAMES if designs is None else tuple(designs)
+    for name in names:
+        check_option(name, "designs", DESIGN_NAMES)
     with blas_threads(1):
-        designs, unavailable = _designs(vehicles, say)
+        designs, unavailable = _designs(vehicles, say, names)
     todo = []
     for K in vehicles:
         names = [name for (k, name) in designs if k == K] + ["IDM"]
