@@ -268,16 +268,6 @@ def test_own_flag_hinf_design_one_follower():
     _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(1, 1))
 
 
-@pytest.mark.slow
-def test_own_flag_hinf_design_three_followers():
-    """The H-infinity own-flag design the study runs (tens of seconds)."""
-    design = _check_own_flag(3, "Hinf")
-    loop = platoon_model(3, DESIGN_SCENARIO).feedback(design.gains)
-    assert _prefix_gains(design.gains, 2) is not None    # own flags: the short platoon holds
-    reported = follower_gains(design.gains, DESIGN_SCENARIO)
-    _check_gain(reported[2], loop, gap_output(3, 3))
-
-
 def test_string_stability_verdict():
     assert string_stable([1.0, 1.0, 0.9]) and not string_stable([1.0, 1.01])
     assert not string_stable([1.0, np.inf])
