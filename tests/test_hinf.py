@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.optimize
+from _systems import random_chain, stable_modes
 from conftest import requires
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -27,27 +28,6 @@ HAS_SLYCOT = importlib.util.find_spec("slycot") is not None
 
 
 # -- random systems -------------------------------------------------------------------------
-def stable_modes(rng, N, n, dt, margin=0.3):
-    """N random (n, n) matrices, each stable (Hurwitz, or spectral radius 0.8)."""
-    A = rng.normal(size=(N, n, n))
-    for i in range(N):
-        eig = np.linalg.eigvals(A[i])
-        if dt:
-            A[i] *= 0.8 / np.abs(eig).max()
-        else:
-            A[i] -= (eig.real.max() + margin) * np.eye(n)
-    return A
-
-
-def random_chain(rng, N, dt):
-    if dt:
-        return rng.dirichlet(np.ones(N), size=N)
-    Q = rng.uniform(0.2, 2.0, (N, N))
-    np.fill_diagonal(Q, 0.0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
-    return Q
-
-
 def random_loop(seed, dt, N=3, n=3, l=2, r=2):
     rng = np.random.default_rng(seed)
     A = stable_modes(rng, N, n, dt)

@@ -13,6 +13,8 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+from _systems import random_chain as chain
+from _systems import stable_modes as stable
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -28,24 +30,6 @@ riccati_norm = functools.partial(mjls.hinf_norm, method="riccati")
 HAS_SLYCOT = importlib.util.find_spec("slycot") is not None
 SEEDS = st.integers(0, 2**32 - 1)
 DTS = st.sampled_from([0.0, 1.0])
-
-
-def stable(rng, N, n, dt, margin=0.3):
-    A = rng.normal(size=(N, n, n))
-    for i in range(N):
-        eig = np.linalg.eigvals(A[i])
-        A[i] = (A[i] * 0.8 / np.abs(eig).max() if dt
-                else A[i] - (eig.real.max() + margin) * np.eye(n))
-    return A
-
-
-def chain(rng, N, dt):
-    if dt:
-        return rng.dirichlet(np.ones(N), size=N)
-    Q = rng.uniform(0.2, 2.0, (N, N))
-    np.fill_diagonal(Q, 0.0)
-    np.fill_diagonal(Q, -Q.sum(axis=1))
-    return Q
 
 
 def one_mode(A, E, C, dt):
