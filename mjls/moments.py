@@ -51,6 +51,7 @@ from ._lyapunov import (
     operator_matrix,
     operator_sparse,
 )
+from ._moment_flow import PACKED_LIMIT, stiff_moments
 from ._validation import (
     as_matrix,
     as_vector,
@@ -355,10 +356,9 @@ class MomentResponse:
 
 
 #: ``||M h||_1`` of the moment system over the longest step beyond which
-#: :func:`moment_response` takes a dense exponential up to DENSE_FALLBACK_LIMIT unknowns
-#: (``benchmarks/bench_moments.py --stiff``; two modes, N n^2 = 512 and 1058, two shared
-#: cores: ``expm_multiply`` took 0.7 ms per unit of norm, 13 s at 2e4, the dense
-#: exponential 3-11 s at any norm).
+#: :func:`moment_response` with several modes takes rational Krylov steps
+#: (:mod:`mjls._moment_flow`), whose cost does not grow with the norm, instead of
+#: ``expm_multiply``, whose cost does (``benchmarks/bench_moments.py --stiff``).
 STIFF_NORM = 1e4
 
 
@@ -377,7 +377,10 @@ def moment_response(
     disturbance sampled on ``timepts`` (held constant between samples), each step is a
     matrix exponential of the linear moment system, so the result is exact to rounding;
     with one mode, the mean and covariance move by the interval maps of
-    :func:`mjls.simulate` (exact, and as fast for a stiff ``A`` as for a mild one).
+    :func:`mjls.simulate` (exact, and as fast for a stiff ``A`` as for a mild one); with
+    several modes and a stiff step (``||M h||_1`` above ``STIFF_NORM``) the exponential's
+    action is taken in a rational Krylov space whose size does not grow with the stiffness
+    (:mod:`mjls._moment_flow`), as accurate as a dense exponential.
     A callable disturbance is integrated with an adaptive Runge-Kutta method (DOP853,
     relative tolerance 1e-10, absolute 1e-12).  In discrete time the moment recursion is
     run step by step.
@@ -490,10 +493,10 @@ def _moments_continuous(cl, t, pi0, m0, X0, dist):
     Z = np.empty((T, dim))
     Z[0] = z0
     sparse = cl.nmodes * n * n > DENSE_LIMIT
-    if sparse and N * n * n <= DENSE_FALLBACK_LIMIT and t.size > 1:
-        # expm_multiply's cost grows with ||M h||_1, a dense exponential's with its log
+    if not callable(dist) and T > 1 and N * n * (n + 1) // 2 <= PACKED_LIMIT:
         norm = abs(_augmented_matrix(cl, None, True)).sum(axis=0).max() * np.diff(t).max()
-        sparse = norm <= STIFF_NORM
+        if norm > STIFF_NORM:
+            return stiff_moments(cl, t, pi0, m0, X0, dist)
     if dist is None or isinstance(dist, np.ndarray):
         cache: dict[tuple[float, int], np.ndarray] = {}
         M_zero = None if dist is not None else _augmented_matrix(cl, None, sparse)

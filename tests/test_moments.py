@@ -417,3 +417,110 @@ class TestOneModeMaps:
         assert np.all(abs(r2.second_moment - r1.second_moment).max(axis=(0, 1))
                       <= rtol * scale)
         np.testing.assert_allclose(r2.mean, r1.mean, rtol=rtol, atol=rtol)
+
+
+# -- several stiff modes: rational Krylov steps --------------------------------------------------
+def stiff_loop(N, n, ratio, seed, noise=True):
+    """Modes with eigenvalues from -1 to -ratio, each in its own non-orthogonal basis."""
+    rng = np.random.default_rng(seed)
+    A = []
+    for _ in range(N):
+        T = np.eye(n) + 0.2 * rng.standard_normal((n, n)) / np.sqrt(n)
+        J = -np.diag(np.logspace(0, np.log10(ratio), n)) + 0.3 * np.triu(
+            rng.standard_normal((n, n)), 1)
+        A.append(T @ J @ np.linalg.inv(T))
+    return mjls.MarkovJumpSystem(
+        A, np.zeros((n, 1)), np.eye(n), rate_matrix(rng, N),
+        process_noise=[rng.standard_normal((n, 2)) for _ in range(N)] if noise else None,
+        disturbance=[rng.standard_normal((n, 1)) for _ in range(N)])
+
+
+def kron_moment_matrix(sys, d):
+    """The moment system of z = (pi, vec m, vec X) with d held, from numpy's kron here."""
+    N, n = sys.nmodes, sys.nstates
+    A, E, Q = np.array(sys.A), np.array(sys.disturbance) @ d, sys.generator
+    G = np.array(sys.process_noise)
+    I = np.eye(n)
+    Mmm = scipy.linalg.block_diag(*A) + np.kron(Q.T, I)
+    Mmp = scipy.linalg.block_diag(*[e[:, None] for e in E])
+    Mxp = scipy.linalg.block_diag(*[(g @ g.T).reshape(-1, 1) for g in G])
+    Mxm = scipy.linalg.block_diag(*[np.kron(e[:, None], I) + np.kron(I, e[:, None]) for e in E])
+    return np.block([[Q.T, np.zeros((N, N * n)), np.zeros((N, N * n * n))],
+                     [Mmp, Mmm, np.zeros((N * n, N * n * n))],
+                     [Mxp, Mxm, kron_reference(sys)]])
+
+
+def split_moments(sys, Z):
+    N, n = sys.nmodes, sys.nstates
+    ms = Z[:, N:N + N * n].reshape(-1, N, n).sum(axis=1).T
+    Xs = Z[:, N + N * n:].reshape(-1, N, n, n).sum(axis=1)
+    return ms, np.moveaxis(Xs, 0, -1)
+
+
+class TestStiffModes:
+    """Several stiff modes: rational Krylov steps of the coupled moment system."""
+
+    @pytest.mark.parametrize(("N", "n", "ratio", "seed"),
+                             [(2, 5, 1e5, 0), (3, 4, 1e7, 1), (4, 3, 1e8, 2)])
+    def test_agrees_with_the_kronecker_exponential(self, N, n, ratio, seed, monkeypatch):
+        # the reference takes scipy's dense exponential of a matrix built here; both are
+        # accurate to the rounding unit times ||M h||_1 (the rounding of a stiff A alone
+        # perturbs the slow moments that much), stated as 100 eps ||M h||_1 per step
+        from mjls import moments
+        calls = []
+        real = moments.stiff_moments
+        monkeypatch.setattr(moments, "stiff_moments",
+                            lambda *args: calls.append(1) or real(*args))
+        sys = stiff_loop(N, n, ratio, seed)
+        rng = np.random.default_rng(seed)
+        t = np.array([0.0, 0.1, 0.6, 1.6, 2.6, 4.0])
+        x0, d = rng.standard_normal(n), rng.standard_normal((1, t.size))
+        P0 = np.diag(rng.uniform(0.1, 1.0, n))
+        pi0 = rng.dirichlet(np.ones(N))
+        for dist in (None, d):
+            res = mjls.moment_response(sys, t, x0, pi0, dist, initial_cov=P0)
+            z = np.concatenate([pi0, np.kron(pi0, x0),
+                                np.kron(pi0, (np.outer(x0, x0) + P0).ravel())])
+            Z, bound = [z], 0.0
+            for k in range(t.size - 1):
+                M = kron_moment_matrix(sys, np.zeros(1) if dist is None else dist[:, k])
+                h = t[k + 1] - t[k]
+                Z.append(scipy.linalg.expm(M * h) @ Z[-1])
+                bound += 100 * np.finfo(float).eps * h * abs(M).sum(axis=0).max()
+            mean, second = split_moments(sys, np.array(Z))
+            assert abs(res.second_moment - second).max() <= bound * abs(second).max()
+            assert abs(res.mean - mean).max() <= bound * abs(second).max() ** 0.5
+            np.testing.assert_allclose(res.mode_probabilities[:, -1],
+                                       scipy.linalg.expm(sys.generator.T * 4.0) @ pi0,
+                                       rtol=0, atol=bound)
+        assert len(calls) == 2
+
+    @pytest.mark.slow
+    def test_agrees_with_an_implicit_integration_of_the_moment_ode(self):
+        # Radau with the exact Jacobian at relative tolerance 1e-11: an independent method
+        N, n = 3, 4
+        sys = stiff_loop(N, n, 1e5, 5)
+        t = np.linspace(0.0, 2.0, 5)
+        x0 = np.linspace(-1.0, 2.0, n)
+        res = mjls.moment_response(sys, t, x0, [1.0, 0.0, 0.0])
+        M = kron_moment_matrix(sys, np.zeros(1))
+        z0 = np.concatenate([[1.0, 0.0, 0.0], x0, np.zeros(2 * n), np.outer(x0, x0).ravel(),
+                             np.zeros(2 * n * n)])
+        sol = scipy.integrate.solve_ivp(lambda s, z: M @ z, (0.0, 2.0), z0, method="Radau",
+                                        jac=M, t_eval=t, rtol=1e-11, atol=1e-14)
+        mean, second = split_moments(sys, sol.y.T)
+        scale = abs(second).max(axis=(0, 1))
+        assert np.all(abs(res.second_moment - second).max(axis=(0, 1)) <= 1e-7 * scale)
+        np.testing.assert_allclose(res.mean, mean, rtol=1e-7, atol=1e-7 * abs(mean).max())
+
+    def test_stiff_and_noiseless_modes_converge_to_the_steady_state(self):
+        # no noise, a non-zero mean decaying: the moments vanish; with noise they tend to
+        # the stationary moment of steady_state_moment (its own certified solve)
+        sys = stiff_loop(2, 6, 1e6, 9)
+        quiet = stiff_loop(2, 6, 1e6, 9, noise=False)
+        t = np.array([0.0, 20.0, 40.0])
+        x0 = np.ones(6)
+        assert abs(mjls.moment_response(quiet, t, x0).second_moment[:, :, -1]).max() < 1e-12
+        res = mjls.moment_response(sys, t, x0)
+        np.testing.assert_allclose(res.second_moment[:, :, -1], mjls.steady_state_moment(sys),
+                                   rtol=1e-8, atol=1e-8)
