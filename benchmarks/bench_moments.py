@@ -25,7 +25,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 import mjls
-from mjls import _lyapunov, moments
+from mjls import _lyapunov, _moment_flow, moments
 
 
 def random_stable(n: int, N: int, seed: int = 0) -> mjls.MarkovJumpSystem:
@@ -140,41 +140,55 @@ def certify(repeat: int) -> None:
 
 
 def stiff(repeat: int) -> None:
-    """``moment_response`` at 6 time points on a one-mode loop, n = 23, stiff against mild.
+    """``moment_response`` at 6 time points, stiff against mild, one to four modes.
 
-    The stiff ``A`` has eigenvalues from -1 to -3e5; the mild one from -1 to -10.  One mode
-    moves by the interval maps of ``simulate``; two identical modes go through the
-    exponential of the moment system (N n^2 = 1058 unknowns): dense when stiff (beyond
-    ``moments.STIFF_NORM``), ``expm_multiply`` otherwise.  Last, ``expm_multiply`` against
-    the dense exponential on one step, for the choice of ``STIFF_NORM``.
+    The stiff modes have eigenvalues from -1 to -3e5 (and -1e8), the mild ones from -1 to
+    -10, each mode in its own non-orthogonal basis, with process noise and a non-zero
+    mean.  One mode moves by the interval maps of ``simulate``; several modes by rational
+    Krylov steps when stiff (beyond ``moments.STIFF_NORM``), by ``expm_multiply`` (or a
+    dense exponential up to ``DENSE_LIMIT`` unknowns) when mild.  Last, one step of
+    ``expm_multiply`` against the Krylov steps at growing ``||M h||_1``, for the choice of
+    ``STIFF_NORM``.
     """
-    print("moment_response, n = 23, t = 0..5 (6 points); columns: stiff min/median s | "
+    print("moment_response, t = 0..5 (6 points); columns: stiff min/median s | "
           "mild min/median s")
-    n = 23
-    rng = np.random.default_rng(0)
-    upper = 0.3 * np.triu(rng.standard_normal((n, n)), 1)
-    G = rng.standard_normal((n, 2))
     t = np.linspace(0.0, 5.0, 6)
-
-    def loop(top: float, N: int) -> mjls.MarkovJumpSystem:
-        A = -np.diag(np.logspace(0, np.log10(top), n)) + upper
-        Q = [[0.0]] if N == 1 else [[-1.0, 1.0], [1.0, -1.0]]
-        return mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q,
-                                     process_noise=G)
-
-    for N in (1, 2):
-        a, b = compare(lambda N=N: mjls.moment_response(loop(3e5, N), t, np.ones(n)),
-                       lambda N=N: mjls.moment_response(loop(10.0, N), t, np.ones(n)), repeat)
-        print(line(f"moment_response N={N}", a, b))
-    print("one step of the two-mode moment system; columns: expm_multiply min/median s | "
-          "dense expm min/median s")
+    for N, n, top in ((1, 23, 3e5), (2, 10, 1e8), (2, 23, 3e5), (3, 16, 1e8), (4, 23, 3e5),
+                      (4, 23, 1e8)):
+        a, b = compare(lambda N=N, n=n, top=top: mjls.moment_response(
+                           stiff_loop(N, n, top), t, np.ones(n)),
+                       lambda N=N, n=n: mjls.moment_response(stiff_loop(N, n, 10.0), t,
+                                                             np.ones(n)), repeat)
+        print(line(f"N={N} n={n} ratio {top:.0e}", a, b))
+    print("one step of the two-mode moment system, n = 16; columns: expm_multiply "
+          "min/median s | Krylov steps min/median s")
     for top in (1e2, 1e3, 1e4):
-        M = moments._augmented_matrix(loop(top, 2), None, True)
+        sys = stiff_loop(2, 16, top)
+        M = moments._augmented_matrix(sys, None, True)
         z = np.ones(M.shape[0])
         norm = abs(M).sum(axis=0).max()
+        X0 = np.full((2, 16, 16), 0.5)
         a, b = compare(lambda M=M, z=z: scipy.sparse.linalg.expm_multiply(M, z),
-                       lambda M=M, z=z: scipy.linalg.expm(M.toarray()) @ z, repeat)
+                       lambda sys=sys, X0=X0: _moment_flow.stiff_moments(
+                           sys, np.array([0.0, 1.0]), np.full(2, 0.5), X0[:, 0], X0, None),
+                       repeat)
         print(line(f"||M h||_1 = {norm:.3g}", a, b))
+
+
+def stiff_loop(N: int, n: int, top: float, seed: int = 0) -> mjls.MarkovJumpSystem:
+    """Modes with eigenvalues from -1 to -top, each in its own basis, with noise."""
+    rng = np.random.default_rng(seed)
+    A = []
+    for _ in range(N):
+        T = np.eye(n) + 0.2 * rng.standard_normal((n, n)) / np.sqrt(n)
+        J = -np.diag(np.logspace(0, np.log10(top), n)) + 0.3 * np.triu(
+            rng.standard_normal((n, n)), 1)
+        A.append(T @ J @ np.linalg.inv(T))
+    Q = rng.exponential(1.0, (N, N))
+    np.fill_diagonal(Q, 0)
+    np.fill_diagonal(Q, -Q.sum(axis=1))
+    G = [rng.standard_normal((n, 2)) for _ in range(N)]
+    return mjls.MarkovJumpSystem(A, np.zeros((n, 1)), np.eye(n), Q, process_noise=G)
 
 
 def main() -> None:

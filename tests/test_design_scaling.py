@@ -14,6 +14,7 @@ changed without changing the control problem by
   ``C_i W_i = Y_i C_i`` of output feedback depends on the basis): ``T^-1 A T``,
   ``T^-1 B``, ``T^-1 E``, ``C_z T``; gains map as ``K = K~ T^-1``, norms are unchanged.
 
+The norm designs in the congruence form solve balanced data (``mjls.design.balance``).
 Each test solves the problem unscaled, then scaled, and checks that the scaled design
 succeeds, that its optimum follows the law above (to ``RTOL``), and that its gains, mapped
 back, are verified on the unscaled loop by the exact analysis.
@@ -153,17 +154,29 @@ def test_h2_state_feedback_is_invariant(scaling, dt):
 
 
 # -- H-infinity state feedback, H2 and H-infinity output feedback -----------------------------
-#: Known failures of the congruence LMIs (the default form), which solve the data as given:
-#: with time scale 1e4 or magnitudes 1e+-5, Clarabel stops 'optimal_inaccurate' (or at a
-#: point whose gains miss the promise); H-infinity state feedback then falls back to the
-#: game Riccati equations, whose optimum is an upper bisection value (2.7e-4 above the
-#: LMI's at time scale 1e4) and whose input weight check rejects D_u^T D_u = 1e-20.
-UNBALANCED = pytest.mark.xfail(strict=True, reason="the congruence LMIs are not balanced")
-FAST = [pytest.param(Scaling(c=TIME[1]), marks=UNBALANCED, id="time 1e4"),
+FAST = [pytest.param(Scaling(c=TIME[1]), id="time 1e4"),
         pytest.param(Scaling(su=MAGNITUDE[0], sw=MAGNITUDE[1], sz=MAGNITUDE[0]),
-                     marks=UNBALANCED, id="magnitudes 1e-5, 1e5, 1e-5"),
-        pytest.param(Scaling(c=10.0, su=10.0, sw=0.1, sz=10.0), id="mild")]
+                     id="magnitudes 1e-5, 1e5, 1e-5")]
 STATE_ONLY = [pytest.param(Scaling(T=similarity(2, 3)), id="similarity")]
+FAMILY = {"time 1e-4": Scaling(c=TIME[0]), "input 1e5": Scaling(su=MAGNITUDE[1]),
+          "measurement 1e-5": Scaling(sy=MAGNITUDE[0]),
+          "measurement 1e5": Scaling(sy=MAGNITUDE[1], sw=MAGNITUDE[0]),
+          "performance 1e5": Scaling(sz=MAGNITUDE[1]),
+          "all": Scaling(c=1e3, su=1e-4, sy=1e4, sw=1e-3, sz=1e3)}
+
+#: Where the H-infinity designs are limited by mjls.hinf_norm, which verifies every gain on
+#: the user's data and is not scale-invariant: at time scale 1e-4 its upper value is 1.6e-4
+#: (state) and 1.3e-3 (output feedback) above the norm of the unscaled loop, and at norms
+#: near 3.6e-5 or 3.6e5 it is 1e-3 above the promised level or its SDP reports
+#: 'infeasible'.
+HINF_NORM_LIMITED = {"time 1e-4", "measurement 1e5", "performance 1e5"}
+
+
+def family(names, criterion, request):
+    if criterion == "hinf" and names in HINF_NORM_LIMITED:
+        request.applymarker(pytest.mark.xfail(
+            strict=True, reason="hinf_norm is not scale-invariant"))
+    return FAMILY[names]
 
 
 @pytest.mark.parametrize("scaling", FAST + STATE_ONLY)
@@ -179,10 +192,27 @@ def test_output_feedback_is_invariant(criterion, scaling):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scaling", [Scaling(c=TIME[1]), Scaling(su=MAGNITUDE[0],
-                                     sw=MAGNITUDE[1], sz=MAGNITUDE[0])], ids=repr)
-def test_the_balanced_forward_form_solves_what_the_congruence_form_does_not(scaling):
-    check_norm_design("hinf", 11, 0.0, "state", scaling, method="lmi", form="forward")
+@pytest.mark.parametrize("name", [*FAMILY, "similarity"])
+@pytest.mark.parametrize(("criterion", "dt"), [("hinf", 0.0), ("hinf", 0.2), ("h2", 0.0),
+                                               ("h2", 0.2)])
+def test_state_feedback_scaling_families(criterion, dt, name, request):
+    scaling = (Scaling(T=similarity(2, 3)) if name == "similarity"
+               else family(name, criterion, request))
+    if dt and scaling.c != 1.0:
+        pytest.skip("a discrete-time loop has no time scale")
+    # H2: the LMI (the Riccati default is the test above); H-infinity: the default method
+    options = {"method": "lmi"} if criterion == "h2" else {}
+    check_norm_design(criterion, 11, dt, "state", scaling, **options)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", FAMILY)
+@pytest.mark.parametrize(("criterion", "dt"), [("hinf", 0.0), ("h2", 0.0), ("h2", 0.2)])
+def test_output_feedback_scaling_families(criterion, dt, name, request):
+    scaling = family(name, criterion, request)
+    if dt and scaling.c != 1.0:
+        pytest.skip("a discrete-time loop has no time scale")
+    check_norm_design(criterion, OUTPUT_SEED, dt, "output", scaling)
 
 
 # -- the paper's SSC (output feedback) --------------------------------------------

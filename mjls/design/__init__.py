@@ -29,7 +29,8 @@ thin entry point over the same four pieces and one pipeline:
 ``unit``
     The user's unit of the objective: the level at the optimum is ``unit`` times the
     square root of the objective's value (1 when the formulation works in the user's
-    data; the forward forms solve balanced data).
+    data; the forward forms and the congruence norm forms, :mod:`mjls.design.balance`,
+    solve balanced data).
 ``build(cp) -> (constraints, objective)``
     Create the cvxpy variables, keep them, and return the constraint list and the
     expression to *minimise* (a norm design minimises the squared norm).

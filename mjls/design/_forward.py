@@ -107,6 +107,7 @@ from .._validation import (
     check_positive,
     real_array,
 )
+from .balance import pow2
 from .congruence import shared_output
 
 __all__ = ["Formulation", "h2", "hinf", "stabilisation"]
@@ -154,11 +155,6 @@ class Formulation:
 
 
 # -- data and scaling --------------------------------------------------------------------------
-def _pow2(x: float) -> float:
-    """The power of two nearest to x > 0 (1 for x = 0): an exact floating-point scale."""
-    return 2.0 ** round(math.log2(x)) if x > 0 and math.isfinite(x) else 1.0
-
-
 def _max_norm(M: np.ndarray, axis: int) -> np.ndarray:
     """Largest Euclidean norm over modes of the columns (axis 1) or rows (axis 2)."""
     return np.linalg.norm(M, axis=axis).max(axis=0) if M.size else np.zeros(M.shape[3 - axis])
@@ -192,7 +188,7 @@ class _Data:
             Cz = np.asarray(as_mode_stack(Cz, "Cz", N, (None, n)), dtype=float) @ self.T
             Du = np.asarray(as_mode_stack(np.eye(self.m) if Du is None else Du, "Du", N,
                                           (None, self.m)), dtype=float) * self.su
-            self.zscale = _pow2(max(np.abs(Cz).max(initial=0), np.abs(Du).max(initial=0)))
+            self.zscale = pow2(max(np.abs(Cz).max(initial=0), np.abs(Du).max(initial=0)))
             self.Cz, self.Du = Cz / self.zscale, Du / self.zscale
 
     def _balance(self, A, B, C) -> None:
@@ -201,15 +197,15 @@ class _Data:
         self.T = np.diag(t)
         A = A * t[None, None, :] / t[None, :, None]
         B = B / t[None, :, None]
-        self.su = np.array([1 / _pow2(x) for x in _max_norm(B, 1)])
+        self.su = np.array([1 / pow2(x) for x in _max_norm(B, 1)])
         B = B * self.su
         C = C * t
-        self.sy = np.array([_pow2(x) for x in _max_norm(C, 2)])
+        self.sy = np.array([pow2(x) for x in _max_norm(C, 2)])
         C = C / self.sy[:, None]
         self.rate = 1.0
         if not self.discrete:
             size = max(np.linalg.norm(A, 2, axis=(1, 2)).max(), np.abs(np.diag(self.Q)).max())
-            self.rate = _pow2(size)
+            self.rate = pow2(size)
         self.A, self.B, self.C = A / self.rate, B / self.rate, C
         self.P = self.Q / self.rate
 
@@ -217,7 +213,7 @@ class _Data:
         """T^-1 E over the time scale (its root for white noise), then a unit magnitude."""
         E = np.asarray(as_mode_stack(inputs, "input", self.N, (self.n, None)), dtype=float)
         E = E / np.diag(self.T)[None, :, None] / (math.sqrt(self.rate) if white else self.rate)
-        self.wscale = _pow2(np.abs(E).max(initial=0.0))
+        self.wscale = pow2(np.abs(E).max(initial=0.0))
         return E / self.wscale
 
     def user_gains(self, K: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ from .._validation import check_option
 from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem
 from . import _forward
+from .balance import BalancedNorm
 from .criteria import BoundedReal, Gramian
 
 #: The forms an entry point offers (``form=``); ``'auto'`` tries the forward form first.
@@ -165,7 +166,7 @@ def formulation_for(problem, form: str, dilation: float | None = None):
     if form == "forward":
         return ForwardFormulation(problem, dilation)
     if isinstance(problem.criterion, (Gramian, BoundedReal)):
-        return CongruenceNorm(problem)
+        return BalancedNorm(problem, CongruenceNorm)
     return CongruenceLMI(problem, dilation)
 
 
