@@ -15,13 +15,20 @@ Families (``m = 3`` inputs; ``p = n / 2`` outputs for output feedback):
   stable ``Abar`` and one shared gain ``K*``, redrawn until the open loop is unstable: every
   problem has a static (even mode-independent) stabilising output feedback.
 
+The ``crossover`` group times the public entry points in both forms, per size, on the
+output-feedback and detector families (two seeds each): a design counts as certified when
+the entry point returns (it verifies its own result).  Its rows, written to a CSV with
+``--csv``, are the measurement behind the default ``form`` (docs/user_guide/forms.md reads
+``docs/user_guide/data/forms_crossover.csv``).
+
 Run: ``python benchmarks/bench_forms.py [--quick] [--timeout 150] [--only state|output|
-detector|solvers]``; it prints one markdown table per group.
+detector|solvers|crossover] [--csv FILE]``; it prints one markdown table per group.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import multiprocessing as mp
 import time
@@ -327,12 +334,80 @@ def solver_group(seeds: int, timeout: float):
             print(_row(f"{solver} CT n=10 N=4 {kind} {design}", res), flush=True)
 
 
+#: (design, n, N) of the crossover group: n K (loop states times chain states) from 4 to 40.
+CROSSOVER = [(design, n, N) for design in ("stab", "H2", "Hinf")
+             for n, N in ((2, 2), (4, 2), (4, 3), (6, 3), (6, 4), (8, 4), (10, 4))]
+CROSSOVER_DETECTOR = [(design, n, 2) for design in ("stab", "H2") for n in (2, 4, 6, 10)]
+CROSSOVER_FIELDS = ("design", "feedback", "time", "n", "N", "chain_states", "form", "seed",
+                    "certified", "seconds", "outcome")
+
+
+def _public(data: dict, design: str, form: str, detector: bool) -> dict:
+    """One public entry point in one form; its result is verified by the entry point."""
+    sys = _system(data)
+    start = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if detector:
+                det, _ = _detector_index(data, data["A"].shape[0])
+                call = {"stab": mjls.detector_ssc_synthesis,
+                        "H2": mjls.detector_h2_synthesis}[design]
+                call(sys, det, form=form)
+            elif design == "stab":
+                mjls.ssc_synthesis(sys, form=form)
+            else:
+                call = mjls.h2_synthesis if design == "H2" else mjls.hinf_synthesis
+                call(sys, feedback="output", form=form)
+        outcome = "ok"
+    except (mjls.InfeasibleError, mjls.SolverError) as exc:
+        outcome = type(exc).__name__
+    return {"certified": outcome == "ok", "time": time.perf_counter() - start,
+            "outcome": outcome}
+
+
+def crossover_group(seeds: int, timeout: float, quick: bool) -> list[dict]:
+    print("\n### the public designs in both forms, per size (output feedback)\n")
+    print("| case | n K | congruence: certified, median s | forward: certified, median s |\n"
+          "| --- | --- | --- | --- |")
+    cases = [(d, n, N, False) for d, n, N in CROSSOVER]
+    cases += [(d, n, N, True) for d, n, N in CROSSOVER_DETECTOR]
+    if quick:
+        cases = [c for c in cases if c[1] * c[2] <= 8]
+    rows = []
+    for discrete in (False, True):
+        for design, n, N, detector in cases:
+            if detector and design == "stab" and discrete:
+                continue  # the congruence detector SSC design is continuous time only
+            K = N * N if detector else N
+            cells = []
+            for form in ("congruence", "forward"):
+                out = [limited(_public, (family("output", n, N, discrete, s), design, form,
+                                         detector), timeout) for s in range(seeds)]
+                for s, r in enumerate(out):
+                    outcome = "over the limit" if r.get("timeout") else r.get(
+                        "outcome", r.get("error", "raised"))
+                    rows.append({"design": design,
+                                 "feedback": "detector" if detector else "output",
+                                 "time": "DT" if discrete else "CT", "n": n, "N": N,
+                                 "chain_states": K, "form": form, "seed": s,
+                                 "certified": r["certified"], "seconds": r["time"],
+                                 "outcome": outcome})
+                ok = sum(r["certified"] for r in out)
+                cells.append(f"{ok}/{len(out)}, {np.median([r['time'] for r in out]):.2f}")
+            tag = f"{'DT' if discrete else 'CT'} {design} {'detector' if detector else 'output'}"
+            print(f"| {tag} n={n} N={N} | {n * K} | {cells[0]} | {cells[1]} |", flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes, two seeds")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--timeout", type=float, default=150.0)
-    parser.add_argument("--only", choices=["state", "output", "detector", "solvers"])
+    parser.add_argument("--only", choices=["state", "output", "detector", "solvers",
+                                           "crossover"])
+    parser.add_argument("--csv", default=None, help="the crossover group's rows")
     args = parser.parse_args()
     seeds = 2 if args.quick else args.seeds
     state = [(4, 3), (10, 4)] if args.quick else [(4, 3), (10, 4), (20, 8)]
@@ -346,6 +421,13 @@ def main() -> None:
         detector_group(detector, seeds, args.timeout)
     if args.only in (None, "solvers"):
         solver_group(seeds, args.timeout)
+    if args.only in (None, "crossover"):
+        rows = crossover_group(2, args.timeout, args.quick)
+        if args.csv:
+            with open(args.csv, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=CROSSOVER_FIELDS)
+                writer.writeheader()
+                writer.writerows(rows)
 
 
 if __name__ == "__main__":
