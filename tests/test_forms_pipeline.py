@@ -96,6 +96,46 @@ def test_auto_falls_back_to_the_congruence_form():
     _check(res, "lmi-congruence")
 
 
+# -- the default form: the size rule --------------------------------------------------------
+def test_default_form_is_the_size_rule():
+    from mjls.design.forward import DEFAULT_CONGRUENCE_LIMIT, resolve_form
+
+    assert resolve_form(None, DEFAULT_CONGRUENCE_LIMIT // 4, 4) == "congruence"
+    assert resolve_form(None, DEFAULT_CONGRUENCE_LIMIT + 1, 1) == "auto"
+    assert resolve_form("forward", 100, 100) == "forward"
+    with pytest.raises(ValueError, match="form"):
+        resolve_form("moment", 2, 2)
+
+
+@pytest.mark.parametrize("name", ["ssc", "detector_h2"])
+def test_default_form_below_the_limit_is_the_congruence_design(name):
+    # n K = 6 (SYS) and 12 (its 2 x 2 joint chain): the congruence form, to the last digit
+    default, congruence = DESIGNS[name](SYS), DESIGNS[name](SYS, form="congruence")
+    assert default.method == "lmi-congruence"
+    np.testing.assert_array_equal(np.stack(default.gains), np.stack(congruence.gains))
+
+
+@pytest.mark.parametrize("name", ["ssc", "detector_ssc"])
+def test_default_form_above_the_limit_is_auto(name, monkeypatch):
+    from mjls.design import forward
+
+    monkeypatch.setattr(forward, "DEFAULT_CONGRUENCE_LIMIT", 4)
+    res = DESIGNS[name](SYS)
+    _check(res, "lmi-forward")
+    np.testing.assert_allclose(np.stack(res.gains),
+                               np.stack(DESIGNS[name](SYS, form="forward").gains))
+
+
+def test_default_form_above_the_limit_falls_back_to_the_congruence_form(monkeypatch):
+    from mjls.design import forward
+
+    # the problem of test_auto_falls_back_to_the_congruence_form, n K = 4 > 2
+    monkeypatch.setattr(forward, "DEFAULT_CONGRUENCE_LIMIT", 2)
+    sys = mjls.MarkovJumpSystem([[[1.0]], [[-1.0]]], 1.0, 1.0, [[-1, 1], [1, -1]],
+                                process_noise=1.0)
+    _check(mjls.detector_h2_synthesis(sys, mjls.Detector.symmetric(2, 0.1)), "lmi-congruence")
+
+
 def test_forms_are_checked():
     with pytest.raises(ValueError, match="form"):
         mjls.ssc_synthesis(SYS, form="moment")

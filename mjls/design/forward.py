@@ -173,16 +173,38 @@ def formulation_for(problem, form: str, dilation: float | None = None):
 #: (the measured default, docs/user_guide/forms.md).
 DETECTOR_DILATION = 3.0
 
-FORM_DOC = """form : {'congruence', 'forward', 'auto'}
+#: The size ``n K`` (loop states times chain states) up to which the default form is the
+#: congruence form; above it the default is ``'auto'``.  Measured by
+#: ``benchmarks/bench_forms.py --only crossover`` (docs/user_guide/forms.md): up to this
+#: size the congruence form certified as many output-feedback problems as the forward form
+#: in about the same time, above it the forward form certified more and faster.
+DEFAULT_CONGRUENCE_LIMIT = 24
+
+FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
         The LMI formulation.  ``'congruence'``: the congruence form in :math:`S = P^{-1}`,
         whose coupling needs a Schur block of size n (N - 1) per mode.  ``'forward'``: the
         linear-coupling forms, whose cones have size about 2n for any N: the forward
         (moment) form for stabilisation and H2, the congruence bounded real lemma with a
         lifted coupling (one 2n cone per chain edge) for H-infinity.  ``'auto'``: the
         forward form, and the congruence form if that fails numerically or is infeasible
-        (both are sufficient conditions).  Each is a sufficient condition for output feedback
-        and returns gains verified the same way; ``.method`` says which one produced
-        them (``'lmi-congruence'`` or ``'lmi-forward'``)."""
+        (both are sufficient conditions).  ``None``: ``'congruence'`` while n K (loop
+        states times chain states) is at most ``DEFAULT_CONGRUENCE_LIMIT`` = 24, which
+        keeps every design at the source paper's sizes as the paper's, and ``'auto'``
+        above it, where the forward form certifies more problems and faster (the measured
+        rule of the user guide's page on forms).  Each is a sufficient condition for
+        output feedback and returns gains verified the same way; ``.method`` says which
+        one produced them (``'lmi-congruence'`` or ``'lmi-forward'``)."""
+
+
+def resolve_form(form: Any, nstates: int, nchain: int) -> str:
+    """``form`` checked, ``None`` resolved by the size rule (``FORM_DOC``).
+
+    ``nstates`` is the number of loop states n, ``nchain`` the number K of states of the
+    chain the design is made on (modes, or joint states of a detector).
+    """
+    if form is None:
+        return "congruence" if nstates * nchain <= DEFAULT_CONGRUENCE_LIMIT else "auto"
+    return check_option(form, "form", FORMS)
 
 
 def run_form(form: Any, problem, attempt, dilation: float | None = None,
@@ -190,12 +212,14 @@ def run_form(form: Any, problem, attempt, dilation: float | None = None,
     """``attempt(formulation)`` with the formulation(s) of ``form`` (``FORM_DOC``).
 
     ``dilation`` is the congruence form's, ``forward_dilation`` the forward form's (None:
-    undilated).  ``'auto'`` falls back to the congruence form when the forward one fails
-    numerically or is infeasible (both forms are sufficient conditions for output
-    feedback, so an infeasible forward LMI proves nothing about the other), and designs
-    over several generators in the congruence form directly.
+    undilated).  ``None`` is the size rule of :func:`resolve_form`.  ``'auto'`` falls
+    back to the congruence form when the forward one fails numerically or is infeasible
+    (both forms are sufficient conditions for output feedback, so an infeasible forward
+    LMI proves nothing about the other), and designs over several generators in the
+    congruence form directly.
     """
-    form = check_option(form, "form", FORMS)
+    nchain, nstates = problem.A.shape[:2]
+    form = resolve_form(form, nstates, nchain)
     if form == "congruence" or (form == "auto" and len(problem.sharing.generators) > 1):
         return attempt(formulation_for(problem, "congruence", dilation))
     if form == "forward":

@@ -97,7 +97,8 @@ _DOCS = {"head": """
     solver_options : dict, optional
         Keyword arguments for ``cvxpy.Problem.solve``.
     """ + SAMPLE_PERIOD_DOC + "\n    " + FORM_DOC + """
-        Default ``'congruence'``.  The forward H2 form is the dilated one with
+        Here K is the number of joint states (modes times detector outputs).  The forward
+        H2 form is the dilated one with
         :math:`\\epsilon` = ``DETECTOR_DILATION`` = 3.""", "returns": """
     NormSynthesis
         ``.gains`` one (m, p) gain per detector output (``u = K_l y``); ``.level`` the
@@ -123,7 +124,7 @@ def detector_hinf_synthesis(
     control_weight: Any = None, solver: str | None = None,
     margin: float = HINF_SYNTH_MARGIN, rtol: float = NORM_RTOL,
     backoff: float = HINF_SYNTH_BACKOFF, solver_options: dict | None = None,
-    sample_period: float | None = None, form: str = "congruence",
+    sample_period: float | None = None, form: str | None = None,
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H-infinity norm.
 
@@ -169,7 +170,7 @@ def detector_h2_synthesis(
     sys: MarkovJumpSystem, detector: Detector, *, input: Any = None, output: Any = None,
     control_weight: Any = None, solver: str | None = None, margin: float = NORM_MARGIN,
     rtol: float = NORM_RTOL, solver_options: dict | None = None,
-    sample_period: float | None = None, form: str = "congruence",
+    sample_period: float | None = None, form: str | None = None,
 ) -> NormSynthesis:
     r"""Static output feedback indexed by the detector output that bounds the H2 norm.
 

@@ -150,7 +150,7 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
                            dilation: float | None = None,
                            solver_options: dict | None = None,
                            sample_period: float | None = None,
-                           form: str = "congruence") -> DetectorSynthesisResult:
+                           form: str | None = None) -> DetectorSynthesisResult:
     r"""Stabilising gains indexed by the detector output (Proposition 2 on the joint chain).
 
     The LMIs of eq. 24 for every joint state :math:`a = (i, \ell)` with the generator of
@@ -180,8 +180,9 @@ def detector_ssc_synthesis(sys: MarkovJumpSystem, detector: Detector, *,
         Keyword arguments of ``cvxpy.Problem.solve``.
     %s
     %s
-        Default ``'congruence'``.  With ``'forward'`` the result's ``S``, ``Y``, ``F``
-        are empty and ``P`` is the coupled Lyapunov solution of the recovered joint loop.
+        Here K is the number of joint states (modes times detector outputs).  With
+        ``'forward'`` the result's ``S``, ``Y``, ``F`` are empty and ``P`` is the coupled
+        Lyapunov solution of the recovered joint loop.
 
     Returns
     -------

@@ -91,9 +91,9 @@ import numpy as np
 from .. import _report
 from .._linalg import readonly
 from .._sdp import require_cvxpy, resolve_solver
-from .._validation import check_option, check_positive
+from .._validation import check_positive
 from ..design.criteria import GuaranteedCost, LyapunovCheck, Stabilising
-from ..design.forward import FORM_DOC, FORMS, run_form
+from ..design.forward import FORM_DOC, resolve_form, run_form
 from ..design.pipeline import (
     SAMPLE_PERIOD_DOC,
     Design,
@@ -311,7 +311,7 @@ def ssc_synthesis(
     generators: Sequence[Any] | None = None,
     solver_options: dict | None = None,
     sample_period: float | None = None,
-    form: str = "congruence",
+    form: str | None = None,
 ) -> SynthesisResult:
     r"""Stochastic stabilising control by LMIs: Proposition 2 (paper equations 23 and 24).
 
@@ -345,10 +345,11 @@ def ssc_synthesis(
         Keyword arguments passed to ``cvxpy.Problem.solve``.
     %s
     %s
-        Default ``'congruence'``: Proposition 2 itself, whose certificate and gains are
-        the paper's.  With ``'forward'`` the result's ``S``, ``Y``, ``F`` are empty and
-        ``P`` is the coupled Lyapunov solution of the recovered loop
-        (:mod:`mjls.design.forward`); ``generators`` needs ``'congruence'``.
+        The congruence form is Proposition 2 itself, whose certificate and gains are the
+        paper's (the default up to n N = 24).  With ``'forward'`` the result's ``S``,
+        ``Y``, ``F`` are empty and ``P`` is the coupled Lyapunov solution of the recovered
+        loop (:mod:`mjls.design.forward`); ``generators`` needs ``'congruence'`` (the
+        default and ``'auto'`` design over several generators in it).
 
     Returns
     -------
@@ -395,7 +396,7 @@ def ssc_synthesis(
     margin = check_positive(margin, "margin")
     solver = resolve_solver(cp, solver)
     vertices = check_vertices(sys, generators)
-    form = check_option(form, "form", FORMS)
+    form = resolve_form(form, sys.nstates, sys.nmodes)
     if form == "congruence" or (form == "auto" and generators is not None):
         lmi = SynthesisLMI(cp, sys, vertices, Stabilising(margin))
         done = design(lmi.design_problem, lmi.formulation, cp, solver, solver_options,
