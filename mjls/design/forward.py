@@ -176,8 +176,9 @@ DETECTOR_DILATION = 3.0
 #: The size ``n K`` (loop states times chain states) up to which the default form is the
 #: congruence form; above it the default is ``'auto'``.  Measured by
 #: ``benchmarks/bench_forms.py --only crossover`` (docs/user_guide/forms.md): up to this
-#: size the congruence form certified as many output-feedback problems as the forward form
-#: in about the same time, above it the forward form certified more and faster.
+#: size the congruence form certified at least as many output-feedback and detector
+#: problems as the forward form (more for H-infinity) in about the same time; above it the
+#: forward form certified more (stabilisation and H2), as fast or faster.
 DEFAULT_CONGRUENCE_LIMIT = 24
 
 FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
@@ -190,8 +191,8 @@ FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
         (both are sufficient conditions).  ``None``: ``'congruence'`` while n K (loop
         states times chain states) is at most ``DEFAULT_CONGRUENCE_LIMIT`` = 24, which
         keeps every design at the source paper's sizes as the paper's, and ``'auto'``
-        above it, where the forward form certifies more problems and faster (the measured
-        rule of the user guide's page on forms).  Each is a sufficient condition for
+        above it, where the forward form certified more stabilisation and H2 problems in
+        the measurement of the user guide's page on forms.  Each is a sufficient condition for
         output feedback and returns gains verified the same way; ``.method`` says which
         one produced them (``'lmi-congruence'`` or ``'lmi-forward'``)."""
 
