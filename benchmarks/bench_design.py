@@ -43,10 +43,11 @@ enter through a seeded Gaussian n x 2 matrix per mode; the performance output is
 loop.
 
 Run: ``python benchmarks/bench_design.py [--timeout 60] [--csv FILE] [--quick]
-[--targets]``; prints a markdown table and, with ``--csv``, writes
-``function, method, time, n, N, seconds, outcome`` rows (the documentation's scaling page
-plots such a file) and beside it a JSON file of the same name with the command, the time
-limit, the number of cores and the load average when the run started.
+[--targets [--repeat R] [--only state|norm|output]]``; prints a markdown table and, with
+``--csv``, writes ``function, method, time, n, N, seconds, outcome`` rows (the
+documentation's scaling page plots such a file) and beside it a JSON file of the same name
+with the command, the time limit, the number of cores and the load average when the run
+started.  ``--repeat`` gives the targets the least time of R runs of each case.
 """
 
 from __future__ import annotations
@@ -313,16 +314,25 @@ def print_scaling(rows, sizes) -> None:
             print(f"| {domain} | {key[0]} | {key[1]} | " + " | ".join(cells) + " |")
 
 
-def targets(timeout: float) -> None:
+def best_of(job, timeout: float, repeat: int) -> tuple[float, str]:
+    """The least seconds of ``repeat`` runs of a case; the first failure if one fails."""
+    runs = [run_case(job, timeout) for _ in range(repeat)]
+    failed = [run for run in runs if run[1] != "ok"]
+    return failed[0] if failed else min(runs)
+
+
+def targets(timeout: float, repeat: int, only: str | None = None) -> None:
     print("| time | call | n | N | seconds | / lqr | outcome |\n"
           "| --- | --- | --- | --- | --- | --- | --- |")
     for discrete in (False, True):
         domain, reference = ("DT" if discrete else "CT"), None
         for kind, name, n, N in TARGETS:
+            if only is not None and kind != only:
+                continue
             if discrete and name == "detector_ssc_synthesis":
                 print(f"| {domain} | {name} | {n} | {N} | - | - | continuous time only |")
                 continue
-            seconds, outcome = run_case((kind, name, n, N, discrete), timeout)
+            seconds, outcome = best_of((kind, name, n, N, discrete), timeout, repeat)
             if name == "lqr":
                 reference = seconds if outcome == "ok" else None
             ratio = (f"{seconds / reference:.1f}" if kind == "state" and reference
@@ -338,9 +348,13 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--targets", action="store_true",
                         help="the issue's target sizes in one run (module docstring)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="targets: the least time of this many runs of each case")
+    parser.add_argument("--only", choices=["state", "norm", "output"],
+                        help="targets: only the cases of this kind")
     args = parser.parse_args()
     if args.targets:
-        targets(args.timeout)
+        targets(args.timeout, args.repeat, args.only)
         return
     sizes = QUICK if args.quick else SIZES
     facts = {"command": " ".join(["python", "benchmarks/bench_design.py", *sys.argv[1:]]),
