@@ -192,9 +192,10 @@ FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
         states times chain states) is at most ``DEFAULT_CONGRUENCE_LIMIT`` = 24, which
         keeps every design at the source paper's sizes as the paper's, and ``'auto'``
         above it, where the forward form certified more stabilisation and H2 problems in
-        the measurement of the user guide's page on forms.  Each is a sufficient condition for
-        output feedback and returns gains verified the same way; ``.method`` says which
-        one produced them (``'lmi-congruence'`` or ``'lmi-forward'``)."""
+        the measurement of the user guide's page on forms.  Each is a sufficient
+        condition for output feedback and returns gains verified the same way;
+        ``.method`` says which one produced them (``'lmi-congruence'`` or
+        ``'lmi-forward'``)."""
 
 
 def resolve_form(form: Any, nstates: int, nchain: int) -> str:
