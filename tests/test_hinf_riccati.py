@@ -249,8 +249,12 @@ def test_hard_loops_give_a_right_answer_or_a_solver_error(name):
     except mjls.SolverError as err:
         assert not isinstance(err, mjls.InfeasibleError) and err.solver == "riccati"
         return
-    # the peak is at frequency 0 for all but the damped loop (there at 1 rad/s)
-    reference = slicot(A, E, C, dt) if HAS_SLYCOT else abs(G[0, 0])
+    # the peak is at frequency 0 for all but the damped loop (there at 1 rad/s); SLICOT
+    # declines the pole at radius 1 - 1e-7 (its norm is inf there)
+    if name == "damping":
+        reference = slicot(A, E, C, dt) if HAS_SLYCOT else 1 / (2e-4 * np.sqrt(1 - 1e-8))
+    else:
+        reference = abs(G[0, 0])
     assert_bracket(cert, reference, 1e-3, slack=1e-9)
 
 

@@ -24,16 +24,21 @@ import numpy as np
 from .._linalg import readonly, sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import SolverError
-from ._game import GameProblem, GameSolution, solve_game
+from ._game import GAME_TOL, GameProblem, GameSolution, newton, solve_game
 
 EPS = np.finfo(float).eps
 
 #: Relative regularisation of the level test, eps = REGULARISATION * g0 / g_x with g0 a
 #: lower value of the norm and g_x one of the gain from w to x (both squared), so that
-#: it moves the level by about that fraction; raised 100-fold (up to REGULARISATION_MAX)
-#: while the first level's check fails.
-REGULARISATION = 1e-11
+#: it moves the level by about that fraction; raised REGULARISATION_STEP-fold (up to
+#: REGULARISATION_MAX) at any level whose solution fails the strict check.  It starts
+#: small because it only ever grows: the smallest eps that passes the check at the levels
+#: near the norm is the one that moves the upper value least.
+REGULARISATION = 1e-16
 REGULARISATION_MAX = 1e-4
+
+#: Factor by which the regularisation is raised when a level's check fails.
+REGULARISATION_STEP = 10.0
 
 #: Relative width of the bisection's own bracket (its lower end only a failed level test)
 #: down to which the upper value is refined whatever ``rtol``: ``norm`` is then accurate
@@ -45,7 +50,7 @@ BISECTION_FLOOR = 1e-15
 
 #: Regularisation of the balancing Gramians relative to their trace (bounds the condition
 #: number of the balancing transformation on non-minimal loops).
-BALANCING_FLOOR = 1e-4
+BALANCING_FLOOR = 1e-6
 
 #: Lower value without feedback, relative to max ||C_i|| ||E_i|| + ||F_i||, below which the
 #: disturbance counts as not reaching the output.
@@ -81,26 +86,55 @@ def strictly_feasible(P: np.ndarray, g: float, data, discrete: bool) -> bool:
     """P_i > 0 and the bounded real matrices at level g < 0, rounding of their evaluation
     and eigenvalues bounded.
 
-    The matrices are those of ``mjls.hinf._brl_blocks``; each entry is a sum of at most k
-    products, so its rounding is at most gamma_k times the same expression in absolute
-    values (Higham 2002, ch. 3); the symmetric eigenvalue solver adds at most
-    ``4 d eps ||M||_F`` for a matrix of size d (LAPACK Users' Guide, section 4.7).
+    The matrices are those of ``mjls.hinf._brl_blocks``, evaluated in extended precision
+    (``numpy.longdouble``, the same as double where the platform has no wider type); each
+    entry is a sum of at most k products, so its rounding is at most gamma_k (of that
+    precision) times the same expression in absolute values (Higham 2002, ch. 3), which
+    can exceed the matrix itself by orders of magnitude on a non-normal loop.  Rounding
+    to double adds ``eps/2`` relative per entry, and the symmetric eigenvalue solver at
+    most ``4 d eps ||M||_F`` for a matrix of size d (LAPACK Users' Guide, section 4.7).
+    All bounds are taken after the congruence D M D with D the powers of two nearest
+    ``|M_jj|^-1/2`` (exact in floating point, and definiteness is invariant under it):
+    a bound relative to the norm of M itself would be dominated by its largest block,
+    g I or the fast modes' terms, and miss the small margin (about the regularisation)
+    that a graded matrix has in its small entries.
     """
     from ..hinf import brl_blocks
 
     E, C = data[1], data[2]
     N, n, l = E.shape
-    k = 3 * n + N + C.shape[1] + l + 3
-    gamma_k = k * EPS / (1 - k * EPS)
+    k = 3 * n + 2 * N + C.shape[1] + l + 5
+    wide = np.finfo(np.longdouble).eps
+    gamma_k = k * wide / (1 - k * wide)
+    exact = [np.asarray(x, dtype=np.longdouble) for x in (P, *data)]
+    Pw, Aw, _, Cw, _, Gw = exact
+    tops = _discrete_top(Pw, Aw, Cw, Gw) if discrete else None
     with np.errstate(all="ignore"):
-        for i, (M, B) in enumerate(zip(brl_blocks(P, g, *data, discrete, np.block),
-                                       _abs_blocks(P, g, *data, discrete), strict=True)):
-            pad = gamma_k * np.linalg.norm(B) + 4 * (n + l) * EPS * np.linalg.norm(M)
+        for i, (M, B) in enumerate(zip(brl_blocks(exact[0], g, *exact[1:], discrete, np.block),
+                                       _abs_blocks(*exact[:1], g, *exact[1:], discrete),
+                                       strict=True)):
+            if discrete:
+                M[:n, :n] = tops[i]
+            d = _equilibration(M.astype(float))
+            M = (d[:, None] * M * d).astype(float)
+            B = (d[:, None] * B * d).astype(float)
+            pad = (float(gamma_k) * np.linalg.norm(B) * (1 + EPS)
+                   + (4 * (n + l) + 1) * EPS * np.linalg.norm(M))
             if not (np.isfinite(pad) and np.linalg.eigvalsh(sym(M))[-1] + pad < 0):
                 return False
-            if not np.linalg.eigvalsh(P[i])[0] > 4 * n * EPS * np.linalg.norm(P[i]):
+            d = _equilibration(P[i])
+            Pi = d[:, None] * P[i] * d
+            if not np.linalg.eigvalsh(Pi)[0] > 4 * n * EPS * np.linalg.norm(Pi):
                 return False
     return True
+
+
+def _equilibration(M: np.ndarray) -> np.ndarray:
+    """Powers of two d_j nearest |M_jj|^-1/2 (1 where M_jj is zero or not finite)."""
+    diag = np.abs(np.diag(M))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exponent = np.where((diag > 0) & np.isfinite(diag), -0.5 * np.log2(diag), 0.0)
+    return np.ldexp(1.0, np.clip(np.round(exponent), -480, 480).astype(int))
 
 
 def _abs_blocks(P, g, A, E, C, F, G, discrete):
@@ -109,7 +143,9 @@ def _abs_blocks(P, g, A, E, C, F, G, discrete):
     aEP = np.einsum("ij,jab->iab", np.abs(G), aP)
     CtF, FtF = mT(aC) @ aF, mT(aF) @ aF + g * np.eye(E.shape[2])
     if discrete:
-        top = mT(aA) @ aEP @ aA + aP + mT(aC) @ aC
+        aD, aK = np.abs(_step(A)), np.abs(_shifted(G))
+        aKP = np.einsum("ij,jab->iab", aK, aP)
+        top = mT(aD) @ aEP @ aD + mT(aD) @ aEP + aEP @ aD + aKP + mT(aC) @ aC
         off = mT(aA) @ aEP @ aE + CtF
         bottom = mT(aE) @ aEP @ aE + FtF
     else:
@@ -117,6 +153,28 @@ def _abs_blocks(P, g, A, E, C, F, G, discrete):
         off = aP @ aE + CtF
         bottom = np.broadcast_to(FtF, (A.shape[0], *FtF.shape[-2:]))
     return [np.block([[t, o], [o.T, b]]) for t, o, b in zip(top, off, bottom, strict=True)]
+
+
+def _step(A: np.ndarray) -> np.ndarray:
+    """D_i = A_i - I: exact for diagonal entries in [1/2, 2] (Sterbenz), else one more
+    rounding, which the operation count of ``strictly_feasible`` includes."""
+    return A - np.eye(A.shape[1], dtype=A.dtype)
+
+
+def _shifted(G: np.ndarray) -> np.ndarray:
+    """The transition matrix minus I (its rounding counted like that of ``_step``)."""
+    return G - np.eye(G.shape[0], dtype=G.dtype)
+
+
+def _discrete_top(P, A, C, G):
+    """A_i' E_i(P) A_i - P_i + C_i' C_i evaluated as D' E(P) D + D' E(P) + E(P) D
+    + sum_j (p_ij - delta_ij) P_j + C' C with D = A - I: near the unit circle the terms
+    A' E(P) A and P nearly cancel (by the factor 1 - rho^2), and their rounding would
+    swamp the margin; in this form there is nothing to cancel."""
+    D = _step(A)
+    EP = np.einsum("ij,jab->iab", G, P)
+    KP = np.einsum("ij,jab->iab", _shifted(G), P)
+    return mT(D) @ EP @ D + mT(D) @ EP + EP @ D + KP + mT(C) @ C
 
 
 def mT(stack: np.ndarray) -> np.ndarray:
@@ -141,29 +199,44 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
 
     data = (A, E, C, F, G)
     size = lower**2 / max(state_gain, 1e-300) ** 2
-    eps = REGULARISATION * size
+    eps = start = REGULARISATION * size
     floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
     below = max(lower, floor)
     levels = 0
 
-    def certified(gamma: float, X0, trail=None) -> tuple[GameSolution | None, bool]:
-        """The level test at gamma and whether its solution passed the strict check."""
-        nonlocal levels
-        levels += 1
-        found = solve_game(_problem(A, E, C, F, G, discrete, eps), gamma**2, X0,
-                           trail=trail)
-        return found, found is not None and strictly_feasible(found.X, gamma**2, data,
-                                                              discrete)
+    def certified(gamma: float, X0, trail=None, keep=False
+                  ) -> tuple[GameSolution | None, bool]:
+        """The level test at gamma and whether its solution passed the strict check.
+
+        A solution that fails the check needs a stronger regularisation to be strict in
+        floating point (its margin is about eps): it is polished by a Newton step, then
+        eps raised for this level and the test repeated from the same start (still below
+        the solution, which only grows with eps).  The raise is not kept for later levels:
+        it moves the regularised norm up, and with it the lowest level that can pass;
+        only ``keep`` (the search for a first upper level) makes it the new floor ``eps``,
+        and the next level starts one step below the last one that passed.
+        """
+        nonlocal levels, eps, start
+        local = start
+        while True:
+            levels += 1
+            prob = _problem(A, E, C, F, G, discrete, local)
+            found = solve_game(prob, gamma**2, X0, trail=trail)
+            ok = found is not None and strictly_feasible(found.X, gamma**2, data, discrete)
+            if not ok and found is not None:
+                found, ok = _polished(prob, gamma**2, found, data)
+            if ok or found is None or local >= REGULARISATION_MAX * size:
+                if ok:
+                    eps = local if keep else eps
+                    # the next level (a nearby one) starts one step below this one's eps
+                    start = max(eps, local / REGULARISATION_STEP)
+                return found, ok
+            local *= REGULARISATION_STEP
 
     gamma = max(below * (1 + 1e-3), below + 1e-300) * GROWTH
     best = None
     for _ in range(80):
-        best, ok = certified(gamma, None)
-        # A solution that fails the check needs a stronger regularisation to be strict in
-        # floating point (its margin is about eps).
-        while best is not None and not ok and eps < REGULARISATION_MAX * size:
-            eps *= 100
-            best, ok = certified(gamma, None)
+        best, ok = certified(gamma, None, keep=True)
         if ok:
             break
         below, gamma, best = gamma, gamma * GROWTH, None
@@ -204,6 +277,22 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                 "enough here); pass a larger rtol, or method='lmi'", solver="riccati",
                 status="rtol not met")
         target /= 64
+
+
+def _polished(prob: GameProblem, g: float, found: GameSolution, data
+              ) -> tuple[GameSolution, bool]:
+    """One more Newton step on a level test's solution, and whether it passes the check.
+
+    The level test stops at a relative residual of ``_game.RESIDUAL_TOL``; near the
+    norm, or near the stability boundary, the error that leaves in P (the residual
+    times the inverse margin of the worst-case loop) can exceed the check's margin,
+    about eps.  A Newton step from there is limited only by the rounding of one coupled
+    Lyapunov solve, which lets a smaller eps (a smaller shift of the level) pass.
+    """
+    step = newton(prob, g, found.X, GAME_TOL)
+    if step is None:
+        return found, False
+    return step, strictly_feasible(step.X, g, data, prob.discrete)
 
 
 def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
@@ -255,11 +344,19 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
         return best_disturbance(A, E, C, F, G, L, discrete)
 
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
+    if not found.lower < found.upper:
+        # The upper value is proven strict, so a lower value at or above it carries a
+        # rounding error at least that large: neither end can be trusted to rtol.
+        raise SolverError(
+            f"the lower value {found.lower:.12g} of the H-infinity bracket (scaled) is not "
+            f"below its certified upper value {found.upper:.12g}: the explicit disturbance's "
+            "gain is not accurate enough on this loop; pass a larger rtol, or method='lmi'",
+            solver="riccati", status="lower value inaccurate")
     d = found.direction
     direction = d._replace(feedback=readonly(d.feedback @ Ti), gain=d.gain / scale,
                            decay=None if d.decay is None else d.decay * tau)
     upper = found.upper / scale
-    lower = min(found.lower / scale, upper)
+    lower = found.lower / scale
     # P = T^-T P~ T^-1 / (tau s_z^2), s_z = 1 / (max|C| gamma0) the output scaling
     output_scale = 1.0 / (gamma0 * c_size)
     P = [readonly(sym(Ti.T @ Pi @ Ti) / (tau * output_scale**2)) for Pi in found.P]
