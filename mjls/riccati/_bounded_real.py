@@ -6,11 +6,21 @@ equations of ``_game`` without control have a stabilising solution :math:`P \ge 
 the output :math:`[C_i;\ \sqrt{\epsilon} I]`: the solution :math:`P` at :math:`g` then
 makes the bounded real matrix of the *given* loop at the same :math:`g` strictly negative
 definite (its Schur complement is :math:`-\epsilon I`), with :math:`P > 0`, which is
-checked in floating point (``mjls.hinf._check_brl``) and so proves
-:math:`\|\mathcal G\|_\infty < \gamma`.  A level whose test fails or whose check does not
-pass is treated as "not above" by the bisection; it proves nothing, and the lower end of
-the returned bracket is always the exact gain of an explicit disturbance
+checked in floating point with its rounding bounded (:func:`strictly_feasible`) and so
+proves :math:`\|\mathcal G\|_\infty < \gamma`.  A level whose test fails or whose check
+does not pass is treated as "not above" by the bisection; it proves nothing, and the lower
+end of the returned bracket is always the exact gain of an explicit disturbance
 (``mjls.hinf.WorstCaseDisturbance``).
+
+The regularisation moves the level test's own norm up by about
+:math:`\epsilon \|G_{wx}\|^2 / (2 \gamma^2)` (relative), :math:`G_{wx}` the map from w to
+x, so it is kept as small as the check allows: the check sees a margin of about
+:math:`\epsilon` only if its rounding bound is not dominated by the matrix's largest
+entries or by cancellation, hence its extended precision, its diagonal equilibration and,
+in discrete time, the form of the top block without the cancellation of
+:math:`A^T \mathcal E(P) A` against :math:`P` near the unit circle.  Where a level's
+solution still fails the check, it is refined by one Newton step, then the level is
+repeated with a larger :math:`\epsilon`.
 """
 
 from __future__ import annotations
@@ -24,7 +34,8 @@ import numpy as np
 from .._linalg import readonly, sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import SolverError
-from ._game import GAME_TOL, GameProblem, GameSolution, newton, solve_game
+from ._game import GameProblem, GameSolution, solve_game
+from ._newton import solve_cost
 
 EPS = np.finfo(float).eps
 
@@ -36,6 +47,9 @@ EPS = np.finfo(float).eps
 #: near the norm is the one that moves the upper value least.
 REGULARISATION = 1e-16
 REGULARISATION_MAX = 1e-4
+
+#: Newton steps tried from the solution at a higher level where a level test gave up.
+NEWTON_STEPS = 4
 
 #: Factor by which the regularisation is raised when a level's check fails.
 REGULARISATION_STEP = 10.0
@@ -181,6 +195,50 @@ def mT(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
 
 
+class _LevelTest:
+    """The regularised level test and its strict check, ``(found, ok) = test(gamma, X0)``.
+
+    A solution that fails the check needs a stronger regularisation to be strict in
+    floating point (its margin is about eps): it is polished by a Newton step, then eps
+    raised for this level and the test repeated from the same start (still below the
+    solution, which only grows with eps).  The raise is not kept for later levels: it
+    moves the regularised norm up, and with it the lowest level that can pass; only
+    ``keep`` (the search for a first upper level) makes it the new floor ``eps``, and the
+    next level starts one step below the last one that passed.  ``levels`` counts the
+    level tests run.
+    """
+
+    def __init__(self, data, discrete: bool, eps: float, cap: float) -> None:
+        self.data, self.discrete = data, discrete
+        self.eps = self.start = eps
+        self.cap = cap
+        self.levels = 0
+
+    def __call__(self, gamma: float, X0, trail=None, keep: bool = False
+                 ) -> tuple[GameSolution | None, bool]:
+        g, local = gamma**2, self.start
+        while True:
+            self.levels += 1
+            prob = _problem(*self.data, self.discrete, local)
+            found = solve_game(prob, g, X0, trail=trail)
+            ok = found is not None and strictly_feasible(found.X, g, self.data, self.discrete)
+            if not ok and (found is not None or X0 is not None):
+                # polish the solution, or (near the upper value found so far) try Newton
+                # from the solution at that higher level where the test gave up
+                start = found.X if found is not None else X0
+                candidate = _newton_candidate(prob, g, start, 1 if found is not None
+                                              else NEWTON_STEPS)
+                if candidate is not None and strictly_feasible(candidate.X, g, self.data,
+                                                               self.discrete):
+                    found, ok = candidate, True
+            if ok or found is None or local >= self.cap:
+                if ok:
+                    self.eps = local if keep else self.eps
+                    self.start = max(self.eps, local / REGULARISATION_STEP)
+                return found, ok
+            local *= REGULARISATION_STEP
+
+
 def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: float,
                          lower_value, state_gain: float) -> Bracket:
     """Bracket [lower, upper] of the norm with (upper - lower) <= rtol * upper.
@@ -197,42 +255,11 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         return decide_below(balanced(A + E @ L), G, discrete, dense,
                             1.0 if discrete else 0.0) > 0
 
-    data = (A, E, C, F, G)
     size = lower**2 / max(state_gain, 1e-300) ** 2
-    eps = start = REGULARISATION * size
+    certified = _LevelTest((A, E, C, F, G), discrete, REGULARISATION * size,
+                           REGULARISATION_MAX * size)
     floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
     below = max(lower, floor)
-    levels = 0
-
-    def certified(gamma: float, X0, trail=None, keep=False
-                  ) -> tuple[GameSolution | None, bool]:
-        """The level test at gamma and whether its solution passed the strict check.
-
-        A solution that fails the check needs a stronger regularisation to be strict in
-        floating point (its margin is about eps): it is polished by a Newton step, then
-        eps raised for this level and the test repeated from the same start (still below
-        the solution, which only grows with eps).  The raise is not kept for later levels:
-        it moves the regularised norm up, and with it the lowest level that can pass;
-        only ``keep`` (the search for a first upper level) makes it the new floor ``eps``,
-        and the next level starts one step below the last one that passed.
-        """
-        nonlocal levels, eps, start
-        local = start
-        while True:
-            levels += 1
-            prob = _problem(A, E, C, F, G, discrete, local)
-            found = solve_game(prob, gamma**2, X0, trail=trail)
-            ok = found is not None and strictly_feasible(found.X, gamma**2, data, discrete)
-            if not ok and found is not None:
-                found, ok = _polished(prob, gamma**2, found, data)
-            if ok or found is None or local >= REGULARISATION_MAX * size:
-                if ok:
-                    eps = local if keep else eps
-                    # the next level (a nearby one) starts one step below this one's eps
-                    start = max(eps, local / REGULARISATION_STEP)
-                return found, ok
-            local *= REGULARISATION_STEP
-
     gamma = max(below * (1 + 1e-3), below + 1e-300) * GROWTH
     best = None
     for _ in range(80):
@@ -266,7 +293,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
             candidate = lower_value(L)
             direction = candidate if candidate.gain > direction.gain else direction
         if upper - direction.gain <= rtol * upper:
-            return Bracket(direction.gain, upper, best.X, direction, levels)
+            return Bracket(direction.gain, upper, best.X, direction, certified.levels)
         gap, previous = upper - direction.gain, gap
         # A round that does not narrow the gap by a tenth will not reach rtol either.
         if target <= BISECTION_FLOOR or gap > 0.9 * previous:
@@ -279,20 +306,29 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         target /= 64
 
 
-def _polished(prob: GameProblem, g: float, found: GameSolution, data
-              ) -> tuple[GameSolution, bool]:
-    """One more Newton step on a level test's solution, and whether it passes the check.
+def _newton_candidate(prob: GameProblem, g: float, X: np.ndarray, steps: int
+                      ) -> GameSolution | None:
+    """``steps`` Newton steps on the level test's equation from X, whatever the stopping
+    rules of ``_game`` would say (None if a step cannot be taken).
 
-    The level test stops at a relative residual of ``_game.RESIDUAL_TOL``; near the
-    norm, or near the stability boundary, the error that leaves in P (the residual
-    times the inverse margin of the worst-case loop) can exceed the check's margin,
-    about eps.  A Newton step from there is limited only by the rounding of one coupled
-    Lyapunov solve, which lets a smaller eps (a smaller shift of the level) pass.
+    The level test stops at a relative residual of ``_game.RESIDUAL_TOL`` and then asks
+    the exact test for the stability of the worst-case loop; near the norm, or near the
+    stability boundary, the error that residual leaves in P (times the inverse margin of
+    that loop) can exceed the loop's margin and the check's, about eps.  A Newton step
+    is limited only by the rounding of one coupled Lyapunov solve, and the strict check,
+    which proves stability and the level by itself, decides about the result.
     """
-    step = newton(prob, g, found.X, GAME_TOL)
-    if step is None:
-        return found, False
-    return step, strictly_feasible(step.X, g, data, prob.discrete)
+    with np.errstate(all="ignore"):
+        for _ in range(steps):
+            found = prob.policies(X, g)
+            if found is None:
+                return None
+            K, L, _ = found
+            X = sym(solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g)))
+            if not np.all(np.isfinite(X)):
+                return None
+        found = prob.policies(X, g)
+    return None if found is None else GameSolution(X, found[0], found[1], steps, math.nan)
 
 
 def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
