@@ -586,8 +586,10 @@ def hinf_norm(
     Raises
     ------
     mjls.SolverError
-        ``method='riccati'``: if no certified upper level is found or the bracket cannot
-        be narrowed to ``rtol`` (try a larger ``rtol``, or ``method='lmi'``).
+        ``method='riccati'``: if no certified upper level is found, the bracket cannot
+        be narrowed to ``rtol``, or the lower value comes out at or above the certified
+        upper value (rounding in its evaluation).  Try a larger ``rtol`` (not for the
+        last), or ``method='lmi'``.
     mjls.InfeasibleError
         ``method='lmi'``: if the solver fails or no strictly feasible point is found up
         to a backoff of ``max(backoff, 1e-2)``.

@@ -386,7 +386,7 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
         raise SolverError(
             f"the lower value {found.lower:.12g} of the H-infinity bracket (scaled) is not "
             f"below its certified upper value {found.upper:.12g}: the explicit disturbance's "
-            "gain is not accurate enough on this loop; pass a larger rtol, or method='lmi'",
+            "gain is not accurate enough on this loop; try method='lmi'",
             solver="riccati", status="lower value inaccurate")
     d = found.direction
     direction = d._replace(feedback=readonly(d.feedback @ Ti), gain=d.gain / scale,
