@@ -43,8 +43,8 @@ EPS = np.finfo(float).eps
 #: lower value of the norm and g_x one of the gain from w to x (both squared), so that
 #: it moves the level by about that fraction; raised REGULARISATION_STEP-fold (up to
 #: REGULARISATION_MAX) at any level whose solution fails the strict check.  It starts
-#: small because it only ever grows: the smallest eps that passes the check at the levels
-#: near the norm is the one that moves the upper value least.
+#: small because the smallest eps that passes the check at the levels near the norm is
+#: the one that moves the upper value least.
 REGULARISATION = 1e-16
 REGULARISATION_MAX = 1e-4
 
@@ -201,22 +201,19 @@ class _LevelTest:
     A solution that fails the check needs a stronger regularisation to be strict in
     floating point (its margin is about eps): it is polished by a Newton step, then eps
     raised for this level and the test repeated from the same start (still below the
-    solution, which only grows with eps).  The raise is not kept for later levels: it
-    moves the regularised norm up, and with it the lowest level that can pass; only
-    ``keep`` (the search for a first upper level) makes it the new floor ``eps``, and the
-    next level starts one step below the last one that passed.  ``levels`` counts the
-    level tests run.
+    solution, which only grows with eps).  A level starts from the eps of the last level
+    that passed (nearby levels need about the same); a raise that ends in a failed level
+    is dropped, since it moves the regularised norm up, and with it the lowest level that
+    can pass.  ``levels`` counts the level tests run.
     """
 
     def __init__(self, data, discrete: bool, eps: float, cap: float) -> None:
         self.data, self.discrete = data, discrete
-        self.eps = self.start = eps
-        self.cap = cap
+        self.eps, self.cap = eps, cap
         self.levels = 0
 
-    def __call__(self, gamma: float, X0, trail=None, keep: bool = False
-                 ) -> tuple[GameSolution | None, bool]:
-        g, local = gamma**2, self.start
+    def __call__(self, gamma: float, X0, trail=None) -> tuple[GameSolution | None, bool]:
+        g, local = gamma**2, self.eps
         while True:
             self.levels += 1
             prob = _problem(*self.data, self.discrete, local)
@@ -232,9 +229,7 @@ class _LevelTest:
                                                                self.discrete):
                     found, ok = candidate, True
             if ok or found is None or local >= self.cap:
-                if ok:
-                    self.eps = local if keep else self.eps
-                    self.start = max(self.eps, local / REGULARISATION_STEP)
+                self.eps = local if ok else self.eps
                 return found, ok
             local *= REGULARISATION_STEP
 
@@ -263,7 +258,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
     gamma = max(below * (1 + 1e-3), below + 1e-300) * GROWTH
     best = None
     for _ in range(80):
-        best, ok = certified(gamma, None, keep=True)
+        best, ok = certified(gamma, None)
         if ok:
             break
         below, gamma, best = gamma, gamma * GROWTH, None
