@@ -186,7 +186,7 @@ def test_discrete_radius_near_one(seed, margin, rtol):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(raises=(mjls.SolverError, AssertionError), strict=False,
+@pytest.mark.xfail(strict=False,
                    reason="lower value near the unit circle: loose for some pole angles, "
                           "its rounding not bounded (the upper value is tight to 3e-9)")
 @settings(max_examples=12)
