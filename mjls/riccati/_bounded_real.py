@@ -6,11 +6,21 @@ equations of ``_game`` without control have a stabilising solution :math:`P \ge 
 the output :math:`[C_i;\ \sqrt{\epsilon} I]`: the solution :math:`P` at :math:`g` then
 makes the bounded real matrix of the *given* loop at the same :math:`g` strictly negative
 definite (its Schur complement is :math:`-\epsilon I`), with :math:`P > 0`, which is
-checked in floating point (``mjls.hinf._check_brl``) and so proves
-:math:`\|\mathcal G\|_\infty < \gamma`.  A level whose test fails or whose check does not
-pass is treated as "not above" by the bisection; it proves nothing, and the lower end of
-the returned bracket is always the exact gain of an explicit disturbance
+checked in floating point with its rounding bounded (:func:`strictly_feasible`) and so
+proves :math:`\|\mathcal G\|_\infty < \gamma`.  A level whose test fails or whose check
+does not pass is treated as "not above" by the bisection; it proves nothing, and the lower
+end of the returned bracket is always the exact gain of an explicit disturbance
 (``mjls.hinf.WorstCaseDisturbance``).
+
+The regularisation moves the level test's own norm up by about
+:math:`\epsilon \|G_{wx}\|^2 / (2 \gamma^2)` (relative), :math:`G_{wx}` the map from w to
+x, so it is kept as small as the check allows: the check sees a margin of about
+:math:`\epsilon` only if its rounding bound is not dominated by the matrix's largest
+entries or by cancellation, hence its extended precision, its diagonal equilibration and,
+in discrete time, the form of the top block without the cancellation of
+:math:`A^T \mathcal E(P) A` against :math:`P` near the unit circle.  Where a level's
+solution still fails the check, it is refined by one Newton step, then the level is
+repeated with a larger :math:`\epsilon`.
 """
 
 from __future__ import annotations
@@ -25,15 +35,24 @@ from .._linalg import readonly, sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import SolverError
 from ._game import GameProblem, GameSolution, solve_game
+from ._newton import solve_cost
 
 EPS = np.finfo(float).eps
 
 #: Relative regularisation of the level test, eps = REGULARISATION * g0 / g_x with g0 a
 #: lower value of the norm and g_x one of the gain from w to x (both squared), so that
-#: it moves the level by about that fraction; raised 100-fold (up to REGULARISATION_MAX)
-#: while the first level's check fails.
-REGULARISATION = 1e-11
+#: it moves the level by about that fraction; raised REGULARISATION_STEP-fold (up to
+#: REGULARISATION_MAX) at any level whose solution fails the strict check.  It starts
+#: small because the smallest eps that passes the check at the levels near the norm is
+#: the one that moves the upper value least.
+REGULARISATION = 1e-16
 REGULARISATION_MAX = 1e-4
+
+#: Newton steps tried from the solution at a higher level where a level test gave up.
+NEWTON_STEPS = 4
+
+#: Factor by which the regularisation is raised when a level's check fails.
+REGULARISATION_STEP = 10.0
 
 #: Relative width of the bisection's own bracket (its lower end only a failed level test)
 #: down to which the upper value is refined whatever ``rtol``: ``norm`` is then accurate
@@ -45,7 +64,7 @@ BISECTION_FLOOR = 1e-15
 
 #: Regularisation of the balancing Gramians relative to their trace (bounds the condition
 #: number of the balancing transformation on non-minimal loops).
-BALANCING_FLOOR = 1e-4
+BALANCING_FLOOR = 1e-6
 
 #: Lower value without feedback, relative to max ||C_i|| ||E_i|| + ||F_i||, below which the
 #: disturbance counts as not reaching the output.
@@ -81,26 +100,55 @@ def strictly_feasible(P: np.ndarray, g: float, data, discrete: bool) -> bool:
     """P_i > 0 and the bounded real matrices at level g < 0, rounding of their evaluation
     and eigenvalues bounded.
 
-    The matrices are those of ``mjls.hinf._brl_blocks``; each entry is a sum of at most k
-    products, so its rounding is at most gamma_k times the same expression in absolute
-    values (Higham 2002, ch. 3); the symmetric eigenvalue solver adds at most
-    ``4 d eps ||M||_F`` for a matrix of size d (LAPACK Users' Guide, section 4.7).
+    The matrices are those of ``mjls.hinf._brl_blocks``, evaluated in extended precision
+    (``numpy.longdouble``, the same as double where the platform has no wider type); each
+    entry is a sum of at most k products, so its rounding is at most gamma_k (of that
+    precision) times the same expression in absolute values (Higham 2002, ch. 3), which
+    can exceed the matrix itself by orders of magnitude on a non-normal loop.  Rounding
+    to double adds ``eps/2`` relative per entry, and the symmetric eigenvalue solver at
+    most ``4 d eps ||M||_F`` for a matrix of size d (LAPACK Users' Guide, section 4.7).
+    All bounds are taken after the congruence D M D with D the powers of two nearest
+    ``|M_jj|^-1/2`` (exact in floating point, and definiteness is invariant under it):
+    a bound relative to the norm of M itself would be dominated by its largest block,
+    g I or the fast modes' terms, and miss the small margin (about the regularisation)
+    that a graded matrix has in its small entries.
     """
     from ..hinf import brl_blocks
 
     E, C = data[1], data[2]
     N, n, l = E.shape
-    k = 3 * n + N + C.shape[1] + l + 3
-    gamma_k = k * EPS / (1 - k * EPS)
+    k = 3 * n + 2 * N + C.shape[1] + l + 5
+    wide = np.finfo(np.longdouble).eps
+    gamma_k = k * wide / (1 - k * wide)
+    exact = [np.asarray(x, dtype=np.longdouble) for x in (P, *data)]
+    Pw, Aw, _, Cw, _, Gw = exact
+    tops = _discrete_top(Pw, Aw, Cw, Gw) if discrete else None
     with np.errstate(all="ignore"):
-        for i, (M, B) in enumerate(zip(brl_blocks(P, g, *data, discrete, np.block),
-                                       _abs_blocks(P, g, *data, discrete), strict=True)):
-            pad = gamma_k * np.linalg.norm(B) + 4 * (n + l) * EPS * np.linalg.norm(M)
+        for i, (M, B) in enumerate(zip(brl_blocks(exact[0], g, *exact[1:], discrete, np.block),
+                                       _abs_blocks(*exact[:1], g, *exact[1:], discrete),
+                                       strict=True)):
+            if discrete:
+                M[:n, :n] = tops[i]
+            d = _equilibration(M.astype(float))
+            M = (d[:, None] * M * d).astype(float)
+            B = (d[:, None] * B * d).astype(float)
+            pad = (float(gamma_k) * np.linalg.norm(B) * (1 + EPS)
+                   + (4 * (n + l) + 1) * EPS * np.linalg.norm(M))
             if not (np.isfinite(pad) and np.linalg.eigvalsh(sym(M))[-1] + pad < 0):
                 return False
-            if not np.linalg.eigvalsh(P[i])[0] > 4 * n * EPS * np.linalg.norm(P[i]):
+            d = _equilibration(P[i])
+            Pi = d[:, None] * P[i] * d
+            if not np.linalg.eigvalsh(Pi)[0] > 4 * n * EPS * np.linalg.norm(Pi):
                 return False
     return True
+
+
+def _equilibration(M: np.ndarray) -> np.ndarray:
+    """Powers of two d_j nearest |M_jj|^-1/2 (1 where M_jj is zero or not finite)."""
+    diag = np.abs(np.diag(M))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exponent = np.where((diag > 0) & np.isfinite(diag), -0.5 * np.log2(diag), 0.0)
+    return np.ldexp(1.0, np.clip(np.round(exponent), -480, 480).astype(int))
 
 
 def _abs_blocks(P, g, A, E, C, F, G, discrete):
@@ -109,7 +157,9 @@ def _abs_blocks(P, g, A, E, C, F, G, discrete):
     aEP = np.einsum("ij,jab->iab", np.abs(G), aP)
     CtF, FtF = mT(aC) @ aF, mT(aF) @ aF + g * np.eye(E.shape[2])
     if discrete:
-        top = mT(aA) @ aEP @ aA + aP + mT(aC) @ aC
+        aD, aK = np.abs(_step(A)), np.abs(_shifted(G))
+        aKP = np.einsum("ij,jab->iab", aK, aP)
+        top = mT(aD) @ aEP @ aD + mT(aD) @ aEP + aEP @ aD + aKP + mT(aC) @ aC
         off = mT(aA) @ aEP @ aE + CtF
         bottom = mT(aE) @ aEP @ aE + FtF
     else:
@@ -119,8 +169,69 @@ def _abs_blocks(P, g, A, E, C, F, G, discrete):
     return [np.block([[t, o], [o.T, b]]) for t, o, b in zip(top, off, bottom, strict=True)]
 
 
+def _step(A: np.ndarray) -> np.ndarray:
+    """D_i = A_i - I: exact for diagonal entries in [1/2, 2] (Sterbenz), else one more
+    rounding, which the operation count of ``strictly_feasible`` includes."""
+    return A - np.eye(A.shape[1], dtype=A.dtype)
+
+
+def _shifted(G: np.ndarray) -> np.ndarray:
+    """The transition matrix minus I (its rounding counted like that of ``_step``)."""
+    return G - np.eye(G.shape[0], dtype=G.dtype)
+
+
+def _discrete_top(P, A, C, G):
+    """A_i' E_i(P) A_i - P_i + C_i' C_i evaluated as D' E(P) D + D' E(P) + E(P) D
+    + sum_j (p_ij - delta_ij) P_j + C' C with D = A - I: near the unit circle the terms
+    A' E(P) A and P nearly cancel (by the factor 1 - rho^2), and their rounding would
+    swamp the margin; in this form there is nothing to cancel."""
+    D = _step(A)
+    EP = np.einsum("ij,jab->iab", G, P)
+    KP = np.einsum("ij,jab->iab", _shifted(G), P)
+    return mT(D) @ EP @ D + mT(D) @ EP + EP @ D + KP + mT(C) @ C
+
+
 def mT(stack: np.ndarray) -> np.ndarray:
     return np.swapaxes(stack, -1, -2)
+
+
+class _LevelTest:
+    """The regularised level test and its strict check, ``(found, ok) = test(gamma, X0)``.
+
+    A solution that fails the check needs a stronger regularisation to be strict in
+    floating point (its margin is about eps): it is polished by a Newton step, then eps
+    raised for this level and the test repeated from the same start (still below the
+    solution, which only grows with eps).  A level starts from the eps of the last level
+    that passed (nearby levels need about the same); a raise that ends in a failed level
+    is dropped, since it moves the regularised norm up, and with it the lowest level that
+    can pass.  ``levels`` counts the level tests run.
+    """
+
+    def __init__(self, data, discrete: bool, eps: float, cap: float) -> None:
+        self.data, self.discrete = data, discrete
+        self.eps, self.cap = eps, cap
+        self.levels = 0
+
+    def __call__(self, gamma: float, X0, trail=None) -> tuple[GameSolution | None, bool]:
+        g, local = gamma**2, self.eps
+        while True:
+            self.levels += 1
+            prob = _problem(*self.data, self.discrete, local)
+            found = solve_game(prob, g, X0, trail=trail)
+            ok = found is not None and strictly_feasible(found.X, g, self.data, self.discrete)
+            if not ok and (found is not None or X0 is not None):
+                # polish the solution, or (near the upper value found so far) try Newton
+                # from the solution at that higher level where the test gave up
+                start = found.X if found is not None else X0
+                candidate = _newton_candidate(prob, g, start, 1 if found is not None
+                                              else NEWTON_STEPS)
+                if candidate is not None and strictly_feasible(candidate.X, g, self.data,
+                                                               self.discrete):
+                    found, ok = candidate, True
+            if ok or found is None or local >= self.cap:
+                self.eps = local if ok else self.eps
+                return found, ok
+            local *= REGULARISATION_STEP
 
 
 def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: float,
@@ -139,31 +250,15 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         return decide_below(balanced(A + E @ L), G, discrete, dense,
                             1.0 if discrete else 0.0) > 0
 
-    data = (A, E, C, F, G)
     size = lower**2 / max(state_gain, 1e-300) ** 2
-    eps = REGULARISATION * size
+    certified = _LevelTest((A, E, C, F, G), discrete, REGULARISATION * size,
+                           REGULARISATION_MAX * size)
     floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
     below = max(lower, floor)
-    levels = 0
-
-    def certified(gamma: float, X0, trail=None) -> tuple[GameSolution | None, bool]:
-        """The level test at gamma and whether its solution passed the strict check."""
-        nonlocal levels
-        levels += 1
-        found = solve_game(_problem(A, E, C, F, G, discrete, eps), gamma**2, X0,
-                           trail=trail)
-        return found, found is not None and strictly_feasible(found.X, gamma**2, data,
-                                                              discrete)
-
     gamma = max(below * (1 + 1e-3), below + 1e-300) * GROWTH
     best = None
     for _ in range(80):
         best, ok = certified(gamma, None)
-        # A solution that fails the check needs a stronger regularisation to be strict in
-        # floating point (its margin is about eps).
-        while best is not None and not ok and eps < REGULARISATION_MAX * size:
-            eps *= 100
-            best, ok = certified(gamma, None)
         if ok:
             break
         below, gamma, best = gamma, gamma * GROWTH, None
@@ -193,7 +288,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
             candidate = lower_value(L)
             direction = candidate if candidate.gain > direction.gain else direction
         if upper - direction.gain <= rtol * upper:
-            return Bracket(direction.gain, upper, best.X, direction, levels)
+            return Bracket(direction.gain, upper, best.X, direction, certified.levels)
         gap, previous = upper - direction.gain, gap
         # A round that does not narrow the gap by a tenth will not reach rtol either.
         if target <= BISECTION_FLOOR or gap > 0.9 * previous:
@@ -204,6 +299,31 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                 "enough here); pass a larger rtol, or method='lmi'", solver="riccati",
                 status="rtol not met")
         target /= 64
+
+
+def _newton_candidate(prob: GameProblem, g: float, X: np.ndarray, steps: int
+                      ) -> GameSolution | None:
+    """``steps`` Newton steps on the level test's equation from X, whatever the stopping
+    rules of ``_game`` would say (None if a step cannot be taken).
+
+    The level test stops at a relative residual of ``_game.RESIDUAL_TOL`` and then asks
+    the exact test for the stability of the worst-case loop; near the norm, or near the
+    stability boundary, the error that residual leaves in P (times the inverse margin of
+    that loop) can exceed the loop's margin and the check's, about eps.  A Newton step
+    is limited only by the rounding of one coupled Lyapunov solve, and the strict check,
+    which proves stability and the level by itself, decides about the result.
+    """
+    with np.errstate(all="ignore"):
+        for _ in range(steps):
+            found = prob.policies(X, g)
+            if found is None:
+                return None
+            K, L, _ = found
+            X = sym(solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g)))
+            if not np.all(np.isfinite(X)):
+                return None
+        found = prob.policies(X, g)
+    return None if found is None else GameSolution(X, found[0], found[1], steps, math.nan)
 
 
 def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
@@ -255,11 +375,19 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
         return best_disturbance(A, E, C, F, G, L, discrete)
 
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
+    if not found.lower < found.upper:
+        # The upper value is proven strict, so a lower value at or above it carries a
+        # rounding error at least that large: neither end can be trusted to rtol.
+        raise SolverError(
+            f"the lower value {found.lower:.12g} of the H-infinity bracket (scaled) is not "
+            f"below its certified upper value {found.upper:.12g}: the explicit disturbance's "
+            "gain is not accurate enough on this loop; try method='lmi'",
+            solver="riccati", status="lower value inaccurate")
     d = found.direction
     direction = d._replace(feedback=readonly(d.feedback @ Ti), gain=d.gain / scale,
                            decay=None if d.decay is None else d.decay * tau)
     upper = found.upper / scale
-    lower = min(found.lower / scale, upper)
+    lower = found.lower / scale
     # P = T^-T P~ T^-1 / (tau s_z^2), s_z = 1 / (max|C| gamma0) the output scaling
     output_scale = 1.0 / (gamma0 * c_size)
     P = [readonly(sym(Ti.T @ Pi @ Ti) / (tau * output_scale**2)) for Pi in found.P]
