@@ -63,6 +63,7 @@ from .._linalg import sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
+from ._newton import NEWTON_FORCING
 from ._newton import newton as _newton_kleinman
 from ._newton import solve_cost
 from ._problem import Problem
@@ -255,9 +256,8 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
                ) -> np.ndarray | None:
     """Z_k: the sign-definite equation of one step (LQ with control, else Lyapunov)."""
     if not prob.m:
-        Z = solve_cost(Acl, prob.G, prob.discrete, W, GAME_RESTARTS)
-        if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
-            # matrix-free: GMRES does not converge on an unstable loop
+        Z = _checked_cost(prob, Acl, W)
+        if Z is None:
             return None
         low = np.linalg.eigvalsh(Z)[:, 0]
         # With the loop stable and W >= 0 the solution is >= 0: anything else shows that the
@@ -272,11 +272,16 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
                            dt=1.0 if prob.discrete else 0.0)
     lq = Problem(sys, W, R, np.zeros((prob.N, prob.n, prob.m)), 1.0)
     if np.any(X):
+        # u = 0 stabilises the loop of the policies of X_k > 0 (module docstring), so
+        # Newton-Kleinman needs no start-up sweeps; its first cost solve (of that loop) is
+        # the checked, capped one: an unstable loop shows at once that no stabilising
+        # solution exists at this level, where an uncapped GMRES would run for minutes.
+        first = _checked_cost(prob, Acl, W)
+        if first is None:
+            return None
         try:
-            # u = 0 stabilises the loop of the policies of X_k > 0 (module docstring), so
-            # Newton-Kleinman needs no start-up sweeps.
             return _newton_kleinman(lq, np.zeros((prob.N, prob.m, prob.n)), LQ_TOL,
-                                    GAME_MAXITER)[0]
+                                    GAME_MAXITER, NEWTON_FORCING, first)[0]
         except (InfeasibleError, np.linalg.LinAlgError):
             # then that loop is not stable: no stabilising solution at this level
             return None
@@ -286,6 +291,16 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         return sym(np.stack(lqr(sys, W, R).P))
     except (InfeasibleError, ValueError, np.linalg.LinAlgError):
         return None
+
+
+def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray) -> np.ndarray | None:
+    """The cost of the loop Acl with stage weight W, or None if the solve does not reach
+    a relative residual of 1e-9 within GAME_RESTARTS (matrix-free: GMRES does not converge
+    on an unstable loop, and one near the boundary is not worth the iterations)."""
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, GAME_RESTARTS)
+    if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
+        return None
+    return Z
 
 
 def _lyapunov_residual(prob: GameProblem, Acl: np.ndarray, Z: np.ndarray, W: np.ndarray
@@ -312,8 +327,8 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSoluti
             if residual <= RESIDUAL_TOL and step > 1:
                 return _accept(prob, g, X, step)
             previous = residual
-            new = solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g))
-            if not np.all(np.isfinite(new)):
+            new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g))
+            if new is None:
                 return None
             change = float(np.linalg.norm(new - X))
             X = new

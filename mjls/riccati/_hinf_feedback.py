@@ -18,6 +18,7 @@ gains are those of the lowest passing level, verified by :func:`mjls.ms_stabilit
 from __future__ import annotations
 
 import math
+import time
 from typing import NamedTuple
 
 import numpy as np
@@ -26,14 +27,19 @@ from .._linalg import readonly, sym
 from ..exceptions import SolverError
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability
+from ._bounded_real import REGULARISATION, REGULARISATION_MAX, _problem, strictly_feasible
 from ._game import GameProblem, solve_game
 from ._solver import lqr
 
 #: Default relative width of the bisection on gamma.
 HINF_FEEDBACK_RTOL = 1e-3
 
-#: Smallest level tried, relative to the first upper level.
-LEVEL_RANGE = 1e-6
+#: Ratio of the first bracket's ends: from the first level the search steps down by this
+#: factor while the levels pass, up by its square while they fail.
+LEVEL_STEP = 2.0
+
+#: Levels tried at most in the search for the first bracket.
+SEARCH_LEVELS = 40
 
 
 class HinfStateFeedback(NamedTuple):
@@ -63,8 +69,6 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
     Raises InfeasibleError if the system is not mean-square stabilisable (from
     :func:`mjls.lqr`), SolverError if no level passes or the gains fail verification.
     """
-    from ..hinf import hinf_norm
-
     N, n = B.shape[0], B.shape[1]
     R = sym(np.swapaxes(Du, 1, 2) @ Du)
     if not np.all(np.linalg.eigvalsh(R)[:, 0] > 1e-12 * np.abs(R).max(axis=(1, 2))):
@@ -72,20 +76,10 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
                          "(Du_i^T Du_i positive definite)")
     dt = 1.0 if discrete else 0.0
     plant = MarkovJumpSystem(A, B, np.eye(n), G, dt=dt)
-    K0 = np.stack(lqr(plant, sym(np.swapaxes(Cz, 1, 2) @ Cz), R).gains)
-    first = hinf_norm(_loop(A, B, E, Cz, Du, G, dt, K0), rtol=1e-2)
+    P0 = np.stack(lqr(plant, sym(np.swapaxes(Cz, 1, 2) @ Cz), R).P)
     prob = GameProblem(A, B, E, Cz, np.zeros((N, Cz.shape[1], E.shape[2])), R, G, discrete)
-    upper, levels = first.norm * (1 + 1e-6), 1
-    best = solve_game(prob, upper**2)
-    while best is None and levels < 8:
-        upper, levels = upper * 2, levels + 1
-        best = solve_game(prob, upper**2)
-    if best is None:
-        raise SolverError("the game Riccati equations have no stabilising solution above "
-                          "the norm of the LQ regulator's loop", solver="riccati",
-                          status="no upper level")
-    lower = upper * LEVEL_RANGE
-    while upper - lower > rtol * upper:
+    lower, upper, best, levels = _first_bracket(prob, P0)
+    while 0.0 < lower and upper - lower > rtol * upper:
         mid = math.sqrt(lower * upper)
         found = solve_game(prob, mid**2, best.X)
         levels += 1
@@ -95,15 +89,68 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
             upper, best = mid, found
     K = best.K
     cl = _loop(A, B, E, Cz, Du, G, dt, K)
-    if not ms_stability(cl).stable:
+    verdict = ms_stability(cl)
+    if not verdict.stable:
         raise SolverError("the game gains are not mean-square stabilising", solver="riccati",
                           status="verification failed")
-    analysis = hinf_norm(cl, rtol=rtol)
+    analysis = _certificate(cl, verdict.abscissa, upper, best, rtol)
     if not analysis.norm <= upper * (1 + 1e-6):
         raise SolverError(f"the achieved norm {analysis.norm:.6g} exceeds the level "
                           f"{upper:.6g}", solver="riccati", status="verification failed")
     return HinfStateFeedback(readonly(K), upper, lower, float(analysis.norm),
                              readonly(best.X), levels, analysis)
+
+
+def _first_bracket(prob: GameProblem, P0: np.ndarray):
+    """(lower, upper, solution at upper, levels): a failed and a passing level LEVEL_STEP
+    apart, searched from the level of the LQ solution P0 (module docstring).
+
+    Every level is solved from the solution at the lowest passing level so far, or from
+    P0 (the game operator is >= 0 at P0 at every level: a valid start of the recursion).
+    """
+    gain = max(float(np.linalg.eigvalsh(sym(Ei.T @ Pi @ Ei))[-1]) for Ei, Pi in
+               zip(prob.E, P0, strict=True))
+    gamma = math.sqrt(max(gain, 1e-300))
+    lower, upper, best = 0.0, math.inf, None
+    for levels in range(1, SEARCH_LEVELS + 1):
+        found = solve_game(prob, gamma**2, P0 if best is None else best.X)
+        if found is None:
+            lower = gamma
+        else:
+            upper, best = gamma, found
+        if best is not None and lower > 0.0:
+            return lower, upper, best, levels
+        gamma = gamma / LEVEL_STEP if best is not None else gamma * LEVEL_STEP**2
+    if best is None:
+        raise SolverError("the game Riccati equations have no stabilising solution at any "
+                          "level tried", solver="riccati", status="no upper level")
+    return lower, upper, best, SEARCH_LEVELS
+
+
+def _certificate(cl: MarkovJumpSystem, abscissa: float, level: float, game, rtol: float):
+    """``mjls.HinfCertificate`` of the loop with the upper value ``level`` (module
+    docstring), or the full :func:`mjls.hinf_norm` by level tests if that check fails."""
+    from ..hinf import HinfCertificate, best_disturbance, hinf_norm
+
+    start = time.perf_counter()
+    A, E, C = (np.asarray(S, dtype=float) for S in (cl.stacked.A, cl.stacked.B, cl.stacked.C))
+    F, G, discrete = np.zeros((cl.nmodes, C.shape[1], E.shape[2])), cl.generator, cl.isdtime()
+    size = max(float(np.linalg.norm(Ci, 2)) for Ci in C) ** 2
+    eps = REGULARISATION * size
+    while eps <= REGULARISATION_MAX * size:
+        found = solve_game(_problem(A, E, C, F, G, discrete, eps), level**2, game.X)
+        if found is not None and strictly_feasible(found.X, level**2, (A, E, C, F, G),
+                                                   discrete):
+            direction = best_disturbance(A, E, C, F, G, game.L, discrete)
+            lower = min(direction.gain, level)
+            return HinfCertificate(
+                norm=level, bracket=(lower, level), P=[readonly(Pi) for Pi in found.X],
+                direction=direction, optimum=level, backoff=0.0, rtol=rtol,
+                verified=bool(level - lower <= rtol * level), abscissa=abscissa,
+                dt=float(cl.dt), status="certified at the level", solver="riccati",
+                solve_time=time.perf_counter() - start)
+        eps *= 100
+    return hinf_norm(cl, method="riccati", rtol=rtol)
 
 
 def _loop(A, B, E, Cz, Du, G, dt, K) -> MarkovJumpSystem:
