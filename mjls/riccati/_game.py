@@ -63,9 +63,8 @@ from .._linalg import sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
-from ._newton import NEWTON_FORCING
+from ._newton import NEWTON_FORCING, solve_cost
 from ._newton import newton as _newton_kleinman
-from ._newton import solve_cost
 from ._problem import Problem
 
 #: Relative increment ||Z_k|| / ||X_k|| (Frobenius) at which an iteration has converged.
@@ -85,6 +84,13 @@ GAME_MAXITER = 80
 
 #: Growth of ||X|| over the first iterate beyond which the iterates count as diverging.
 GAME_BLOWUP = 1e14
+
+#: Steps over which the recursion's relative increment ||Z_k|| / ||X_k|| must at least
+#: halve (linear convergence at a rate up to about 0.93): where no stabilising solution
+#: exists the iterates can grow by a steady few per cent a step for all GAME_MAXITER
+#: steps (measured on a discrete-time n = 20, N = 8 plant a little below the optimal
+#: level: about 0.05 each step).
+GAME_STALL = 10
 
 
 #: Policies kept in a trail (the last ones before a failure).
@@ -213,6 +219,11 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
     X0 = np.zeros((prob.N, prob.n, prob.n)) if X0 is None else X0
     if prob.m:
         found = newton(prob, g, X0, tol)
+        if found is _UNSTABLE_START:
+            # The recursion's first step is a cost solve of the same loop (the policies of
+            # X0): it would fail the same way, and a stabilising solution needs that loop
+            # stable (module docstring).
+            return None
         if found is not None:
             return found
     return _recursion(prob, g, X0, tol, [] if trail is None else trail)
@@ -221,7 +232,7 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
 def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: list
                ) -> GameSolution | None:
     """The Lanzon-Feng-Anderson-Rotkowitz recursion from X (module docstring)."""
-    first = None
+    first, increments = None, []
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
             found = prob.policies(X, g)
@@ -247,8 +258,11 @@ def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: li
             first = size if first is None else first
             if not np.isfinite(size) or size > GAME_BLOWUP * max(first, 1e-300):
                 return None
-            if float(np.linalg.norm(Z)) <= tol * size:
+            increments.append(float(np.linalg.norm(Z)) / size)
+            if increments[-1] <= tol:
                 return _accept(prob, g, X, step)
+            if step > GAME_STALL and increments[-1] > 0.5 * increments[-1 - GAME_STALL]:
+                return None
     return None
 
 
@@ -281,7 +295,7 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
             return None
         try:
             return _newton_kleinman(lq, np.zeros((prob.N, prob.m, prob.n)), LQ_TOL,
-                                    GAME_MAXITER, NEWTON_FORCING, first)[0]
+                                    GAME_MAXITER, NEWTON_FORCING, first, GAME_RESTARTS)[0]
         except (InfeasibleError, np.linalg.LinAlgError):
             # then that loop is not stable: no stabilising solution at this level
             return None
@@ -312,8 +326,16 @@ def _lyapunov_residual(prob: GameProblem, Acl: np.ndarray, Z: np.ndarray, W: np.
     return residual
 
 
-def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSolution | None:
-    """Newton's method on R from X: each step the cost of the current saddle policies."""
+#: What :func:`newton` returns when the cost solve of the loop of its start fails.
+_UNSTABLE_START = object()
+
+
+def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float):
+    """Newton's method on R from X: each step the cost of the current saddle policies.
+
+    Returns the solution, None, or ``_UNSTABLE_START`` if the first step's cost solve (of
+    the loop under the policies of X) failed.
+    """
     previous = np.inf
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
@@ -329,7 +351,7 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSoluti
             previous = residual
             new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g))
             if new is None:
-                return None
+                return _UNSTABLE_START if step == 1 else None
             change = float(np.linalg.norm(new - X))
             X = new
             if change <= tol * float(np.linalg.norm(X)):

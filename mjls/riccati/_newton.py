@@ -59,15 +59,16 @@ def newton_verified(prob: Problem, K: np.ndarray, Y: np.ndarray | None, tol: flo
 
 
 def newton(prob: Problem, K: np.ndarray, tol: float, maxiter: int, forcing: float = 0.0,
-            P: np.ndarray | None = None):
+            P: np.ndarray | None = None, restarts: int = NEWTON_RESTARTS):
     """Policy evaluation and improvement from stabilising gains until the residual <= tol.
 
     ``forcing`` > 0 makes the matrix-free steps inexact and warm-started (see
     ``NEWTON_FORCING``); after a step that does not lower the residual the next one is
     exact.  ``P``, if given, is the cost of K already computed (the first iterate).
+    ``restarts`` bounds each matrix-free solve (a solve that does not converge raises).
     """
     if P is None:
-        P = _evaluate(prob, K, _forcing(forcing, 1.0))
+        P = _evaluate(prob, K, _forcing(forcing, 1.0), restarts=restarts)
     K, residual = prob.gains_and_residual(P)
     steps, stalled = 1, 0
     while residual > tol:
@@ -76,7 +77,7 @@ def newton(prob: Problem, K: np.ndarray, tol: float, maxiter: int, forcing: floa
                 f"Newton-Kleinman iteration did not reach tol = {tol:.1e} in {maxiter} steps "
                 f"(relative Riccati residual {residual:.2e})", status="not converged")
         rtol = _forcing(0.0 if stalled else forcing, residual)
-        P = _evaluate(prob, K, rtol, P if forcing > 0.0 else None)
+        P = _evaluate(prob, K, rtol, P if forcing > 0.0 else None, restarts)
         K, new = prob.gains_and_residual(P)
         steps += 1
         stalled = stalled + 1 if new >= residual else 0
@@ -95,14 +96,14 @@ def _forcing(forcing: float, residual: float) -> float:
 
 
 def _evaluate(prob: Problem, K: np.ndarray, rtol: float = LYAPUNOV_RTOL,
-              x0: np.ndarray | None = None) -> np.ndarray:
+              x0: np.ndarray | None = None, restarts: int = NEWTON_RESTARTS) -> np.ndarray:
     """Cost matrices of stabilising gains K, checked to solve their cost equation.
 
     ``rtol`` is the relative residual asked of a matrix-free solve (accepted up to
     ``max(rtol, LYAPUNOV_ACCEPT)``), ``x0`` its starting guess.
     """
     W = prob.stage_weight(K)
-    P = _cost_solve(prob, K, W, NEWTON_RESTARTS, rtol, x0)
+    P = _cost_solve(prob, K, W, restarts, rtol, x0)
     with np.errstate(over="ignore", invalid="ignore"):
         lhs = prob.lyapunov(P, K)
         residual = np.linalg.norm(lhs + W) / (np.linalg.norm(lhs) + np.linalg.norm(W))
