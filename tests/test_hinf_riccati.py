@@ -331,3 +331,82 @@ def test_state_feedback_rejects_a_singular_control_weight():
         hinf_state_feedback(sys.stacked.A, sys.stacked.B, sys.stacked.disturbance,
                             np.repeat(np.eye(3)[None], 2, 0), np.zeros((2, 1, 2)),
                             sys.generator, False)
+
+
+def stabilisable(seed, dt, N=3, n=6, m=2):
+    """Open-loop unstable modes A_i = M_i - B_i K_i whose M_i share the Lyapunov function
+    |x|^2 (CT: -0.3 I plus a skew part; DT: 0.9 times a rotation): u = K_i x stabilises."""
+    rng = np.random.default_rng(seed)
+    skew = rng.normal(size=(N, n, n)) / np.sqrt(n)
+    skew = skew - np.swapaxes(skew, 1, 2)
+    M = (np.stack([0.9 * scipy.linalg.expm(S) for S in skew]) if dt
+         else skew - 0.3 * np.eye(n))
+    B, K = rng.normal(size=(N, n, m)), rng.normal(size=(N, m, n))
+    return mjls.MarkovJumpSystem(M - B @ K, B, np.eye(n), chain(rng, N, dt),
+                                 disturbance=rng.normal(size=(N, n, 2)) / np.sqrt(n), dt=dt)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+def test_state_feedback_on_open_loop_unstable_plants_is_certified_by_the_sdp(dt):
+    """n = 5, N = 2: gains certified by the SDP of the bounded real lemma, level at the SDP
+    synthesis optimum (the bracket [lower, level] contains it)."""
+    sys = stabilisable(3, dt, N=2, n=5)
+    assert not mjls.ms_stability(sys).stable
+    res = game_feedback(sys)
+    n, N = sys.nstates, sys.nmodes
+    loop = mjls.MarkovJumpSystem(sys.stacked.A + sys.stacked.B @ res.gains,
+                                 sys.stacked.disturbance,
+                                 np.concatenate([np.repeat(np.eye(n)[None], N, 0), res.gains],
+                                                axis=1), sys.generator, dt=dt)
+    assert mjls.ms_stability(loop).stable
+    sdp_norm = mjls.hinf_norm(loop).norm
+    assert sdp_norm <= res.level * (1 + 1e-6) and res.norm <= res.level
+    assert res.analysis.bracket[0] <= sdp_norm
+    sdp = mjls.hinf_synthesis(sys, method="lmi")
+    assert res.lower <= sdp.optimum * (1 + 1e-6) and sdp.optimum <= res.level * (1 + 1e-6)
+
+
+def hamiltonian_level(A, B, E, dt, rtol=1e-9):
+    """One mode, z = [x; u]: the smallest level at which scipy's ARE with the indefinite
+    weight diag(I, -g I) on [B, E] has a stabilising solution X >= 0 (discrete time also
+    g I - E^T X E > 0), by bisection."""
+    n, m, l = A.shape[0], B.shape[1], E.shape[1]
+
+    def passes(gamma):
+        R = scipy.linalg.block_diag(np.eye(m), -gamma**2 * np.eye(l))
+        BE = np.hstack([B, E])
+        try:
+            solve = scipy.linalg.solve_discrete_are if dt else scipy.linalg.solve_continuous_are
+            X = solve(A, BE, np.eye(n), R)
+        except (np.linalg.LinAlgError, ValueError):
+            return False
+        ok = np.all(np.isfinite(X)) and np.linalg.eigvalsh((X + X.T) / 2)[0] > -1e-9
+        return bool(ok and (not dt or np.linalg.eigvalsh(gamma**2 * np.eye(l)
+                                                         - E.T @ X @ E)[0] > 0))
+
+    lo, hi = 1e-6, 1.0
+    while not passes(hi):
+        lo, hi = hi, 2 * hi
+    while hi - lo > rtol * hi:
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if passes(mid) else (mid, hi)
+    return hi
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_state_feedback_one_mode_level_is_the_scipy_riccati_level(seed, dt):
+    """One mode: the level is at most 2e-3 above the optimum found with scipy's ARE solvers
+    (the full-information H-infinity Riccati equation; SLICOT's hinfsyn needs a noisy
+    measurement, D21 of full row rank, so it does not pose this problem) and never below.
+
+    These plants need high gains near the optimum (the solution grows without bound as
+    the level approaches it), where the iterations can miss existing solutions: ``lower``
+    is then above the optimum, which is why it is not a proof."""
+    sys = stabilisable(seed, dt, N=1, n=4)
+    A, B, E = sys.stacked.A[0], sys.stacked.B[0], sys.stacked.disturbance[0]
+    reference = hamiltonian_level(A, B, E, dt)
+    res = game_feedback(sys, rtol=1e-4)
+    assert reference <= res.level * (1 + 1e-8) and res.level <= reference * (1 + 2e-3)
+    assert res.level - res.lower <= 1e-4 * res.level

@@ -273,12 +273,7 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         Z = _checked_cost(prob, Acl, W)
         if Z is None:
             return None
-        low = np.linalg.eigvalsh(Z)[:, 0]
-        # With the loop stable and W >= 0 the solution is >= 0: anything else shows that the
-        # loop is not stable, so no stabilising solution exists at this level.
-        if np.min(low) < -1e-9 * max(float(np.linalg.norm(Z)), 1e-300):
-            return None
-        return Z
+        return Z if _semidefinite(Z) else None
     R = prob.R
     if prob.discrete:
         R = sym(R + mT(prob.B) @ prob.coupling(X) @ prob.B)
@@ -291,7 +286,7 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         # the checked, capped one: an unstable loop shows at once that no stabilising
         # solution exists at this level, where an uncapped GMRES would run for minutes.
         first = _checked_cost(prob, Acl, W)
-        if first is None:
+        if first is None or not _semidefinite(first):
             return None
         try:
             return _newton_kleinman(lq, np.zeros((prob.N, prob.m, prob.n)), LQ_TOL,
@@ -305,6 +300,14 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         return sym(np.stack(lqr(sys, W, R).P))
     except (InfeasibleError, ValueError, np.linalg.LinAlgError):
         return None
+
+
+def _semidefinite(Z: np.ndarray) -> bool:
+    """Z >= 0 to rounding.  With the loop stable and the weight W >= 0 the cost is >= 0:
+    anything else shows that the loop is not stable, so that no stabilising solution
+    exists at this level (a dense solve gives the indefinite cost of an unstable loop)."""
+    low = np.linalg.eigvalsh(Z)[:, 0]
+    return bool(np.min(low) >= -1e-9 * max(float(np.linalg.norm(Z)), 1e-300))
 
 
 def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray) -> np.ndarray | None:

@@ -8,11 +8,25 @@ solution :math:`X \ge 0` (Costa, Fragoso and Todorov 2013, ch. 7; Costa, Fragoso
 Marques 2005, ch. 8; Dragan, Morozan and Stoica 2010); the gains of the saddle point,
 :math:`K_i = -R_i^{-1} B_i^T X_i` (discrete time the control rows of
 :math:`-M_i^{-1} \bar B_i^T \mathcal{E}_i(X) A_i`), then achieve a norm below
-:math:`\gamma`.  The level is bisected (geometrically) between a level known to fail and
-one known to pass, from the norm of the LQ regulator's loop (:func:`mjls.lqr`) as the
-first upper level, each level solved from the solution at the level above; the returned
-gains are those of the lowest passing level, verified by :func:`mjls.ms_stability` and
-:func:`mjls.hinf_norm` of the closed loop.
+:math:`\gamma`.  Every level is solved from the LQ solution :math:`P` of
+:func:`mjls.lqr` (the game operator is :math:`\ge 0` there at every level, a valid start of
+the recursion) or from the solution at the lowest passing level so far.  The first bracket
+starts at :math:`\gamma_0^2 = \max_i \lambda_{\max}(E_i^T P_i E_i)` and steps down by
+``LEVEL_STEP`` while the levels pass (up by its square while they fail); the level is then
+bisected geometrically to ``rtol``.  A failed level proves nothing (the iterations can
+miss a solution near an optimum that needs high gains), so the bracket is not a proof of
+optimality.
+
+The gains are those of the lowest passing level, verified by :func:`mjls.ms_stability`
+and a certified upper value of the closed loop's norm: with :math:`u = K x` the game
+solution :math:`X` solves the closed loop's bounded real Riccati equation at the same
+level (the saddle point), so the level test of ``_bounded_real`` on the loop (output
+regularised by :math:`\sqrt\epsilon I`) starts from :math:`X` with its operator
+:math:`\epsilon I \ge 0` and converges in a step or two; its solution passes
+``strictly_feasible`` at the level, which proves the norm below it.  The lower end of the
+certificate is the exact gain of the game's worst disturbance :math:`w = L x`
+(``mjls.hinf.best_disturbance``).  Should the check fail, :func:`mjls.hinf_norm` by level
+tests runs instead.
 """
 
 from __future__ import annotations
@@ -44,7 +58,8 @@ SEARCH_LEVELS = 40
 
 class HinfStateFeedback(NamedTuple):
     """Gains ``K`` (N, m, n) for u = K_i x, the promised ``level`` (achieved norm below it,
-    certified), the highest failed ``lower`` level (the optimum lies in [lower, level]),
+    certified), the highest failed ``lower`` level (a failed level test proves nothing: near an
+    optimum that needs high gains the iterations can miss an existing solution),
     the achieved ``norm`` (certified upper value of the analysis), the game solution ``P``,
     the number of ``levels`` tried and the analysis certificate."""
 
