@@ -69,7 +69,7 @@ class Bracket(NamedTuple):
     levels: int
 
 
-def _problem(A, E, C, F, G, discrete, eps):
+def level_problem(A, E, C, F, G, discrete, eps):
     """The level test's game: output [C_i; sqrt(eps) I], no control."""
     N, n = A.shape[0], A.shape[1]
     Creg = np.concatenate([C, np.broadcast_to(math.sqrt(eps) * np.eye(n), (N, n, n))], axis=1)
@@ -150,7 +150,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         """The level test at gamma and whether its solution passed the strict check."""
         nonlocal levels
         levels += 1
-        found = solve_game(_problem(A, E, C, F, G, discrete, eps), gamma**2, X0,
+        found = solve_game(level_problem(A, E, C, F, G, discrete, eps), gamma**2, X0,
                            trail=trail)
         return found, found is not None and strictly_feasible(found.X, gamma**2, data,
                                                               discrete)
@@ -277,7 +277,7 @@ def _small_upper(A, E, C, F, G, discrete, size, state_gain):
     for _ in range(12):
         # relative to the size of the loop, not to the (tiny) level: the check's margin
         eps = REGULARISATION * size**2 / max(state_gain, 1e-300) ** 2
-        found = solve_game(_problem(A, E, C, F, G, discrete, eps), gamma**2)
+        found = solve_game(level_problem(A, E, C, F, G, discrete, eps), gamma**2)
         if found is not None and strictly_feasible(found.X, gamma**2, (A, E, C, F, G),
                                                    discrete):
             return gamma, found.X

@@ -41,7 +41,7 @@ from .._linalg import readonly, sym
 from ..exceptions import SolverError
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability
-from ._bounded_real import REGULARISATION, REGULARISATION_MAX, _problem, strictly_feasible
+from ._bounded_real import REGULARISATION, REGULARISATION_MAX, level_problem, strictly_feasible
 from ._game import GameProblem, solve_game
 from ._solver import lqr
 
@@ -153,7 +153,7 @@ def _certificate(cl: MarkovJumpSystem, abscissa: float, level: float, game, rtol
     size = max(float(np.linalg.norm(Ci, 2)) for Ci in C) ** 2
     eps = REGULARISATION * size
     while eps <= REGULARISATION_MAX * size:
-        found = solve_game(_problem(A, E, C, F, G, discrete, eps), level**2, game.X)
+        found = solve_game(level_problem(A, E, C, F, G, discrete, eps), level**2, game.X)
         if found is not None and strictly_feasible(found.X, level**2, (A, E, C, F, G),
                                                    discrete):
             direction = best_disturbance(A, E, C, F, G, game.L, discrete)
