@@ -20,6 +20,7 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+import scipy.optimize
 
 from .._linalg import readonly, sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
@@ -57,6 +58,10 @@ ZERO_LEVEL = 1e-8
 
 #: Factor between trial levels while no upper level has been found.
 GROWTH = 4.0
+
+#: Fraction of the way from the estimated norm to the upper value at which the next level
+#: of the refinement is tried (``_next_level``).
+TURNING_STEP = 0.1
 
 
 class Bracket(NamedTuple):
@@ -176,9 +181,10 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
     direction = lower_value(best.L)
     trail: list = []
     gap = math.inf
+    passes = [(upper, float(np.linalg.norm(best.X)))]
     while True:
         while upper - below > target * upper:
-            mid = math.sqrt(below * upper)
+            mid = _next_level(below, upper, passes, target)
             if not below < mid < upper:
                 break
             attempt: list = []
@@ -187,6 +193,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                 below, trail = mid, attempt
             else:
                 upper, best = mid, found
+                passes.append((mid, float(np.linalg.norm(found.X))))
         # The policies of the highest failed level drive a loop near the stability
         # boundary: their excitation gives the tight lower value (module docstring).
         for L in [best.L, *[L for _, L in reversed(trail) if stable(L)][:1]]:
@@ -204,6 +211,35 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                 "enough here); pass a larger rtol, or method='lmi'", solver="riccati",
                 status="rtol not met")
         target /= 64
+
+
+def _next_level(below: float, upper: float, passes: list, target: float) -> float:
+    """The next level of the upper value's refinement (module docstring): just above the
+    turning point estimated from the three lowest passing levels, else the geometric mean.
+
+    Near the norm the solution has a square-root branch point, ||P(gamma)|| = a - b
+    sqrt(gamma - gamma*) + O(gamma - gamma*) (measured: its differences shrink by sqrt(10)
+    a decade); three passing levels give a, b and gamma*.  The level tried is a tenth of
+    the way from gamma* to ``upper`` (at least ``target`` relative below it): a pass
+    moves ``upper`` close to gamma* and sharpens the next estimate, a failure lifts
+    ``below`` to within the estimate's error.
+    """
+    bisect = math.sqrt(below * upper)
+    if len(passes) < 3:
+        return bisect
+    (u0, s0), (u1, s1), (u2, s2) = sorted(passes, reverse=True)[-3:]
+    if not s2 > s1 > s0 and u2 == upper:
+        return bisect
+    ratio = (s1 - s0) / (s2 - s1)
+
+    def mismatch(c: float) -> float:
+        return (math.sqrt(u0 - c) - math.sqrt(u1 - c)) - ratio * (
+            math.sqrt(u1 - c) - math.sqrt(u2 - c))
+
+    if not mismatch(below) * mismatch(u2) < 0:
+        return bisect
+    turning = scipy.optimize.brentq(mismatch, below, u2, xtol=1e-3 * target * upper)
+    return min(turning + TURNING_STEP * (upper - turning), upper * (1 - 0.9 * target))
 
 
 def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
