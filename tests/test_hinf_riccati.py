@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import mjls
 from mjls.hinf import brl_blocks
-from mjls.riccati._bounded_real import strictly_feasible
+from mjls.riccati._bounded_real import next_level, strictly_feasible
 from mjls.riccati._game import GameProblem, solve_game
 from mjls.riccati._hinf_feedback import hinf_state_feedback
 
@@ -410,3 +410,18 @@ def test_state_feedback_one_mode_level_is_the_scipy_riccati_level(seed, dt):
     res = game_feedback(sys, rtol=1e-4)
     assert reference <= res.level * (1 + 1e-8) and res.level <= reference * (1 + 2e-3)
     assert res.level - res.lower <= 1e-4 * res.level
+
+
+def test_next_level_finds_the_branch_point_of_a_square_root_model():
+    """||P(gamma)|| = 2 - 3 sqrt(gamma - 0.9): the estimate is 0.9, the level a tenth of the
+    way up from it; without three decreasing sizes, or with the branch point outside the
+    bracket, the geometric mean."""
+    size = [(g, 2 - 3 * np.sqrt(g - 0.9)) for g in (1.0, 0.95, 0.92)]
+    assert next_level(0.5, 0.92, size, 1e-8) == pytest.approx(0.902, rel=1e-9)
+    assert next_level(0.5, 0.92, size[:2], 1e-8) == pytest.approx(np.sqrt(0.5 * 0.92))
+    assert next_level(0.91, 0.92, size, 1e-8) == pytest.approx(np.sqrt(0.91 * 0.92))
+    flat = [(g, 1.0) for g in (1.0, 0.95, 0.92)]
+    assert next_level(0.5, 0.92, flat, 1e-8) == pytest.approx(np.sqrt(0.5 * 0.92))
+    # within the target of the estimate: a level just below the upper value closes it
+    near = [(g, 2 - 3 * np.sqrt(g - 0.9)) for g in (0.9 + 1e-6, 0.9 + 1e-7, 0.9 + 1e-9)]
+    assert next_level(0.5, 0.9 + 1e-9, near, 1e-3) == pytest.approx((0.9 + 1e-9) * (1 - 9e-4))

@@ -41,7 +41,13 @@ from .._linalg import readonly, sym
 from ..exceptions import SolverError
 from ..model import MarkovJumpSystem
 from ..moments import ms_stability
-from ._bounded_real import REGULARISATION, REGULARISATION_MAX, level_problem, strictly_feasible
+from ._bounded_real import (
+    REGULARISATION,
+    REGULARISATION_MAX,
+    level_problem,
+    next_level,
+    strictly_feasible,
+)
 from ._game import GameProblem, solve_game
 from ._solver import lqr
 
@@ -94,14 +100,16 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
     P0 = np.stack(lqr(plant, sym(np.swapaxes(Cz, 1, 2) @ Cz), R).P)
     prob = GameProblem(A, B, E, Cz, np.zeros((N, Cz.shape[1], E.shape[2])), R, G, discrete)
     lower, upper, best, levels = _first_bracket(prob, P0)
+    passes = [(upper, float(np.linalg.norm(best.X)))]
     while 0.0 < lower and upper - lower > rtol * upper:
-        mid = math.sqrt(lower * upper)
+        mid = next_level(lower, upper, passes, rtol)
         found = solve_game(prob, mid**2, best.X)
         levels += 1
         if found is None:
             lower = mid
         else:
             upper, best = mid, found
+            passes.append((mid, float(np.linalg.norm(found.X))))
     K = best.K
     cl = _loop(A, B, E, Cz, Du, G, dt, K)
     verdict = ms_stability(cl)
