@@ -298,8 +298,10 @@ def riccati_hinf(problem: DesignProblem) -> NormSynthesis:
 
     The level is bisected on the game equations (``mjls.riccati.hinf_state_feedback``) to
     the criterion's ``backoff``; the gains of the lowest level at which they were solved
-    are verified by the exact mean-square test and :func:`mjls.hinf_norm` of the closed
-    loop, whose certified upper value must not exceed the level.  A level at which the
+    are verified by the exact mean-square test and a certified upper value of the closed
+    loop's norm at most the level (the bounded real level test of the loop, started from
+    the game solution and checked strictly in floating point; :func:`mjls.hinf_norm` by
+    level tests if that check fails).  A level at which the
     iteration finds no stabilising solution is not a proof that none exists (near an
     optimum that needs high gains it can miss one), so the result is achieved and
     certified but not claimed optimal (``optimal`` False, ``optimum`` = ``level``).

@@ -191,12 +191,10 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         raise SolverError("no level at which the coupled Riccati equation has a certified "
                           "stabilising solution was found", solver="riccati",
                           status="no upper level")
-    upper = gamma
+    upper, passes = gamma, [(gamma, float(np.linalg.norm(best.X)))]
     target = min(rtol / 8, UPPER_RTOL)
     direction = lower_value(best.L)
-    trail: list = []
-    gap = math.inf
-    passes = [(upper, float(np.linalg.norm(best.X)))]
+    trail, gap = [], math.inf
     while True:
         while upper - below > target * upper:
             mid = next_level(below, upper, passes, target)
