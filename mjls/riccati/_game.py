@@ -76,6 +76,10 @@ RESIDUAL_TOL = 1e-13
 #: GMRES restarts (of 60 iterations) allowed in a matrix-free step of the recursion.
 GAME_RESTARTS = 10
 
+#: GMRES restarts allowed in the steps of Newton's method after the first: a failure there
+#: only hands the level to the recursion.
+NEWTON_GAME_RESTARTS = 3
+
 #: Relative residual to which each step's LQ equation is solved.
 LQ_TOL = 1e-12
 
@@ -310,11 +314,12 @@ def _semidefinite(Z: np.ndarray) -> bool:
     return bool(np.min(low) >= -1e-9 * max(float(np.linalg.norm(Z)), 1e-300))
 
 
-def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray) -> np.ndarray | None:
+def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
+                  restarts: int = GAME_RESTARTS) -> np.ndarray | None:
     """The cost of the loop Acl with stage weight W, or None if the solve does not reach
-    a relative residual of 1e-9 within GAME_RESTARTS (matrix-free: GMRES does not converge
+    a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
     on an unstable loop, and one near the boundary is not worth the iterations)."""
-    Z = solve_cost(Acl, prob.G, prob.discrete, W, GAME_RESTARTS)
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts)
     if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
         return None
     return Z
@@ -352,7 +357,8 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float):
             if residual <= RESIDUAL_TOL and step > 1:
                 return _accept(prob, g, X, step)
             previous = residual
-            new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g))
+            new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g),
+                                GAME_RESTARTS if step == 1 else NEWTON_GAME_RESTARTS)
             if new is None:
                 return _UNSTABLE_START if step == 1 else None
             change = float(np.linalg.norm(new - X))
