@@ -63,8 +63,8 @@ from .._linalg import sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
+from ._newton import NEWTON_FORCING, solve_cost
 from ._newton import newton as _newton_kleinman
-from ._newton import solve_cost
 from ._problem import Problem
 
 #: Relative increment ||Z_k|| / ||X_k|| (Frobenius) at which an iteration has converged.
@@ -76,6 +76,10 @@ RESIDUAL_TOL = 1e-13
 #: GMRES restarts (of 60 iterations) allowed in a matrix-free step of the recursion.
 GAME_RESTARTS = 10
 
+#: GMRES restarts allowed in the steps of Newton's method after the first: a failure there
+#: only hands the level to the recursion.
+NEWTON_GAME_RESTARTS = 3
+
 #: Relative residual to which each step's LQ equation is solved.
 LQ_TOL = 1e-12
 
@@ -84,6 +88,13 @@ GAME_MAXITER = 80
 
 #: Growth of ||X|| over the first iterate beyond which the iterates count as diverging.
 GAME_BLOWUP = 1e14
+
+#: Steps over which the recursion's relative increment ||Z_k|| / ||X_k|| must at least
+#: halve (linear convergence at a rate up to about 0.93): where no stabilising solution
+#: exists the iterates can grow by a steady few per cent a step for all GAME_MAXITER
+#: steps (measured on a discrete-time n = 20, N = 8 plant a little below the optimal
+#: level: about 0.05 each step).
+GAME_STALL = 10
 
 
 #: Policies kept in a trail (the last ones before a failure).
@@ -212,6 +223,11 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
     X0 = np.zeros((prob.N, prob.n, prob.n)) if X0 is None else X0
     if prob.m:
         found = newton(prob, g, X0, tol)
+        if found is _UNSTABLE_START:
+            # The recursion's first step is a cost solve of the same loop (the policies of
+            # X0): it would fail the same way, and a stabilising solution needs that loop
+            # stable (module docstring).
+            return None
         if found is not None:
             return found
     return _recursion(prob, g, X0, tol, [] if trail is None else trail)
@@ -220,7 +236,7 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
 def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: list
                ) -> GameSolution | None:
     """The Lanzon-Feng-Anderson-Rotkowitz recursion from X (module docstring)."""
-    first = None
+    first, increments = None, []
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
             found = prob.policies(X, g)
@@ -246,8 +262,11 @@ def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: li
             first = size if first is None else first
             if not np.isfinite(size) or size > GAME_BLOWUP * max(first, 1e-300):
                 return None
-            if float(np.linalg.norm(Z)) <= tol * size:
+            increments.append(float(np.linalg.norm(Z)) / size)
+            if increments[-1] <= tol:
                 return _accept(prob, g, X, step)
+            if step > GAME_STALL and increments[-1] > 0.5 * increments[-1 - GAME_STALL]:
+                return None
     return None
 
 
@@ -255,16 +274,10 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
                ) -> np.ndarray | None:
     """Z_k: the sign-definite equation of one step (LQ with control, else Lyapunov)."""
     if not prob.m:
-        Z = solve_cost(Acl, prob.G, prob.discrete, W, GAME_RESTARTS)
-        if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
-            # matrix-free: GMRES does not converge on an unstable loop
+        Z = _checked_cost(prob, Acl, W)
+        if Z is None:
             return None
-        low = np.linalg.eigvalsh(Z)[:, 0]
-        # With the loop stable and W >= 0 the solution is >= 0: anything else shows that the
-        # loop is not stable, so no stabilising solution exists at this level.
-        if np.min(low) < -1e-9 * max(float(np.linalg.norm(Z)), 1e-300):
-            return None
-        return Z
+        return Z if _semidefinite(Z) else None
     R = prob.R
     if prob.discrete:
         R = sym(R + mT(prob.B) @ prob.coupling(X) @ prob.B)
@@ -272,11 +285,16 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
                            dt=1.0 if prob.discrete else 0.0)
     lq = Problem(sys, W, R, np.zeros((prob.N, prob.n, prob.m)), 1.0)
     if np.any(X):
+        # u = 0 stabilises the loop of the policies of X_k > 0 (module docstring), so
+        # Newton-Kleinman needs no start-up sweeps; its first cost solve (of that loop) is
+        # the checked, capped one: an unstable loop shows at once that no stabilising
+        # solution exists at this level, where an uncapped GMRES would run for minutes.
+        first = _checked_cost(prob, Acl, W)
+        if first is None or not _semidefinite(first):
+            return None
         try:
-            # u = 0 stabilises the loop of the policies of X_k > 0 (module docstring), so
-            # Newton-Kleinman needs no start-up sweeps.
             return _newton_kleinman(lq, np.zeros((prob.N, prob.m, prob.n)), LQ_TOL,
-                                    GAME_MAXITER)[0]
+                                    GAME_MAXITER, NEWTON_FORCING, first, GAME_RESTARTS)[0]
         except (InfeasibleError, np.linalg.LinAlgError):
             # then that loop is not stable: no stabilising solution at this level
             return None
@@ -288,6 +306,25 @@ def _increment(prob: GameProblem, Acl: np.ndarray, X: np.ndarray, W: np.ndarray
         return None
 
 
+def _semidefinite(Z: np.ndarray) -> bool:
+    """Z >= 0 to rounding.  With the loop stable and the weight W >= 0 the cost is >= 0:
+    anything else shows that the loop is not stable, so that no stabilising solution
+    exists at this level (a dense solve gives the indefinite cost of an unstable loop)."""
+    low = np.linalg.eigvalsh(Z)[:, 0]
+    return bool(np.min(low) >= -1e-9 * max(float(np.linalg.norm(Z)), 1e-300))
+
+
+def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
+                  restarts: int = GAME_RESTARTS) -> np.ndarray | None:
+    """The cost of the loop Acl with stage weight W, or None if the solve does not reach
+    a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
+    on an unstable loop, and one near the boundary is not worth the iterations)."""
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts)
+    if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
+        return None
+    return Z
+
+
 def _lyapunov_residual(prob: GameProblem, Acl: np.ndarray, Z: np.ndarray, W: np.ndarray
                        ) -> float:
     """Relative residual of the cost equation of the loop Acl at Z (see solve_cost)."""
@@ -297,8 +334,16 @@ def _lyapunov_residual(prob: GameProblem, Acl: np.ndarray, Z: np.ndarray, W: np.
     return residual
 
 
-def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSolution | None:
-    """Newton's method on R from X: each step the cost of the current saddle policies."""
+#: What :func:`newton` returns when the cost solve of the loop of its start fails.
+_UNSTABLE_START = object()
+
+
+def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float):
+    """Newton's method on R from X: each step the cost of the current saddle policies.
+
+    Returns the solution, None, or ``_UNSTABLE_START`` if the first step's cost solve (of
+    the loop under the policies of X) failed.
+    """
     previous = np.inf
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
@@ -312,9 +357,10 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float) -> GameSoluti
             if residual <= RESIDUAL_TOL and step > 1:
                 return _accept(prob, g, X, step)
             previous = residual
-            new = solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g))
-            if not np.all(np.isfinite(new)):
-                return None
+            new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g),
+                                GAME_RESTARTS if step == 1 else NEWTON_GAME_RESTARTS)
+            if new is None:
+                return _UNSTABLE_START if step == 1 else None
             change = float(np.linalg.norm(new - X))
             X = new
             if change <= tol * float(np.linalg.norm(X)):
