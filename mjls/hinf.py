@@ -96,7 +96,7 @@ import numpy as np
 import scipy.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import DENSE_LIMIT, moment_matrix
+from ._lyapunov import moment_matrix, single_thread
 from ._sdp import (
     Checks,
     definite_slack,
@@ -143,8 +143,17 @@ H2_RTOL = 1e-6
 GRAMIAN_RTOL = 1e-7
 
 
+#: Unknowns (N n^2) up to which the coupled Gramians of the lower value are one dense
+#: Kronecker LU (all weights at once); beyond, each weight is one matrix-free GMRES solve,
+#: which is faster there (measured on random stable loops).
+GRAMIAN_DENSE_LIMIT = 1000
+
 #: GMRES restarts (of 60 iterations) for one matrix-free Gramian of the lower value.
 GRAMIAN_RESTARTS = 20
+
+#: Largest relative residual (to the sum of the norms of its terms) of a matrix-free
+#: Gramian of the lower value.
+GRAMIAN_RESIDUAL = 1e-12
 
 #: Slow poles of the worst-case loop that get a matched excitation in the lower value.
 MATCHED = 3
@@ -159,16 +168,16 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
     """Coupled observability Gramians for each weight stack R; None if not MS stable.
 
     The check needs no eigenvalues: the operator (a resolvent-positive one) is stable iff
-    its Gramian for the weight I is positive definite, so that weight rides along.  Beyond
-    ``DENSE_LIMIT`` unknowns each weight is one matrix-free solve (``mjls.riccati``).
+    its Gramian for the weight I is positive definite, so that weight rides along.  Up to
+    ``GRAMIAN_DENSE_LIMIT`` unknowns all weights share one dense LU; beyond, each is one
+    matrix-free solve (``mjls.riccati``).  A zero weight has the Gramian 0.
     """
     N, n = A.shape[0], A.shape[1]
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
-    if N * n * n > DENSE_LIMIT:
-        out = [solve_cost(A, Q, discrete, R, GRAMIAN_RESTARTS) for R in [*weights, *probe]]
+    if N * n * n > GRAMIAN_DENSE_LIMIT:
+        out = [_matrix_free(A, Q, discrete, R) for R in [*weights, *probe]]
         # an unconverged solve is no exact Gramian: the caller skips it
-        if not all(_gramian_residual(A, Q, discrete, Z, R) <= 1e-10
-                   for Z, R in zip(out, [*weights, *probe], strict=True)):
+        if any(Z is None for Z in out):
             return None
     else:
         # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i +
@@ -177,7 +186,8 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
         lhs = np.eye(M.shape[0]) - M if discrete else -M
         rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
         try:
-            Z = np.linalg.solve(lhs, rhs)
+            with single_thread():
+                Z = np.linalg.solve(lhs, rhs)
         except np.linalg.LinAlgError:
             return None
         out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
@@ -185,6 +195,26 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
                       and np.linalg.eigvalsh(out[-1])[:, 0].min() > 0):
         return None
     return out[:len(weights)]
+
+
+def _matrix_free(A, Q, discrete, R) -> np.ndarray | None:
+    """One Gramian by GMRES cycles (``mjls.riccati.solve_cost``); None if not converged.
+
+    Near the stability boundary the Gramian is large and a residual relative to R alone is
+    out of reach in floating point; each cycle is therefore judged by the residual
+    relative to the terms of the equation, ``GRAMIAN_RESIDUAL``, and the next one starts
+    from its solution.
+    """
+    if not np.any(R):
+        return np.zeros_like(R)
+    Z = None
+    for _ in range(GRAMIAN_RESTARTS):
+        Z = solve_cost(A, Q, discrete, R, 1, 1e-12, x0=Z)
+        if not np.all(np.isfinite(Z)):
+            return None
+        if _gramian_residual(A, Q, discrete, Z, R) <= GRAMIAN_RESIDUAL:
+            return Z
+    return None
 
 
 def _gramian_residual(A, Q, discrete, Z, R) -> float:
@@ -276,33 +306,112 @@ class WorstCaseDisturbance(NamedTuple):
     frequency: float | None = None
 
 
-def _excitation_forms(A, E, C, F, Q, L, discrete):
-    """Quadratic forms (N_z, N_w, decay) of the energies of z and w in the excitation v."""
-    N, n, l = E.shape
+class _BaseLoop(NamedTuple):
+    """The loop of w = L_i x, its Gramians of the energies of z and w, its mean dynamics.
+
+    ``Zz``, ``Zw``: coupled observability Gramians of A_i + E_i L_i with the weights
+    Ccl_i^T Ccl_i and L_i^T L_i; ``mean``: the matrix of the adjoint of the first-moment
+    operator on the stacked (N n) columns, blockdiag(Acl_i^T) + Q kron I (continuous time)
+    or blockdiag(Acl_i^T) (P kron I) (discrete time).
+    """
+
+    Acl: np.ndarray
+    Ccl: np.ndarray
+    L: np.ndarray
+    Zz: np.ndarray
+    Zw: np.ndarray
+    mean: np.ndarray
+
+
+def _base_loop(A, E, C, F, Q, L, discrete) -> _BaseLoop | None:
+    """The Gramians of the loop w = L x that every excitation of ``L`` shares (None if a
+    solve fails)."""
+    N, n = A.shape[0], A.shape[1]
     Acl, Ccl = A + E @ L, C + F @ L
-    Lt, Et = np.swapaxes(L, 1, 2), np.swapaxes(E, 1, 2)
-    if discrete:
-        found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, Lt @ L], True, check=False)
-        if found is None:
-            return []
-        Zz, Zw = found
-        return [(np.swapaxes(F, 1, 2) @ F + Et @ _expect(Q, Zz) @ E,
-                 np.eye(l) + Et @ _expect(Q, Zw) @ E, None)]
+    found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, np.swapaxes(L, 1, 2) @ L], discrete, check=False)
+    if found is None:
+        return None
+    blocks = scipy.linalg.block_diag(*np.swapaxes(Acl, 1, 2))
+    coupling = np.kron(Q, np.eye(n))
+    mean = blocks @ coupling if discrete else blocks + coupling
+    return _BaseLoop(Acl, Ccl, L, found[0], found[1], mean)
+
+
+def _excited(base: _BaseLoop, E, F, Q, discrete, poles, basis):
+    r"""Forms (N_z, N_w) of the excitation e = H xi, xi' = S xi (xi_{k+1} = S xi_k).
+
+    S = V diag(d) V^H with d = ``poles`` (one real pole, or a pole and its conjugate)
+    repeated l times and V = ``basis`` kron I_l unitary, H = [I_l 0].  The coupled
+    Gramian of the augmented loop (x, xi), [[A_i + E_i L_i, E_i H], [0, S]], is block
+    triangular: its x-x block is the base Gramian Z_i, its cross block X_i solves the
+    coupled Sylvester equation Acl_i^T X_i + X_i S + sum_j q_ij X_j + (Z_i E_i + W_i) H = 0
+    (discrete time: X_i = Acl_i^T E_i(X) S + (Acl_i^T E_i(Z) E_i + W_i) H), with
+    W_i = Ccl_i^T F_i for z and L_i^T for w, and the xi-xi block, the form, solves a
+    coupled Lyapunov equation in S (``_xi_block``).  In the eigenbasis of S the cross
+    blocks are one N n system per pole, its columns X V solving
+    (Acl_i^T + d) Y_i + sum_j q_ij Y_j = -(Z_i E_i + W_i) v (discrete time:
+    Y_i - d Acl_i^T E_i(Y) = (.) v), v the first row of ``basis``.
+    """
+    N, n, l = E.shape
+    V = np.kron(basis, np.eye(l))
+    S = np.real((V * np.repeat(poles, l)) @ V.conj().T)
+    Et = np.swapaxes(E, 1, 2)
+    weights = ((base.Zz, np.swapaxes(base.Ccl, 1, 2) @ F, np.swapaxes(F, 1, 2) @ F),
+               (base.Zw, np.swapaxes(base.L, 1, 2), np.broadcast_to(np.eye(l), (N, l, l))))
+    U = [_expect(Q, Z) if discrete else Z for Z, _, _ in weights]
+    B = np.concatenate([(np.swapaxes(base.Acl, 1, 2) @ Ui @ E if discrete else Ui @ E) + W
+                        for Ui, (_, W, _) in zip(U, weights, strict=True)], axis=2)
+    p, eye = poles[0], np.eye(N * n)
+    with single_thread():
+        first = np.linalg.solve(eye - p * base.mean if discrete else base.mean + p * eye,
+                                B.reshape(N * n, 2 * l)).reshape(N, n, 2 * l)
+    # the second pole is the conjugate of the first, and so is its solution
+    cross = [first] if len(poles) == 1 else [first, first.conj()]
+    sign = 1.0 if discrete else -1.0
     forms = []
-    scale = max(norm2(M) for M in A) + np.max(np.abs(np.diag(Q))) + 1e-12
-    Cz = np.concatenate([Ccl, F], axis=2)
-    Cw = np.concatenate([L, np.repeat(np.eye(l)[None], N, axis=0)], axis=2)
-    for a in _DECAYS * scale:
-        Aa = np.zeros((N, n + l, n + l))
-        Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n:, n:] = Acl, E, -a * np.eye(l)
-        found = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
-                          False, check=False)
-        if found is not None:
-            forms.append((found[0][:, n:, n:], found[1][:, n:, n:], float(a)))
+    for w, (Ui, D) in enumerate(zip(U, [D for _, _, D in weights], strict=True)):
+        Xt = np.concatenate([sign * basis[0, c] * Y[:, :, w * l:(w + 1) * l]
+                             for c, Y in enumerate(cross)], axis=2)
+        X = np.real(Xt @ V.conj().T)
+        G = np.zeros((N, V.shape[0], V.shape[0]))
+        G[:, :l, :] = Et @ _expect(Q, X) @ S if discrete else Et @ X
+        G = G + np.swapaxes(G, 1, 2)
+        G[:, :l, :l] += Et @ Ui @ E + D if discrete else D
+        forms.append(_xi_block(G, Q, poles, V, l, discrete))
     return forms
 
 
-def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED):
+def _xi_block(G, Q, poles, V, l, discrete):
+    """Y with S^T Y_i + Y_i S + sum_j q_ij Y_j + G_i = 0 (Y_i = S^T E_i(Y) S + G_i), S as
+    in ``_excited``: in the eigenbasis, one N x N system per pair of poles."""
+    N = G.shape[0]
+    Ct = V.conj().T @ G @ V
+    Yt = np.empty_like(Ct)
+    for a, pa in enumerate(poles):
+        for b, pb in enumerate(poles):
+            rows, cols = slice(a * l, (a + 1) * l), slice(b * l, (b + 1) * l)
+            s = np.conj(pa) * pb if discrete else np.conj(pa) + pb
+            M = np.eye(N) - s * Q if discrete else -(Q + s * np.eye(N))
+            Yt[:, rows, cols] = np.linalg.solve(
+                M, Ct[:, rows, cols].reshape(N, l * l)).reshape(N, l, l)
+    return sym(np.real(V @ Yt @ V.conj().T))
+
+
+def _excitation_forms(A, E, C, F, Q, L, discrete, base=None):
+    """Quadratic forms (N_z, N_w, decay) of the energies of z and w in the excitation v."""
+    N, l = E.shape[0], E.shape[2]
+    base = _base_loop(A, E, C, F, Q, L, discrete) if base is None else base
+    if base is None:
+        return []
+    if discrete:
+        return [(np.swapaxes(F, 1, 2) @ F + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zz) @ E,
+                 np.eye(l) + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zw) @ E, None)]
+    scale = max(norm2(M) for M in A) + np.max(np.abs(np.diag(Q))) + 1e-12
+    return [(*_excited(base, E, F, Q, False, np.array([-a]), np.ones((1, 1))), float(a))
+            for a in _DECAYS * scale]
+
+
+def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED, base=None):
     """Forms (N_z, N_w, decay, frequency) of excitations matched to the loop's slow poles.
 
     The worst-case loop nears the stability boundary as the level nears the norm; an
@@ -310,9 +419,10 @@ def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED):
     xi' = S xi (xi_{k+1} = S xi_k), pumps it for long, which an impulse does not.  The
     ``count`` poles of the modes' A_i + E_i L_i nearest the boundary are used.
     """
-    N, n, l = E.shape
-    Acl, Ccl = A + E @ L, C + F @ L
-    eig = np.concatenate([np.linalg.eigvals(Ai) for Ai in Acl])
+    base = _base_loop(A, E, C, F, Q, L, discrete) if base is None else base
+    if base is None:
+        return []
+    eig = np.concatenate([np.linalg.eigvals(Ai) for Ai in base.Acl])
     with np.errstate(all="ignore"):
         margin = 1 - np.abs(eig) if discrete else -eig.real
     poles = [p for _, p in sorted(zip(margin, eig, strict=True), key=lambda t: t[0])
@@ -326,23 +436,18 @@ def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED):
             continue
         seen.append(p)
         a, w = (abs(p), abs(np.angle(p))) if discrete else (-p.real, abs(p.imag))
-        turning = w > 1e-9 * max(abs(p), 1e-300)
-        base = np.array([[np.cos(w), np.sin(w)], [-np.sin(w), np.cos(w)]]) * a \
-            if discrete else np.array([[-a, w], [-w, -a]])
-        S = np.kron(base, np.eye(l)) if turning else (
-            (np.sign(p.real) * a if discrete else -a) * np.eye(l))
-        k = S.shape[0]
-        H = np.eye(l, k)
-        Aa = np.zeros((N, n + k, n + k))
-        Aa[:, :n, :n], Aa[:, :n, n:], Aa[:, n:, n:] = Acl, E @ H, S
-        Cz = np.concatenate([Ccl, F @ H], axis=2)
-        Cw = np.concatenate([L, np.broadcast_to(H, (N, l, k))], axis=2)
-        found = _gramians(Aa, Q, [np.swapaxes(Cz, 1, 2) @ Cz, np.swapaxes(Cw, 1, 2) @ Cw],
-                          discrete, check=False)
-        if found is None:
-            continue
-        Zz, Zw = found
-        forms.append((Zz[:, n:, n:], Zw[:, n:, n:], float(a), float(w) if turning else 0.0))
+        # a negative real pole (discrete time, w = pi) does not turn: e_k = (-a)^k v
+        turning = abs(p.imag) > 1e-9 * max(abs(p), 1e-300)
+        if turning:
+            # xi = (xi_1, xi_2) turns at the frequency w: S's eigenvectors are (1, +-i)
+            first = a * np.exp(1j * w) if discrete else complex(-a, w)
+            pair = np.array([first, np.conj(first)])
+            basis = np.array([[1.0, 1.0], [1j, -1j]]) / math.sqrt(2.0)
+            Nz, Nw = _excited(base, E, F, Q, discrete, pair, basis)
+        else:
+            real = np.sign(p.real) * a if discrete else -a
+            Nz, Nw = _excited(base, E, F, Q, discrete, np.array([real]), np.ones((1, 1)))
+        forms.append((Nz, Nw, float(a), float(w) if turning or (discrete and p.real < 0) else 0.0))
     return forms
 
 
@@ -362,8 +467,11 @@ def best_disturbance(A, E, C, F, Q, L, discrete, best=None) -> WorstCaseDisturba
     N, l = E.shape[0], E.shape[2]
     if best is None:
         best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
-    forms = [(*f, None) for f in _excitation_forms(A, E, C, F, Q, L, discrete)]
-    for Nz, Nw, a, freq in forms + _matched_forms(A, E, C, F, Q, L, discrete):
+    base = _base_loop(A, E, C, F, Q, L, discrete)
+    if base is None:
+        return best
+    forms = [(*f, None) for f in _excitation_forms(A, E, C, F, Q, L, discrete, base=base)]
+    for Nz, Nw, a, freq in forms + _matched_forms(A, E, C, F, Q, L, discrete, base=base):
         for i in range(N):
             try:
                 w, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
