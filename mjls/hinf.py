@@ -326,9 +326,10 @@ class _BaseLoop(NamedTuple):
 def _base_loop(A, E, C, F, Q, L, discrete) -> _BaseLoop | None:
     """The Gramians of the loop w = L x that every excitation of ``L`` shares (None if a
     solve fails)."""
-    N, n = A.shape[0], A.shape[1]
+    n = A.shape[1]
     Acl, Ccl = A + E @ L, C + F @ L
-    found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, np.swapaxes(L, 1, 2) @ L], discrete, check=False)
+    found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, np.swapaxes(L, 1, 2) @ L],
+                      discrete, check=False)
     if found is None:
         return None
     blocks = scipy.linalg.block_diag(*np.swapaxes(Acl, 1, 2))
@@ -399,7 +400,7 @@ def _xi_block(G, Q, poles, V, l, discrete):
 
 def _excitation_forms(A, E, C, F, Q, L, discrete, base=None):
     """Quadratic forms (N_z, N_w, decay) of the energies of z and w in the excitation v."""
-    N, l = E.shape[0], E.shape[2]
+    l = E.shape[2]
     base = _base_loop(A, E, C, F, Q, L, discrete) if base is None else base
     if base is None:
         return []
