@@ -164,18 +164,21 @@ _DECAYS = np.logspace(-2, 1, 7)
 
 # -- exact quadratic forms: coupled observability Gramians -------------------------------------
 def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
-              check: bool = True) -> list | None:
+              check: bool = True, guess: list | None = None) -> list | None:
     """Coupled observability Gramians for each weight stack R; None if not MS stable.
 
     The check needs no eigenvalues: the operator (a resolvent-positive one) is stable iff
     its Gramian for the weight I is positive definite, so that weight rides along.  Up to
     ``GRAMIAN_DENSE_LIMIT`` unknowns all weights share one dense LU; beyond, each is one
-    matrix-free solve (``mjls.riccati``).  A zero weight has the Gramian 0.
+    matrix-free solve (``mjls.riccati``), started from ``guess`` (one stack or None per
+    weight) if given.  A zero weight has the Gramian 0.
     """
     N, n = A.shape[0], A.shape[1]
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
     if N * n * n > GRAMIAN_DENSE_LIMIT:
-        out = [_matrix_free(A, Q, discrete, R) for R in [*weights, *probe]]
+        starts = [None] * (len(weights) + len(probe)) if guess is None else guess
+        out = [_matrix_free(A, Q, discrete, R, Z0)
+               for R, Z0 in zip([*weights, *probe], starts, strict=True)]
         # an unconverged solve is no exact Gramian: the caller skips it
         if any(Z is None for Z in out):
             return None
@@ -191,23 +194,26 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
         except np.linalg.LinAlgError:
             return None
         out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
-    if check and not (np.all(np.isfinite(out[-1]))
-                      and np.linalg.eigvalsh(out[-1])[:, 0].min() > 0):
+    if check and not _positive(out[-1]):
         return None
     return out[:len(weights)]
 
 
-def _matrix_free(A, Q, discrete, R) -> np.ndarray | None:
+def _positive(Z: np.ndarray) -> bool:
+    """Every matrix of the stack is positive definite (and finite)."""
+    return bool(np.all(np.isfinite(Z)) and np.linalg.eigvalsh(Z)[:, 0].min() > 0)
+
+
+def _matrix_free(A, Q, discrete, R, Z=None) -> np.ndarray | None:
     """One Gramian by GMRES cycles (``mjls.riccati.solve_cost``); None if not converged.
 
     Near the stability boundary the Gramian is large and a residual relative to R alone is
     out of reach in floating point; each cycle is therefore judged by the residual
     relative to the terms of the equation, ``GRAMIAN_RESIDUAL``, and the next one starts
-    from its solution.
+    from its solution (the first from ``Z`` if given).
     """
     if not np.any(R):
         return np.zeros_like(R)
-    Z = None
     for _ in range(GRAMIAN_RESTARTS):
         Z = solve_cost(A, Q, discrete, R, 1, 1e-12, x0=Z)
         if not np.all(np.isfinite(Z)):
@@ -234,21 +240,28 @@ def _worst_feedback(A, E, C, F, Q, g, discrete, L, maxiter=30):
     """Policy iteration for the maximising disturbance w = L_i x of the game at gamma^2 = g.
 
     Starts from gains ``L`` whose loop is mean-square stable and returns the last gains
-    whose loop A_i + E_i L_i is still mean-square stable.
+    whose loop A_i + E_i L_i is still mean-square stable.  The steps stop when the value
+    Z no longer moves, or when its change stops shrinking at the rounding level (near
+    the norm the solution is nearly singular and further steps only reshuffle rounding).
     """
-    l = E.shape[2]
-    best, previous = L, None
+    N, n, l = E.shape
+    best, previous, step, guess = L, None, math.inf, None
     Ft, Et = np.swapaxes(F, 1, 2), np.swapaxes(E, 1, 2)
+    # the stability probe of _gramians, kept here to warm-start its matrix-free solve too
+    probe = np.broadcast_to(np.eye(n), (N, n, n))
     for _ in range(maxiter):
         Ccl = C + F @ L
         R = np.swapaxes(Ccl, 1, 2) @ Ccl - g * np.swapaxes(L, 1, 2) @ L
-        Z = _gramians(A + E @ L, Q, [R], discrete)
-        if Z is None:
+        found = _gramians(A + E @ L, Q, [R, probe], discrete, check=False, guess=guess)
+        if found is None or not _positive(found[1]):
             break
-        Z, best = Z[0], L
-        if previous is not None and np.max(np.abs(Z - previous)) <= 1e-12 * max(
-                1.0, np.max(np.abs(Z))):
-            break
+        guess = found
+        Z, best = found[0], L
+        if previous is not None:
+            step, last = float(np.max(np.abs(Z - previous))), step
+            size = max(1.0, float(np.max(np.abs(Z))))
+            if step <= 1e-12 * size or (step <= 1e-9 * size and step > 0.5 * last):
+                break
         previous = Z
         if discrete:
             EZ = _expect(Q, Z)

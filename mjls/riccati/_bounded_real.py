@@ -251,8 +251,14 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
     scale = 1.0 / (gamma0 * e_size * c_size)
     C, F = C / gamma0, F / gamma0
 
+    evaluated: dict = {}
+
     def lower_value(L):
-        return best_disturbance(A, E, C, F, G, L, discrete)
+        # the bisection may hand the same policies back (an unchanged best level)
+        key = L.tobytes()
+        if key not in evaluated:
+            evaluated[key] = best_disturbance(A, E, C, F, G, L, discrete)
+        return evaluated[key]
 
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
     d = found.direction
