@@ -352,7 +352,8 @@ def _base_loop(A, E, C, F, Q, L, discrete) -> _BaseLoop | None:
 
 
 def _excited(base: _BaseLoop, E, F, Q, discrete, poles, basis):
-    r"""Forms (N_z, N_w) of the excitation e = H xi, xi' = S xi (xi_{k+1} = S xi_k).
+    r"""Forms (N_z, N_w) of the excitation e = H xi, xi' = S xi (xi_{k+1} = S xi_k), or
+    None if a solve is singular (an excitation that does not decay).
 
     S = V diag(d) V^H with d = ``poles`` (one real pole, or a pole and its conjugate)
     repeated l times and V = ``basis`` kron I_l unitary, H = [I_l 0].  The coupled
@@ -376,9 +377,12 @@ def _excited(base: _BaseLoop, E, F, Q, discrete, poles, basis):
     B = np.concatenate([(np.swapaxes(base.Acl, 1, 2) @ Ui @ E if discrete else Ui @ E) + W
                         for Ui, (_, W, _) in zip(U, weights, strict=True)], axis=2)
     p, eye = poles[0], np.eye(N * n)
-    with single_thread():
-        first = np.linalg.solve(eye - p * base.mean if discrete else base.mean + p * eye,
-                                B.reshape(N * n, 2 * l)).reshape(N, n, 2 * l)
+    try:
+        with single_thread():
+            first = np.linalg.solve(eye - p * base.mean if discrete else base.mean + p * eye,
+                                    B.reshape(N * n, 2 * l)).reshape(N, n, 2 * l)
+    except np.linalg.LinAlgError:
+        return None
     # the second pole is the conjugate of the first, and so is its solution
     cross = [first] if len(poles) == 1 else [first, first.conj()]
     sign = 1.0 if discrete else -1.0
@@ -391,7 +395,10 @@ def _excited(base: _BaseLoop, E, F, Q, discrete, poles, basis):
         G[:, :l, :] = Et @ _expect(Q, X) @ S if discrete else Et @ X
         G = G + np.swapaxes(G, 1, 2)
         G[:, :l, :l] += Et @ Ui @ E + D if discrete else D
-        forms.append(_xi_block(G, Q, poles, V, l, discrete))
+        try:
+            forms.append(_xi_block(G, Q, poles, V, l, discrete))
+        except np.linalg.LinAlgError:
+            return None
     return forms
 
 
@@ -421,8 +428,9 @@ def _excitation_forms(A, E, C, F, Q, L, discrete, base=None):
         return [(np.swapaxes(F, 1, 2) @ F + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zz) @ E,
                  np.eye(l) + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zw) @ E, None)]
     scale = max(norm2(M) for M in A) + np.max(np.abs(np.diag(Q))) + 1e-12
-    return [(*_excited(base, E, F, Q, False, np.array([-a]), np.ones((1, 1))), float(a))
-            for a in _DECAYS * scale]
+    found = [(_excited(base, E, F, Q, False, np.array([-a]), np.ones((1, 1))), float(a))
+             for a in _DECAYS * scale]
+    return [(*pair, a) for pair, a in found if pair is not None]
 
 
 def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED, base=None):
@@ -457,11 +465,13 @@ def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED, base=None):
             first = a * np.exp(1j * w) if discrete else complex(-a, w)
             pair = np.array([first, np.conj(first)])
             basis = np.array([[1.0, 1.0], [1j, -1j]]) / math.sqrt(2.0)
-            Nz, Nw = _excited(base, E, F, Q, discrete, pair, basis)
+            found = _excited(base, E, F, Q, discrete, pair, basis)
         else:
             real = np.sign(p.real) * a if discrete else -a
-            Nz, Nw = _excited(base, E, F, Q, discrete, np.array([real]), np.ones((1, 1)))
-        forms.append((Nz, Nw, float(a), float(w) if turning or (discrete and p.real < 0) else 0.0))
+            found = _excited(base, E, F, Q, discrete, np.array([real]), np.ones((1, 1)))
+        if found is not None:
+            forms.append((*found, float(a),
+                          float(w) if turning or (discrete and p.real < 0) else 0.0))
     return forms
 
 
