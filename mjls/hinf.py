@@ -62,7 +62,12 @@ output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
    in the worst mode, is adapted and of finite energy; :math:`\|z\|_2^2` and
    :math:`\|w\|_2^2` are quadratic forms in :math:`v` given exactly by coupled observability
    Gramians, and the largest ratio (a generalised eigenvalue) is a lower value
-   :math:`\gamma_\downarrow \le \|\mathcal G\|_\infty`.  By completion of squares the ratio
+   :math:`\gamma_\downarrow \le \|\mathcal G\|_\infty`.  The Gramian of the loop
+   augmented by the excitation's own state is block triangular, so the forms of every
+   excitation of one :math:`L` follow from two Gramians of the loop
+   :math:`A_i + E_i L_i` (the energies of :math:`z` and :math:`w`) and, per excitation,
+   a coupled Sylvester equation of :math:`N n l` unknowns and a Lyapunov equation of
+   :math:`N l^2`, both diagonal in the excitation's eigenbasis.  By completion of squares the ratio
    is :math:`\gamma^2 (1 - \|e\|^2/\|w\|^2)`, which tends to the norm as the worst-case loop
    approaches the stability boundary, so the bracket is tight.
 
@@ -79,7 +84,7 @@ Todorov 2013, ch. 5; Costa, Fragoso and Marques 2005, ch. 4).  The certificate s
 value next to the exact :func:`mjls.h2_norm`.
 
 cvxpy is imported when one of these functions is called, not by ``import mjls``.  The
-module is longer than most (about 780 lines) because the two-sided certificate needs its own
+module is longer than most (about 1000 lines) because the two-sided certificate needs its own
 policy-iteration and excitation machinery (its exact Gramians solve the adjoint of the
 second-moment operator of ``mjls._lyapunov``), which the H2 certificate and
 ``mjls.norm_synthesis`` reuse; split, the pieces would only import each other.
@@ -291,7 +296,7 @@ class WorstCaseDisturbance(NamedTuple):
     mode : int
         Initial mode.
     vector : ndarray
-        :math:`v`, unit norm, shape (l,) (2 l for a matched excitation).
+        :math:`v`, unit norm, shape (l,) (2 l for a matched excitation of a complex pole).
     feedback : ndarray
         :math:`L_i`, shape (N, l, n).
     decay : float or None
@@ -300,7 +305,10 @@ class WorstCaseDisturbance(NamedTuple):
     gain : float
         Its exact mean-square gain :math:`\|z\|_2/\|w\|_2` (the lower value).
     frequency : float or None
-        :math:`\omega` of a matched excitation, else None.
+        :math:`\omega` of a matched excitation, else None.  A matched excitation of a
+        real pole has ``vector`` of shape (l,) and :math:`\omega = 0`, or
+        :math:`\omega = \pi` for a negative discrete-time pole,
+        :math:`e_k = (-a)^k v`.
 
     Examples
     --------
