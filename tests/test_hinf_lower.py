@@ -111,20 +111,39 @@ def test_impulse_forms_equal_the_gramians_of_the_loop():
     assert relative(Nz, Rz) < 1e-10 and relative(Nw, Rw) < 1e-10
 
 
+def near_boundary(A, Q, dt, margin):
+    """The modes shifted (scaled) so that the mean-square abscissa is -margin |abscissa|
+    (the spectral radius 1 - margin)."""
+    N, n = A.shape[0], A.shape[1]
+    verdict = mjls.ms_stability(mjls.MarkovJumpSystem(A, np.zeros((N, n, 0)), np.eye(n), Q,
+                                                      dt=dt))
+    if dt:
+        return A * np.sqrt((1 - margin) / verdict.radius)
+    return A - 0.5 * verdict.abscissa * (1 - margin) * np.eye(n)
+
+
+@pytest.mark.parametrize("margin", [None, 1e-6])
 @pytest.mark.parametrize("dt", [0.0, 1.0])
-def test_matrix_free_gramians_equal_the_dense_ones(dt, monkeypatch):
-    """Beyond the dense limit the same equations are solved by GMRES."""
+def test_matrix_free_gramians_equal_the_dense_ones(dt, margin, monkeypatch):
+    """Beyond the dense limit the same equations are solved by GMRES, also near the
+    stability boundary, where the Gramian is large (about 1/margin)."""
     rng = np.random.default_rng(5)
     N, n = 3, 12
     A = stable_modes(rng, N, n, dt)
     Q = transition_matrix(rng, N) if dt else rate_matrix(rng, N)
+    if margin is not None:
+        A = near_boundary(A, Q, dt, margin)
     R = [np.stack([M.T @ M for M in rng.normal(size=(N, 2, n))])]
     M = adjoint_matrix(A, Q, dt)
     lhs = np.eye(M.shape[0]) - M if dt else -M
     dense = np.linalg.solve(lhs, R[0].reshape(-1)).reshape(N, n, n)
     monkeypatch.setattr(mjls.hinf, "GRAMIAN_DENSE_LIMIT", 0)
     (free,) = _gramians(A, Q, R, bool(dt))
-    assert relative(free, dense) < 1e-9
+    terms = M @ free.reshape(-1), free.reshape(-1), R[0].reshape(-1)
+    residual = (terms[0] - terms[1] if dt else terms[0]) + terms[2]
+    assert np.linalg.norm(residual) <= 1e-11 * sum(np.linalg.norm(t) for t in terms)
+    # the conditioning (about 1/margin) bounds the agreement with the dense solve
+    assert relative(free, dense) < 1e-9 * (1.0 if margin is None else 1 / margin)
 
 
 @pytest.mark.parametrize("dt", [0.0, 1.0])
