@@ -67,9 +67,9 @@ output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
    excitation of one :math:`L` follow from two Gramians of the loop
    :math:`A_i + E_i L_i` (the energies of :math:`z` and :math:`w`) and, per excitation,
    a coupled Sylvester equation of :math:`N n l` unknowns and a Lyapunov equation of
-   :math:`N l^2`, both diagonal in the excitation's eigenbasis.  By completion of squares the ratio
-   is :math:`\gamma^2 (1 - \|e\|^2/\|w\|^2)`, which tends to the norm as the worst-case loop
-   approaches the stability boundary, so the bracket is tight.
+   :math:`N l^2`, both diagonal in the excitation's eigenbasis.  By completion of squares
+   the ratio is :math:`\gamma^2 (1 - \|e\|^2/\|w\|^2)`, which tends to the norm as the
+   worst-case loop approaches the stability boundary, so the bracket is tight.
 
 ``.norm`` is :math:`\gamma_\uparrow`; ``.verified`` says that the bracket
 :math:`[\gamma_\downarrow, \gamma_\uparrow]` is narrower than ``rtol`` relative.
