@@ -233,6 +233,95 @@ def test_hinf_tuning_improves_the_certified_norm():
     assert mjls.hinf_norm(loop, feedthrough=F).norm == pytest.approx(res.norm, rel=1e-6)
 
 
+@pytest.mark.slow
+def test_search_upper_value_is_certified_and_close_to_the_norm():
+    from mjls.tuning.upper import upper_value
+
+    # one mode: a lightly damped resonance, against control.linfnorm
+    A, B, C = [[0.0, 1.0], [-1.0, -0.4]], [[0.0], [1.0]], [[1.0, 0.0]]
+    norm = control.linfnorm(control.ss(A, B, C, 0.0))[0]
+    value = upper_value(mjls.MarkovJumpSystem(A, B, C, [[0.0]]), np.zeros((1, 1, 1)), 1.0,
+                        1e-2)
+    assert norm < value <= norm * (1 + 1.1e-2)
+    # two modes with feedthrough: above the certified lower value, within rtol of the norm
+    loop, F = _cost(acc_system(), input="disturbance").hinf_loop(
+        np.array([[[-1.0, -1.5]], [[-2.0, -2.0]]]))
+    cert = mjls.hinf_norm(loop, feedthrough=F)
+    for guess in (0.1, 10.0):
+        value = upper_value(loop, F, guess, 1e-2)
+        assert cert.bracket[0] <= value <= cert.norm * (1 + 1.1e-2)
+
+
+def _solver_error():
+    return mjls.SolverError("injected failure", solver="test", status="injected")
+
+
+def _failing_at(calls, every, error=_solver_error):
+    """A wrapper of a function that raises ``error()`` at every ``every``-th call."""
+    def wrap(function):
+        def failing(*args, **kw):
+            calls.append(len(calls))
+            if len(calls) % every == 0:
+                raise error()
+            return function(*args, **kw)
+        return failing
+    return wrap
+
+
+@pytest.mark.slow
+def test_hinf_polish_moves_on_from_trial_points_whose_evaluation_fails(monkeypatch):
+    from mjls.tuning import optimise
+
+    calls = []
+    monkeypatch.setattr(optimise, "upper_value", _failing_at(calls, 3)(optimise.upper_value))
+    sys = acc_system()
+    res = mjls.tune(sys, input="disturbance", criterion="hinf", rng=0, restarts=0,
+                    hinf_evaluations=20)
+    assert len(calls) >= 6  # failures happened, and the search went on
+    assert res.certificate.verified and res.norm <= res.history[0]
+    loop, F = _cost(sys, input="disturbance").hinf_loop(np.stack(res.gains))
+    assert mjls.hinf_norm(loop, feedthrough=F).norm == pytest.approx(res.norm, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_hinf_certification_failure_falls_back_to_the_h2_design(monkeypatch):
+    from mjls.tuning import optimise
+
+    sys = acc_system()
+    common = dict(input="disturbance", rng=0, restarts=0)
+    h2 = mjls.tune(sys, **common)
+    # the end point's certification fails: the H2 design is certified instead
+    first = []
+
+    def fail_first(*args, **kw):
+        first.append(1)
+        if len(first) == 1:
+            raise _solver_error()
+        return mjls.hinf_norm(*args, **kw)
+
+    monkeypatch.setattr(optimise, "hinf_norm", fail_first)
+    res = mjls.tune(sys, criterion="hinf", hinf_evaluations=20, **common)
+    assert len(first) == 2 and res.certificate.verified
+    np.testing.assert_array_equal(np.stack(res.gains), np.stack(h2.gains))
+    loop, F = _cost(sys, input="disturbance").hinf_loop(np.stack(res.gains))
+    assert mjls.hinf_norm(loop, feedthrough=F).norm == pytest.approx(res.norm, rel=1e-6)
+    # no certificate at all: no gains
+    infeasible = _failing_at([], 1, lambda: mjls.InfeasibleError("injected"))
+    monkeypatch.setattr(optimise, "hinf_norm", infeasible(mjls.hinf_norm))
+    with pytest.raises(mjls.SolverError, match="failed on every candidate"):
+        mjls.tune(sys, criterion="hinf", hinf_evaluations=20, **common)
+
+
+def test_hinf_polish_does_not_swallow_bad_input(monkeypatch):
+    from mjls.tuning import optimise
+
+    bad_input = _failing_at([], 1, lambda: ValueError("injected failure"))
+    monkeypatch.setattr(optimise, "upper_value", bad_input(optimise.upper_value))
+    with pytest.raises(ValueError, match="injected failure"):
+        mjls.tune(acc_system(), input="disturbance", criterion="hinf", rng=0, restarts=0,
+                  maxiter=5, hinf_evaluations=3)
+
+
 def test_no_stabilising_start_is_a_clear_error():
     # Mode 0 is unstable and its input does not reach the state.
     sys = mjls.MarkovJumpSystem([[[1.0]], [[1.0]]], [[[0.0]], [[0.0]]], [[1.0]],

@@ -26,14 +26,19 @@ iterates never leave the constraint set, at the price of a design slightly insid
 
 **H-infinity** (``criterion="hinf"``).  The norm is a maximum over frequencies and
 disturbances, not differentiable where the worst case switches, and :func:`mjls.hinf_norm`
-(two SDPs and a worst-case-disturbance check per call) gives a certified value but no
-gradient.  So the gains are first tuned on the smooth H2 cost of the same loop (white noise
-in the disturbance channels: a surrogate that penalises every direction the disturbance
-can excite), and that design is then polished by Nelder-Mead on the certified upper value
-of :func:`mjls.hinf_norm`, a derivative-free method that tolerates the kinks, with a budget
-of ``hinf_evaluations`` calls.  It is local and without a convergence guarantee: what is
-returned is the certified value of the best point found, never below what the analysis
-proves.
+gives a certified bracket but no gradient.  So the gains are first tuned on the smooth H2
+cost of the same loop (white noise in the disturbance channels: a surrogate that penalises
+every direction the disturbance can excite), and that design is then polished by
+Nelder-Mead, a derivative-free method that tolerates the kinks, with a budget of
+``hinf_evaluations`` trial points.  A trial point is ranked by a certified upper value of
+its norm from coupled Riccati level tests alone (``mjls.tuning.upper``, to the relative
+accuracy :data:`SEARCH_RTOL`), which needs none of the explicit disturbances that make up
+most of the cost of :func:`mjls.hinf_norm`.  A trial point whose evaluation fails
+numerically counts as ``inf`` (the search moves on; nothing is proven there).  Only the end
+point is certified by :func:`mjls.hinf_norm` at its own ``rtol``; should that solve fail, the
+H2 design it started from is certified instead, and without a successful certificate no
+gains are returned.  The search is local and without a convergence guarantee: what is
+returned is the certified value of the point found, never below what the analysis proves.
 
 **Starts.**  ``initial`` if given; else, on the design plant, the mode-observed LQ gains of
 :func:`mjls.lqr` mapped onto the measurements by least squares (:math:`K_i C_i \approx
@@ -62,6 +67,7 @@ from ..moments import ms_stability
 from .problem import TuneProblem
 from .result import TuneResult
 from .structure import GainStructure
+from .upper import upper_value
 
 __all__ = ["tune"]
 
@@ -86,8 +92,16 @@ GTOL = 1e-8
 #: optimum mapped onto the measurements does not.
 LQR_SCALES = (1.0, 10.0, 100.0, 1000.0)
 
-#: Default number of :func:`mjls.hinf_norm` calls of the H-infinity polish.
+#: Default number of trial points of the H-infinity polish.
 HINF_EVALUATIONS = 60
+
+#: Relative accuracy of the certified upper values that rank the polish's trial points.
+SEARCH_RTOL = 1e-2
+
+#: Failures of a numerical evaluation at one point: nothing is proven there.  An
+#: InfeasibleError of ``mjls.hinf_norm`` on a loop already found mean-square stable (whose
+#: norm is finite) is one of them.
+NUMERICAL_FAILURES = (SolverError, InfeasibleError, np.linalg.LinAlgError, ArithmeticError)
 
 
 class _Objective:
@@ -227,33 +241,75 @@ def _restart_points(theta0: np.ndarray, objective: _Objective, restarts: int,
     return points
 
 
+def _search_value(problem: TuneProblem, K: np.ndarray, decay: float | None,
+                  guess: float) -> float:
+    """Worst certified upper value of the H-infinity norm over the loops (inf: unstable)."""
+    h2 = [c.evaluate(K, False, decay).cost for c in problem.costs]
+    if not all(math.isfinite(c) for c in h2):
+        return math.inf
+    guess = guess if math.isfinite(guess) else math.sqrt(max(h2)) + 1e-12
+    return max(upper_value(*c.hinf_loop(K), guess, SEARCH_RTOL) for c in problem.costs)
+
+
+def _guarded(evaluate):
+    """``evaluate`` with a numerical failure at a point counted as ``inf`` at that point."""
+    def value(*args) -> float:
+        try:
+            return evaluate(*args)
+        except NUMERICAL_FAILURES:
+            return math.inf
+    return value
+
+
 def _polish_hinf(problem: TuneProblem, structure: GainStructure, theta0: np.ndarray,
                  decay: float | None, evaluations: int):
-    """Nelder-Mead on the certified worst H-infinity value, from theta0 (module docstring)."""
+    """Nelder-Mead on the certified upper values, from theta0 (module docstring).
+
+    Returns the points to certify, the best first, the history and the iterations.
+    """
     seen: dict[bytes, float] = {}
+    search = _guarded(_search_value)
 
     def value(theta: np.ndarray) -> float:
         key = theta.tobytes()
         if key not in seen:
-            K = structure.gains(theta)
-            stable = all(math.isfinite(c.evaluate(K, False, decay).cost)
-                         for c in problem.costs)
-            seen[key] = max(_hinf(c, K).norm for c in problem.costs) if stable else math.inf
+            finite = [v for v in seen.values() if math.isfinite(v)]
+            guess = min(finite) if finite else math.inf
+            seen[key] = search(problem, structure.gains(theta), decay, guess)
         return seen[key]
 
     start = value(theta0)
     history = [start]
-    res = scipy.optimize.minimize(value, theta0, method="Nelder-Mead",
-                                  callback=lambda xk: history.append(value(xk)),
-                                  options={"maxfev": evaluations, "xatol": 1e-6,
-                                           "fatol": 1e-6 * start})
-    theta = res.x if res.fun < start else theta0
-    return theta, np.array(history), int(res.nit)
+    with np.errstate(all="ignore"):
+        res = scipy.optimize.minimize(value, theta0, method="Nelder-Mead",
+                                      callback=lambda xk: history.append(value(xk)),
+                                      options={"maxfev": evaluations, "xatol": 1e-6,
+                                               "fatol": 1e-6 * start
+                                               if math.isfinite(start) else 0.0})
+    points = [res.x, theta0] if res.fun < start else [theta0]
+    return points, np.array(history), int(res.nit)
 
 
 def _hinf(cost, K):
     loop, F = cost.hinf_loop(K)
     return hinf_norm(loop, feedthrough=F)
+
+
+class _CertificationFailed(Exception):
+    """mjls.hinf_norm failed numerically on the loop of a candidate (its cause)."""
+
+
+def _certified(problem, structure, points, decay):
+    """The first of ``points`` that ``_verify`` certifies, with its facts."""
+    failures = []
+    for theta in points:
+        try:
+            return theta, _verify(problem, structure, theta, "hinf", decay)
+        except _CertificationFailed as err:
+            failures.append(str(err.__cause__).split("\n")[0])
+    raise SolverError("tune: mjls.hinf_norm failed on every candidate of the H-infinity "
+                      f"polish ({'; '.join(failures)})", solver="tune",
+                      status="certification failed")
 
 
 def _verify(problem: TuneProblem, structure: GainStructure, theta: np.ndarray,
@@ -270,7 +326,10 @@ def _verify(problem: TuneProblem, structure: GainStructure, theta: np.ndarray,
                               f"abscissa {verdict.abscissa:.4g}, required <= {limit:g})",
                               solver="tune", status="verification failed")
         if criterion == "hinf":
-            cert = _hinf(cost, K)
+            try:
+                cert = _hinf(cost, K)
+            except NUMERICAL_FAILURES as err:
+                raise _CertificationFailed from err
             norms.append(float(cert.norm))
             certs.append(cert)
         else:
@@ -357,7 +416,8 @@ def tune(
     maxiter : int
         Iterations of each BFGS run (default ``MAXITER`` = 400).
     hinf_evaluations : int
-        :func:`mjls.hinf_norm` calls of the H-infinity polish (default 60).
+        Trial points of the H-infinity polish (default 60), each ranked by a certified
+        upper value of its norm; :func:`mjls.hinf_norm` certifies the end point.
 
     Returns
     -------
@@ -370,9 +430,10 @@ def tune(
     ValueError
         On bad arguments.
     mjls.SolverError
-        If no start is stabilising (the message names every start tried), or if the
-        result fails the exact test: the local search failed, which proves nothing about
-        the structure.
+        If no start is stabilising (the message names every start tried), if the result
+        fails the exact test, or (``'hinf'``) if :func:`mjls.hinf_norm` fails on the end
+        point and on the H2 design alike: the local search failed, which proves nothing
+        about the structure.
 
     Examples
     --------
@@ -408,9 +469,11 @@ def tune(
     runs = [_run_bfgs(objective, theta, maxiter) for theta in points]
     theta, history, iterations = min(runs, key=lambda r: objective.worst(r[0]))
     if criterion == "hinf":
-        theta, history, iterations = _polish_hinf(problem, structure, theta, decay,
-                                                  hinf_evaluations)
-    norms, loop, abscissa, cert = _verify(problem, structure, theta, criterion, decay)
+        points, history, iterations = _polish_hinf(problem, structure, theta, decay,
+                                                   hinf_evaluations)
+        theta, (norms, loop, abscissa, cert) = _certified(problem, structure, points, decay)
+    else:
+        norms, loop, abscissa, cert = _verify(problem, structure, theta, criterion, decay)
     outputs = None if detector is None else tuple(detector.output_names)
     return TuneResult(
         gains=tuple(structure.stack(theta)), closed_loop=loop,

@@ -62,8 +62,9 @@ class TuneResult(DesignResult):
         The tuned parameters (``gains == structure.stack(theta)``).
     history : ndarray
         The H2 norm after each BFGS iteration of the best run, starting at its start; for
-        ``'Hinf'`` the certified H-infinity value after each Nelder-Mead iteration of the
-        polish, starting at the H2 design.
+        ``'Hinf'`` the certified upper value of the H-infinity norm that ranks the trial
+        points (``mjls.tuning.upper``) after each Nelder-Mead iteration of the polish,
+        starting at the H2 design.
     start : str
         Name of the start the best run came from.
     starts : tuple of (str, float)
