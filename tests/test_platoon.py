@@ -322,6 +322,18 @@ def test_seeded_and_reproducible(small_study):
     assert not np.array_equal(other.run(2, 2, "IDM").mean, first.mean)
 
 
+@pytest.mark.slow
+def test_results_do_not_depend_on_jobs(small_study):
+    # the pool makes the designs and starts each design's runs as soon as it is made
+    pooled = run_study([2], [2, 3], n_paths=400, horizon=3.0, seed=5, designs=FAST, jobs=2)
+    assert list(pooled.designs) == list(small_study.designs)
+    assert pooled.unavailable == small_study.unavailable
+    for run, again in zip(small_study.runs, pooled.runs, strict=True):
+        assert (run.design, run.scenario) == (again.design, again.scenario)
+        np.testing.assert_array_equal(again.mean, run.mean)
+        np.testing.assert_array_equal(again.l2_gain, run.l2_gain)
+
+
 def test_platoon_idm_with_one_follower_is_the_acc_idm():
     idm = PlatoonIDM(0.05, platoon_chain(1, LOW_MISDETECTION).factors)
     acc = IDMController(0.05, initial_speed=1.0, initial_gap=10.0)

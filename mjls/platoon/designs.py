@@ -61,8 +61,9 @@ CRITERIA = ("PGC", "Hinf")
 #: acceptable), so 1 m of gap error costs as much as 3 m/s^2 of command.
 CONTROL_WEIGHT = float(np.sqrt(LQ_WEIGHTS[1][0, 0]))
 
-#: :func:`mjls.hinf_norm` calls of the H-infinity own-flag design's polish.
-HINF_EVALUATIONS = 12
+#: Trial points of the H-infinity own-flag design's polish (each a certified Riccati upper
+#: value; :func:`mjls.hinf_norm` certifies only the end point).
+HINF_EVALUATIONS = 40
 
 
 @dataclass(frozen=True, eq=False)
@@ -224,9 +225,10 @@ def decentralised_design(vehicles: int, criterion: str = "PGC") -> PlatoonDesign
     ``gamma1``), so the three designs meet the same decay requirement; the isolated start
     satisfies it with room (abscissa -1.69).  ``'Hinf'``: the certified H-infinity norm of
     :func:`mjls.tune` from the leader's acceleration (``input='disturbance'``) to ``z``; that
-    criterion also counts the measurement noise as a disturbance input, and it is polished
-    with only :data:`HINF_EVALUATIONS` calls of :func:`mjls.hinf_norm` (each takes seconds
-    at K = 3), so it is essentially the H2 surrogate of :func:`mjls.tune`, certified.
+    criterion also counts the measurement noise as a disturbance input.  Its polish ranks
+    :data:`HINF_EVALUATIONS` trial points by certified upper values from Riccati level
+    tests, and :func:`mjls.hinf_norm` certifies the end point once (most of the design's
+    time from K = 2 on).
 
     Raises
     ------

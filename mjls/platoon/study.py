@@ -34,7 +34,7 @@ import multiprocessing
 import sys as _sys
 import time as _time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -96,9 +96,9 @@ SAMPLE_PERIOD = 0.05
 #: (:func:`follower_gains`).
 REACH_RTOL = 1e-10
 
-#: Largest platoon for which the study runs the H-infinity own-flag design: its
-#: derivative-free polish calls :func:`mjls.hinf_norm` on the whole platoon, seconds per
-#: call at K = 3 and far more at K = 4.
+#: Largest platoon for which the study runs the H-infinity own-flag design: its certificate
+#: is :func:`mjls.hinf_norm` on the whole platoon with the measurement noise as disturbance
+#: inputs (n = 2K states, 2K + 1 inputs, 2^K modes), minutes at K = 3.
 MAX_HINF_VEHICLES = 3
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
@@ -413,26 +413,31 @@ def _makers() -> list:
 DESIGN_NAMES = tuple(name for name, _ in _makers())
 
 
-def _designs(vehicles: Sequence[int], say, names: Sequence[str]) -> tuple[dict, dict]:
-    designs: dict[tuple[int, str], PlatoonDesign] = {}
-    unavailable: dict[tuple[int, str], str] = {}
-    makers = [(name, make) for name, make in _makers() if name in names]
+def _plan(vehicles: Sequence[int], scenarios: Sequence[int], names: Sequence[str]):
+    """The designs to make, the runs as (K, scenario, design) and the designs not run."""
+    wanted, skipped = [], {}
     for K in vehicles:
-        for name, make in makers:
+        for name in (n for n in DESIGN_NAMES if n in names):
             if name == "decentralised Hinf" and K > MAX_HINF_VEHICLES:
-                unavailable[K, name] = (f"run for K <= {MAX_HINF_VEHICLES} only: its polish "
-                                        f"calls mjls.hinf_norm on the whole platoon")
-                continue
-            start = _time.perf_counter()
-            try:
-                designs[K, name] = make(K)
-            except (InfeasibleError, SolverError) as err:
-                unavailable[K, name] = str(err).split("\n")[0]
-                say(f"K = {K} {name}: failed ({unavailable[K, name]})")
-                continue
-            say(f"K = {K} {name}: designed and verified in "
-                f"{_time.perf_counter() - start:.2f} s")
-    return designs, unavailable
+                skipped[K, name] = (f"run for K <= {MAX_HINF_VEHICLES} only: its certificate "
+                                    f"is mjls.hinf_norm on the whole platoon")
+            else:
+                wanted.append((K, name))
+    slots = [(K, s, name) for K in vehicles for s in scenarios
+             for name in [n for k, n in wanted if k == K] + ["IDM"]]
+    return wanted, slots, skipped
+
+
+def _make(key: tuple[int, str]) -> tuple[PlatoonDesign | str, float]:
+    """One design, or the reason it failed, and its wall time (in any process)."""
+    K, name = key
+    start = _time.perf_counter()
+    with blas_threads(1):
+        try:
+            design: PlatoonDesign | str = dict(_makers())[name](K)
+        except (InfeasibleError, SolverError) as err:
+            design = str(err).split("\n")[0]
+    return design, _time.perf_counter() - start
 
 
 def _stderr(message: str) -> None:
@@ -465,7 +470,8 @@ def run_study(
     seed : int
         Seed of every random draw.
     jobs : int
-        Processes for the runs (1: one after the other); the results do not depend on it.
+        Processes for the designs and runs (1: one after the other; with more, a design's
+        runs start as soon as it is made); the results do not depend on it.
     progress : bool
         Write progress lines to standard error.
     designs : sequence of str, optional
@@ -496,40 +502,60 @@ def run_study(
     names = DESIGN_NAMES if designs is None else tuple(designs)
     for name in names:
         check_option(name, "designs", DESIGN_NAMES)
-    with blas_threads(1):
-        designs, unavailable = _designs(vehicles, say, names)
-    todo = []
+    wanted, slots, skipped = _plan(vehicles, scenarios, names)
+    made, runs = _execute(wanted, slots, (n_paths, float(horizon), seed), jobs, say)
+    designs, unavailable = {}, {}
     for K in vehicles:
-        names = [name for (k, name) in designs if k == K] + ["IDM"]
-        for s in scenarios:
-            for name in names:
-                gains = designs[K, name].gains if name != "IDM" else None
-                todo.append(_Job(K, s, name, gains, n_paths, float(horizon), seed,
-                                 len(todo)))
-    runs = _execute(todo, jobs, say)
+        for name in (n for n in DESIGN_NAMES if n in names):
+            found = made.get((K, name), skipped.get((K, name)))
+            (designs if isinstance(found, PlatoonDesign) else unavailable)[K, name] = found
     return PlatoonStudy(runs, designs, unavailable, seed, n_paths, float(horizon))
 
 
-def _execute(todo: list[_Job], jobs: int, say) -> list[DesignRun]:
+def _execute(wanted: list, slots: list, params: tuple, jobs: int, say):
+    """Every design and run; with several jobs a design's runs start as soon as it is made.
+
+    The run of slot k draws its paths from the seed and k alone, so the results do not
+    depend on ``jobs``.  Returns the designs (or why they failed) and the runs in slot order.
+    """
+    made: dict = {}
+
+    def designed(key, design, seconds) -> list[int]:
+        made[key] = design
+        if isinstance(design, str):
+            say(f"K = {key[0]} {key[1]}: failed ({design})")
+            return []
+        say(f"K = {key[0]} {key[1]}: designed and verified in {seconds:.2f} s")
+        return [k for k, (K, _, name) in enumerate(slots) if (K, name) == key]
+
+    def job(k: int) -> _Job:
+        K, s, name = slots[k]
+        gains = None if name == "IDM" else made[K, name].gains
+        return _Job(K, s, name, gains, *params, k)
+
     def report(run: DesignRun) -> DesignRun:
         say(f"K = {run.vehicles} scenario {run.scenario} {run.design:>16}: "
             f"{run.seconds:6.2f} s ({run.cpu_seconds:6.2f} s CPU), "
             f"L2 gains {np.round(run.l2_gain, 3)}")
         return run
 
-    if jobs == 1 or len(todo) == 1:
-        return [report(_run_job(job)) for job in todo]
-    # the largest platoons first, so that the pool is not left waiting for them
-    order = sorted(range(len(todo)), key=lambda k: -todo[k].vehicles)
-    results: list[DesignRun | None] = [None] * len(todo)
+    baseline = [k for k, slot in enumerate(slots) if slot[2] == "IDM"]
+    if jobs == 1:
+        ready = [k for key in wanted for k in designed(key, *_make(key))]
+        return made, [report(_run_job(job(k))) for k in sorted(ready + baseline)]
     # spawned, not forked: a fork inherits the SDP solver's thread pool and its locks, and
-    # the child's first solve waits on them for ever
+    # the child's first solve waits on them for ever.  The slowest designs (H-infinity, the
+    # largest platoons) go first, so that the pool is not left waiting for them.
+    first = sorted(wanted, key=lambda key: (key[1] != "decentralised Hinf", -key[0]))
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context) as pool:
-        futures = {k: pool.submit(_run_job, todo[k]) for k in order}
-        for k in order:
-            results[k] = report(futures[k].result())
-    return [r for r in results if r is not None]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(slots) + len(wanted)),
+                             mp_context=context) as pool:
+        pending = {pool.submit(_make, key): key for key in first}
+        futures = {k: pool.submit(_run_job, job(k)) for k in baseline}
+        for done in as_completed(pending):
+            for k in designed(pending[done], *done.result()):
+                futures[k] = pool.submit(_run_job, job(k))
+        return made, [report(futures[k].result()) for k in sorted(futures)]
 
 
 def write_results(study: PlatoonStudy, out: str | Path) -> list[Path]:
