@@ -476,7 +476,7 @@ def run_study(
         Write progress lines to standard error.
     designs : sequence of str, optional
         The linear designs to run, names from ``DESIGN_NAMES`` (default all of them;
-        the own-flag H-infinity design's tuning takes tens of seconds at K = 3).  IDM
+        the own-flag H-infinity design's certificate takes minutes at K = 3).  IDM
         runs in any case.
 
     Returns
