@@ -268,6 +268,14 @@ def test_own_flag_hinf_design_one_follower():
     _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(1, 1))
 
 
+@pytest.mark.slow
+def test_own_flag_hinf_design_two_followers():
+    # its polish used to end in a numerical failure of one trial point's norm
+    design = _check_own_flag(2, "Hinf")
+    gains = follower_gains(design.gains, DESIGN_SCENARIO)
+    assert np.all(np.isfinite(gains)) and np.all(gains > 0)
+
+
 def test_string_stability_verdict():
     assert string_stable([1.0, 1.0, 0.9]) and not string_stable([1.0, 1.01])
     assert not string_stable([1.0, np.inf])
