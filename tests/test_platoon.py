@@ -268,6 +268,14 @@ def test_own_flag_hinf_design_one_follower():
     _check_gain(follower_gains(design.gains, DESIGN_SCENARIO)[0], loop, gap_output(1, 1))
 
 
+@pytest.mark.slow
+def test_own_flag_hinf_design_two_followers():
+    # its polish used to end in a numerical failure of one trial point's norm
+    design = _check_own_flag(2, "Hinf")
+    gains = follower_gains(design.gains, DESIGN_SCENARIO)
+    assert np.all(np.isfinite(gains)) and np.all(gains > 0)
+
+
 def test_string_stability_verdict():
     assert string_stable([1.0, 1.0, 0.9]) and not string_stable([1.0, 1.01])
     assert not string_stable([1.0, np.inf])
@@ -320,6 +328,18 @@ def test_seeded_and_reproducible(small_study):
     np.testing.assert_array_equal(again.run(2, 2, "IDM").mean, first.mean)
     other = run_study([2], [2], n_paths=400, horizon=3.0, seed=6, designs=FAST)
     assert not np.array_equal(other.run(2, 2, "IDM").mean, first.mean)
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_jobs(small_study):
+    # the pool makes the designs and starts each design's runs as soon as it is made
+    pooled = run_study([2], [2, 3], n_paths=400, horizon=3.0, seed=5, designs=FAST, jobs=2)
+    assert list(pooled.designs) == list(small_study.designs)
+    assert pooled.unavailable == small_study.unavailable
+    for run, again in zip(small_study.runs, pooled.runs, strict=True):
+        assert (run.design, run.scenario) == (again.design, again.scenario)
+        np.testing.assert_array_equal(again.mean, run.mean)
+        np.testing.assert_array_equal(again.l2_gain, run.l2_gain)
 
 
 def test_platoon_idm_with_one_follower_is_the_acc_idm():
