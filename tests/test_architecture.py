@@ -176,11 +176,6 @@ def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[s
 
 #: Private imports in modules whose rework is pending elsewhere; each names why it stays.
 PRIVATE_IMPORTS_ALLOWED: dict[str, tuple[str, ...]] = {
-    # the Riccati level test of the bounded real lemma has no shared name in mjls.riccati
-    # yet (as riccati_certificate has); the polish of tune needs it without the lower value
-    "tuning/upper.py": ("from mjls.riccati._bounded_real import _problem",
-                        "from mjls.riccati._bounded_real import strictly_feasible",
-                        "from mjls.riccati._game import solve_game"),
 }
 
 

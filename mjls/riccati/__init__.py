@@ -109,7 +109,10 @@ F. Feitzinger, T. Hylla and E. W. Sachs, "Inexact Kleinman-Newton method for Ric
 equations", SIAM J. Matrix Analysis and Applications 31(2), 2009.
 """
 
+from ._bounded_real import level_problem as level_problem
 from ._bounded_real import riccati_certificate as riccati_certificate
+from ._bounded_real import strictly_feasible as strictly_feasible
+from ._game import solve_game as solve_game
 from ._hinf_feedback import hinf_state_feedback as hinf_state_feedback
 from ._newton import solve_cost as solve_cost
 from ._solver import LQRResult, lqr
@@ -117,4 +120,4 @@ from ._solver import LQRResult, lqr
 __all__ = ["LQRResult", "lqr"]
 
 # The coupled Lyapunov cost solve and the Riccati level test of the bounded real lemma are
-# shared with mjls.hinf; they are not part of the public API.
+# shared with mjls.hinf and the polish of mjls.tune; they are not part of the public API.

@@ -21,8 +21,7 @@ import math
 import numpy as np
 
 from ..model import MarkovJumpSystem
-from ..riccati._bounded_real import _problem, strictly_feasible
-from ..riccati._game import solve_game
+from ..riccati import level_problem, solve_game, strictly_feasible
 
 #: Regularisation of the level test relative to the level (with E and C scaled to unit
 #: size), raised 100-fold up to REGULARISATION_MAX while a solution fails the strict check.
@@ -40,7 +39,7 @@ def _level(data, discrete: bool, gamma: float, X0):
     g = gamma**2
     eps = REGULARISATION * g
     while eps <= REGULARISATION_MAX * g:
-        found = solve_game(_problem(*data, discrete, eps), g, X0)
+        found = solve_game(level_problem(*data, discrete, eps), g, X0)
         if found is None:
             return None
         if strictly_feasible(found.X, g, data, discrete):
