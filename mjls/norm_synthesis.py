@@ -237,7 +237,7 @@ def norm_result(problem: DesignProblem, formulation, done: Design,
 
 
 def norm_design(problem: DesignProblem, solver: str | None, solver_options: dict | None,
-                caller: str, outputs: tuple | None = None, form: Any = "congruence",
+                caller: str, outputs: tuple | None = None, form: Any = None,
                 dilation: float | None = None) -> NormSynthesis:
     """Run the pipeline on a norm problem (solved under :func:`mjls._sdp.solve_tight`).
 
@@ -389,7 +389,7 @@ def hinf_synthesis(
     backoff: float = HINF_SYNTH_BACKOFF,
     solver_options: dict | None = None,
     sample_period: float | None = None,
-    form: str = "congruence",
+    form: str | None = None,
     method: str | None = None,
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H-infinity norm from w to z.
@@ -482,7 +482,7 @@ def h2_synthesis(
     rtol: float = NORM_RTOL,
     solver_options: dict | None = None,
     sample_period: float | None = None,
-    form: str = "congruence",
+    form: str | None = None,
 ) -> NormSynthesis:
     r"""Mode-dependent feedback that minimises the H2 norm from white noise to z.
 
@@ -540,7 +540,7 @@ def h2_synthesis(
                             "process_noise")
     period = check_period(problem.sys, sample_period)
     method = _h2_method(method, problem.feedback, solver, solver_options)
-    if method == "riccati" and form != "congruence":
+    if method == "riccati" and form is not None:
         raise ValueError("form applies to method='lmi' only; method='riccati' solves no SDP")
     result = (riccati_h2(problem) if method == "riccati"
               else norm_design(problem, solver, solver_options, "h2_synthesis", form=form))
