@@ -116,6 +116,13 @@ NORM_RTOL = 1e-5
 #: ``(1 + backoff)`` times the optimum, where the LMI has a well-conditioned interior.
 HINF_SYNTH_BACKOFF = 1e-3
 
+#: State-feedback H-infinity synthesis with ``method='auto'``: the SDP is tried first while
+#: n N (states times modes) is at most this, the game Riccati equations directly above it.
+#: At the ACC's sizes the SDP takes well under a second and proves its level optimal; at
+#: n = 10, N = 4 it took 8-17 s against about 1.4 s for the game equations, and at n = 16,
+#: N = 4 it failed after minutes (``benchmarks/bench_design.py``).
+HINF_SDP_LIMIT = 24
+
 
 @dataclass(frozen=True, kw_only=True, repr=False, eq=False)
 class NormSynthesis(DesignResult):
@@ -417,7 +424,9 @@ def hinf_synthesis(
         proven optimal (``.optimal`` False); no SDP is solved, and ``solver``,
         ``margin`` and ``form`` do not apply; ``'auto'`` (the default for state feedback,
         ``None``) the SDP, and the game equations when it fails numerically
-        (:class:`mjls.SolverError`).  Output feedback: ``'lmi'`` only.
+        (:class:`mjls.SolverError`), while n N is at most ``HINF_SDP_LIMIT`` = 24; the
+        game equations directly above it (the SDP's cost grows like (n N)^6).  Output
+        feedback: ``'lmi'`` only.
 
     Returns
     -------
@@ -446,6 +455,8 @@ def hinf_synthesis(
                             "disturbance")
     period = check_period(problem.sys, sample_period)
     method = _hinf_method(method, problem.feedback)
+    if method == "auto" and problem.A.shape[0] * problem.A.shape[1] > HINF_SDP_LIMIT:
+        method = "riccati"
     if method == "riccati":
         result = riccati_hinf(problem)
     else:
