@@ -497,21 +497,20 @@ def _moments_continuous(cl, t, pi0, m0, X0, dist):
         norm = abs(_augmented_matrix(cl, None, True)).sum(axis=0).max() * np.diff(t).max()
         if norm > STIFF_NORM:
             return stiff_moments(cl, t, pi0, m0, X0, dist)
-    if dist is None or isinstance(dist, np.ndarray):
-        cache: dict[tuple[float, int], np.ndarray] = {}
-        M_zero = None if dist is not None else _augmented_matrix(cl, None, sparse)
+    if isinstance(dist, np.ndarray):
+        return _moments_held(cl, t, pi0, m0, X0, dist)
+    if dist is None:
+        cache: dict[float, np.ndarray] = {}
+        M = _augmented_matrix(cl, None, sparse)
         for k in range(T - 1):
             h = t[k + 1] - t[k]
-            M = M_zero if dist is None else _augmented_matrix(cl, dist[:, k], sparse)
             if sparse:
                 Z[k + 1] = scipy.sparse.linalg.expm_multiply(M * h, Z[k])
-            elif dist is None:
-                key = (round(h, 14), 0)
-                if key not in cache:
-                    cache[key] = scipy.linalg.expm(M * h)
-                Z[k + 1] = cache[key] @ Z[k]
-            else:
-                Z[k + 1] = scipy.linalg.expm(M * h) @ Z[k]
+                continue
+            key = round(h, 14)
+            if key not in cache:
+                cache[key] = scipy.linalg.expm(M * h)
+            Z[k + 1] = cache[key] @ Z[k]
     else:
         M0 = _augmented_matrix(cl, None, sparse)
         l = cl.ndisturbances
@@ -534,6 +533,54 @@ def _moments_continuous(cl, t, pi0, m0, X0, dist):
     pis = Z[:, :N]
     ms = Z[:, N:N + N * n].reshape(T, N, n)
     Xs = Z[:, N + N * n:].reshape(T, N, n, n)
+    return pis, ms, Xs
+
+
+def _moments_held(cl, t, pi0, m0, X0, dist):
+    """Several modes, a sampled disturbance: the loop with d as a state held over a step.
+
+    On [t_k, t_k+1) the disturbance d_k is constant, so [x; d] follows the loop
+    ``[[A_i, E_i], [0, 0]]`` whose moment system has one matrix for every step: its
+    exponential is taken once per step length (the matrix of the loop alone depends on
+    d_k, and would need an exponential per step).  At each step the d-blocks of the
+    augmented moments are set exactly: ``E[d 1_i] = pi_i d_k``,
+    ``E[x d^T 1_i] = m_i d_k^T``, ``E[d d^T 1_i] = pi_i d_k d_k^T``.
+    """
+    N, n, T = cl.nmodes, cl.nstates, t.size
+    s = cl.stacked
+    l = s.disturbance.shape[2]
+    Aa = np.zeros((N, n + l, n + l))
+    Aa[:, :n, :n], Aa[:, :n, n:] = s.A, s.disturbance
+    Ga = np.concatenate([s.process_noise, np.zeros((N, l, s.process_noise.shape[2]))], axis=1)
+    held = MarkovJumpSystem(Aa, np.zeros((N, n + l, 1)), np.zeros((N, 1, n + l)),
+                            cl.generator, process_noise=Ga)
+    k_size = n + l
+    sparse = N * k_size * k_size > DENSE_LIMIT
+    M = _augmented_matrix(held, None, sparse)
+    cache: dict[float, np.ndarray] = {}
+    pis, ms, Xs = np.empty((T, N)), np.empty((T, N, n)), np.empty((T, N, n, n))
+    pis[0], ms[0], Xs[0] = pi0, m0, X0
+    pi, m, X = pi0, m0, X0
+    for k in range(T - 1):
+        d = dist[:, k]
+        ma = np.concatenate([m, pi[:, None] * d], axis=1)
+        Xa = np.empty((N, k_size, k_size))
+        Xa[:, :n, :n], Xa[:, :n, n:] = X, m[:, :, None] * d
+        Xa[:, n:, :n] = np.swapaxes(Xa[:, :n, n:], 1, 2)
+        Xa[:, n:, n:] = pi[:, None, None] * np.outer(d, d)
+        z = np.concatenate([pi, ma.reshape(-1), Xa.reshape(-1)])
+        h = t[k + 1] - t[k]
+        if sparse:
+            z = scipy.sparse.linalg.expm_multiply(M * h, z)
+        else:
+            key = round(h, 14)
+            if key not in cache:
+                cache[key] = scipy.linalg.expm(M * h)
+            z = cache[key] @ z
+        pi = z[:N]
+        m = z[N:N + N * k_size].reshape(N, k_size)[:, :n]
+        X = z[N + N * k_size:].reshape(N, k_size, k_size)[:, :n, :n]
+        pis[k + 1], ms[k + 1], Xs[k + 1] = pi, m, X
     return pis, ms, Xs
 
 

@@ -524,3 +524,31 @@ class TestStiffModes:
         res = mjls.moment_response(sys, t, x0)
         np.testing.assert_allclose(res.second_moment[:, :, -1], mjls.steady_state_moment(sys),
                                    rtol=1e-8, atol=1e-8)
+
+
+class TestSampledDisturbance:
+    """Several modes with held disturbance samples: the loop with d as a held state."""
+
+    @pytest.mark.parametrize(("N", "n", "l", "noise", "seed"),
+                             [(2, 3, 1, False, 0), (3, 4, 2, True, 1), (4, 2, 3, True, 2)])
+    def test_agrees_with_the_kronecker_exponential_per_step(self, N, n, l, noise, seed):
+        # reference: the moment system of the loop alone with d_k in its matrix, one
+        # exponential per step (independent of the held-state construction)
+        rng = np.random.default_rng(seed)
+        A = [rng.standard_normal((n, n)) - 2.0 * np.eye(n) for _ in range(N)]
+        sys = mjls.MarkovJumpSystem(
+            A, np.zeros((n, 1)), np.eye(n), rate_matrix(rng, N),
+            process_noise=[rng.standard_normal((n, 2)) for _ in range(N)] if noise else None,
+            disturbance=[rng.standard_normal((n, l)) for _ in range(N)])
+        t = np.array([0.0, 0.2, 0.5, 0.5 + 0.3, 1.1, 2.0, 2.3])
+        x0, d = rng.standard_normal(n), rng.standard_normal((l, t.size))
+        pi0 = rng.dirichlet(np.ones(N))
+        res = mjls.moment_response(sys, t, x0, pi0, d)
+        Z = [np.concatenate([pi0, np.kron(pi0, x0), np.kron(pi0, np.outer(x0, x0).ravel())])]
+        for k in range(t.size - 1):
+            Z.append(scipy.linalg.expm(kron_moment_matrix(sys, d[:, k]) * (t[k + 1] - t[k]))
+                     @ Z[-1])
+        mean, second = split_moments(sys, np.array(Z))
+        np.testing.assert_allclose(res.second_moment, second, rtol=0,
+                                   atol=1e-12 * abs(second).max())
+        np.testing.assert_allclose(res.mean, mean, rtol=0, atol=1e-12 * abs(mean).max())
