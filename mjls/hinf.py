@@ -669,7 +669,7 @@ def hinf_norm(
     output: Any = None,
     *,
     feedthrough: Any = None,
-    method: str = "lmi",
+    method: str | None = None,
     solver: str | None = None,
     rtol: float = HINF_RTOL,
     backoff: float = HINF_BACKOFF,
@@ -679,15 +679,14 @@ def hinf_norm(
 
     Certifies the norm from both sides (module docstring): an upper value at which the
     bounded real lemma holds strictly in floating point, and a lower value from an
-    explicit disturbance whose gain is evaluated exactly.  ``method='lmi'`` (default)
-    finds the upper value by the SDP of the bounded real lemma (continuous time: de Souza
-    and Fragoso 1993; discrete time: Seiler and Sengupta 2003, Costa, Fragoso and Marques
-    2005); ``method='riccati'`` by coupled Riccati level tests and bisection, without an
-    SDP (``mjls.riccati.riccati_certificate``), on data balanced in time, magnitude and state
-    coordinates, with ``rtol`` a target it refines the bracket to or raises
-    :class:`mjls.SolverError`.  The Riccati method is not yet the default: on loops with
-    several modes its lower value can stall above ``rtol = 1e-6``, and above about
-    n N = 40 it is slower than the SDP.
+    explicit disturbance whose gain is evaluated exactly.  ``method='riccati'`` (the
+    default) finds the upper value by coupled Riccati level tests and bisection, without
+    an SDP (``mjls.riccati.riccati_certificate``), on data balanced in time, magnitude and
+    state coordinates, with ``rtol`` a target it refines the bracket to or raises
+    :class:`mjls.SolverError`; its answer does not depend on the units of the data.
+    ``method='lmi'`` finds it by the SDP of the bounded real lemma (continuous time: de
+    Souza and Fragoso 1993; discrete time: Seiler and Sengupta 2003, Costa, Fragoso and
+    Marques 2005), whose cones grow with n N.
 
     Parameters
     ----------
@@ -704,8 +703,10 @@ def hinf_norm(
         the identity.
     feedthrough : array_like, optional
         :math:`F_i` (r, l) from :math:`w` to :math:`z` (default zero).
-    method : {'lmi', 'riccati'}
-        How the upper value is found (see above; default ``'lmi'``).
+    method : {None, 'riccati', 'lmi'}
+        How the upper value is found (see above).  ``None`` (default): ``'lmi'`` when
+        ``solver`` or ``solver_options`` is given (they choose an SDP solver), else
+        ``'riccati'``.
     solver : str, optional
         ``method='lmi'``: an installed cvxpy SDP solver (default ``'CLARABEL'``).
     rtol : float
@@ -749,7 +750,12 @@ def hinf_norm(
     1.000000, relative bracket width below 1e-3: True
     """
     cl = check_system(cl, "cl")
+    if method is None:
+        method = "riccati" if solver is None and solver_options is None else "lmi"
     check_option(method, "method", ("riccati", "lmi"))
+    if method == "riccati" and (solver is not None or solver_options is not None):
+        raise ValueError("solver and solver_options apply to method='lmi' only (the SDP); "
+                         "method='riccati' solves no SDP")
     rtol = check_positive(rtol, "rtol")
     backoff = check_positive(backoff, "backoff")
     E = input_stack(cl, input, _default_input(cl) if input is None else "input")
