@@ -12,17 +12,18 @@ interior-point solver), or :data:`FALLBACK_SOLVER` (SCS) when Clarabel is not in
 A named solver must be an installed cvxpy solver that accepts semidefinite constraints;
 anything else is a ``ValueError`` naming ``solver``.
 
-**Status policy** (:func:`judge`, used by every design).  Only the status ``"optimal"``
-is accepted.  ``"infeasible"`` and ``"unbounded"`` are the solver's certificate that no
-solution exists and raise :class:`mjls.InfeasibleError`; every other status
-(``"optimal_inaccurate"``, the inaccurate forms of infeasible and unbounded, a limit
-reached) and a solver crash raise :class:`mjls.SolverError`, which names the solver, its
-status and what to try.  So does an "optimal" answer that fails the floating-point
-verification (:meth:`Checks.raise_if_failed` with a solver): the solver claimed a point
-that is not one, which proves nothing about the problem.  The analysis functions that
-predate this policy (:func:`solve` and :func:`require_optimal`, used by ``hinf``,
-``lmi.analysis``, ``lmi.sweeps`` and ``intermittent``) still report every failure as an
-``InfeasibleError``, as their callers expect.
+**Status policy** (:func:`judge`, used by every design and analysis).  Only the status
+``"optimal"`` is accepted.  ``"infeasible"`` and ``"unbounded"`` are the solver's
+certificate that no solution exists and raise :class:`mjls.InfeasibleError`; every other
+status (``"optimal_inaccurate"``, the inaccurate forms of infeasible and unbounded, a
+limit reached) and a solver crash (:func:`run`) raise :class:`mjls.SolverError`, which
+names the solver, its status and what to try.  So does an "optimal" answer that fails
+the floating-point verification (:meth:`Checks.raise_if_failed`): the solver claimed a
+point that is not one, which proves nothing about the problem.  An analysis whose SDP an
+exact test has already shown feasible (the bounded real and Gramian LMIs of a loop that
+is mean-square stable, the LMI of Sinopoli et al. with its free margin) passes the reason
+to :func:`judge`: there an infeasible status contradicts a proof and is a
+:class:`mjls.SolverError` as well.
 
 **Bad options.**  ``solver_options`` must be a dict with string keys
 (:func:`check_solver_options`); a key the chosen solver does not know is a ``ValueError``
@@ -159,12 +160,11 @@ class Checks:
         relative = residual / scale if scale > 0 else 0.0
         self.require(label, EQ_RTOL - relative)
 
-    def raise_if_failed(self, what: str, status: str, solver: str | None = None) -> None:
-        """Raise if a check failed: :class:`mjls.SolverError` when ``solver`` is given.
+    def raise_if_failed(self, what: str, status: str, solver: str) -> None:
+        """Raise :class:`mjls.SolverError` if a check failed.
 
-        With ``solver`` the checked point is a solver's "optimal" answer, and its failure is
-        a numerical one (module docstring); without it (the analysis functions) an
-        :class:`mjls.InfeasibleError`.
+        The checked point is the answer of ``solver`` with ``status``; a failure of its
+        floating-point check is a numerical one (module docstring), not a proof.
         """
         if not self.failures:
             return
@@ -172,10 +172,8 @@ class Checks:
         listed = "; ".join(f"{label} (margin {s:.3g})" for label, s in self.failures[:4])
         more = f" and {len(self.failures) - 4} more" if len(self.failures) > 4 else ""
         message = f"{what} failed floating-point verification: {listed}{more}"
-        if solver is None:
-            raise InfeasibleError(message, status=status, margin=worst[1])
-        raise SolverError(message + failure_hint("verification", solver), solver=solver,
-                          status=status, margin=worst[1])
+        raise SolverError(message + numerical_hint(solver), solver=solver, status=status,
+                          margin=worst[1])
 
 
 def definite_slack(M: np.ndarray, negative: bool) -> tuple[float, float]:
@@ -214,7 +212,7 @@ def run(problem, solver: str, solver_options: dict | None, what: str,
             problem.solve(solver=solver, **options)
     except cp.error.SolverError as exc:
         raise SolverError(f"{what}: the solver {solver} failed: {exc}"
-                          f"{failure_hint('solver_error', solver)}",
+                          f"{numerical_hint(solver)}",
                           solver=solver, status="solver_error") from None
     except TypeError as exc:
         # the solver's own complaint about a keyword it does not know
@@ -225,33 +223,22 @@ def run(problem, solver: str, solver_options: dict | None, what: str,
     return str(problem.status), time.perf_counter() - start
 
 
-def solve(problem, solver: str, solver_options: dict | None, what: str,
-          cp) -> tuple[str, float]:
-    """:func:`run` for the analysis functions: a crash is an :class:`mjls.InfeasibleError`."""
-    try:
-        return run(problem, solver, solver_options, what, cp)
-    except SolverError as exc:
-        raise InfeasibleError(exc.reason, status=exc.status) from None
+def judge(status: str, what: str, solver: str, feasible: str | None = None) -> None:
+    """The status policy (module docstring): return only on ``"optimal"``.
 
-
-def judge(status: str, what: str, solver: str) -> None:
-    """The status policy of the designs (module docstring): return only on ``"optimal"``."""
+    ``feasible``: why the problem is known to be feasible and bounded (an exact test has
+    shown it), for the analyses whose SDP always has a solution; then no status proves
+    anything, and ``"infeasible"`` or ``"unbounded"`` is a numerical failure too.
+    """
     if status == "optimal":
         return
     message = (f"{what}: solver {solver} did not return an optimal solution (status "
-               f"{status!r}){failure_hint(status, solver)}")
-    if status in PROVEN_STATUSES:
+               f"{status!r})")
+    if feasible is None and status in PROVEN_STATUSES:
         raise InfeasibleError(message, status=status)
-    raise SolverError(message, solver=solver, status=status)
-
-
-def require_optimal(status: str, what: str, solver: str) -> None:
-    """:func:`judge` for the analysis functions: every failure an InfeasibleError."""
-    if status != "optimal":
-        raise InfeasibleError(
-            f"{what}: solver {solver} did not return an optimal solution (status "
-            f"{status!r}){failure_hint(status, solver)}", status=status
-        )
+    if feasible is not None:
+        message += f"; {feasible}"
+    raise SolverError(message + numerical_hint(solver), solver=solver, status=status)
 
 
 #: Clarabel tolerances that :func:`solve_tight` tries first.
@@ -301,8 +288,11 @@ def is_candidate(status: str, *variables) -> bool:
 
 def failure_hint(status: str, solver: str) -> str:
     """Advice appended to the message of a failed solve ('' when infeasibility is proven)."""
-    if status in PROVEN_STATUSES:
-        return ""
+    return "" if status in PROVEN_STATUSES else numerical_hint(solver)
+
+
+def numerical_hint(solver: str) -> str:
+    """Advice appended to the message of a numerical failure: what to try."""
     other = FALLBACK_SOLVER if solver != FALLBACK_SOLVER else DEFAULT_SOLVER
     return (f"; this is a numerical failure, not a proof of infeasibility: another "
             f"solver (solver={other!r}) may succeed, as may data scaled so that states, "

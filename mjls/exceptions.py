@@ -16,9 +16,8 @@ class InfeasibleError(RuntimeError):
     Raised when infeasibility is shown: the solver's status is ``'infeasible'`` or
     ``'unbounded'`` (a certificate of infeasibility), or an exact test proves that no
     solution of the asked kind exists (for example an exact mean-square test of a loop
-    that is unstable).  No gains or certificates are ever returned in that case.  The
-    analysis functions that are not yet on the design pipeline (:func:`mjls.hinf_norm`,
-    :func:`mjls.ubs_analysis`, ...) also report numerical failures with it.
+    that is unstable).  No gains or certificates are ever returned in that case.  A
+    numerical failure is never reported with it (:class:`SolverError`).
 
     Parameters
     ----------

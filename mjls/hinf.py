@@ -105,11 +105,12 @@ from ._lyapunov import moment_matrix, single_thread
 from ._sdp import (
     Checks,
     definite_slack,
+    judge,
     norm2,
+    numerical_hint,
     require_cvxpy,
-    require_optimal,
     resolve_solver,
-    solve,
+    run,
 )
 from ._validation import (
     INPUT_STACKS,
@@ -119,7 +120,7 @@ from ._validation import (
     input_stack,
     output_stack,
 )
-from .exceptions import InfeasibleError
+from .exceptions import SolverError
 from .h2 import h2_norm
 from .model import MarkovJumpSystem, check_system
 from .moments import ms_stability
@@ -729,10 +730,12 @@ def hinf_norm(
         ``method='riccati'``: if no certified upper level is found, the bracket cannot
         be narrowed to ``rtol``, or the lower value comes out at or above the certified
         upper value (rounding in its evaluation).  Try a larger ``rtol`` (not for the
-        last), or ``method='lmi'``.
-    mjls.InfeasibleError
-        ``method='lmi'``: if the solver fails or no strictly feasible point is found up
-        to a backoff of ``max(backoff, 1e-2)``.
+        last), or ``method='lmi'``.  ``method='lmi'``: if the solver crashes or ends
+        with a status other than ``'optimal'``, or no strictly feasible point is
+        verified up to a backoff of ``max(backoff, 1e-2)``: the loop was found
+        mean-square stable, so the bounded real LMI is feasible and each of these is a
+        numerical failure, never an :class:`mjls.InfeasibleError` (an unstable loop has
+        norm ``inf``).  Try another solver (``solver='SCS'``) or ``method='riccati'``.
     ValueError
         On bad arguments.
     ImportError
@@ -802,7 +805,7 @@ def _hinf_lmi(A, E, C, F, Q, discrete, solver, rtol, backoff, solver_options, ab
             t_opt, t_up, Pv, eta, status, elapsed = _upper_value(
                 cp, scaled, discrete, solver, backoff, solver_options)
             break
-        except InfeasibleError:
+        except SolverError:
             if k == len(scales) - 1:
                 raise
     data = scaled
@@ -826,11 +829,13 @@ def _upper_value(cp, data, discrete, solver, backoff, solver_options):
     A, N = data[0], len(data[0])
     n = A.shape[1]
     what = "H-infinity norm (bounded real lemma)"
+    stable = ("the exact test shows the loop mean-square stable, so the bounded real LMI "
+              "holds at every level above the norm")
     P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
     t = cp.Variable(name="gamma_squared")
     cons = [Pi >> 0 for Pi in P] + [M << 0 for M in brl_blocks(P, t, *data, discrete, cp.bmat)]
-    status, elapsed = solve(cp.Problem(cp.Minimize(t), cons), solver, solver_options, what, cp)
-    require_optimal(status, what, solver)
+    status, elapsed = run(cp.Problem(cp.Minimize(t), cons), solver, solver_options, what, cp)
+    judge(status, what, solver, feasible=stable)
     F = data[3]
     # the floor keeps the upper value strictly feasible when the norm is (nearly) zero
     t_opt = max(float(t.value), float(max(norm2(Fi) for Fi in F)) ** 2, 1e-8)
@@ -845,9 +850,9 @@ def _upper_value(cp, data, discrete, solver, backoff, solver_options):
     while eta <= max(1e-2, backoff):
         t_up.value = t_opt * (1 + eta)
         try:
-            centre_status, more = solve(centre, solver, solver_options, what, cp)
+            centre_status, more = run(centre, solver, solver_options, what, cp)
             elapsed += more
-        except InfeasibleError:
+        except SolverError:
             centre_status = "solver_error"
         # The candidate is proven by the eigenvalue check below, not by the status: a
         # thin feasible set near t* often ends in "optimal_inaccurate" with a valid point.
@@ -857,8 +862,10 @@ def _upper_value(cp, data, discrete, solver, backoff, solver_options):
             if not _check_brl(Pv, t_up.value, data, discrete).failures:
                 return t_opt, float(t_up.value), Pv, eta, status, elapsed
         eta *= 2
-    raise InfeasibleError(f"{what}: no strictly feasible point up to a backoff of "
-                          f"{max(1e-2, backoff):.3g}", status=centre_status)
+    raise SolverError(f"{what}: no strictly feasible point verified up to a backoff of "
+                      f"{max(1e-2, backoff):.3g} above the optimum {t_opt:.6g} of t = "
+                      f"gamma^2; {stable}, so this is a numerical failure"
+                      f"{numerical_hint(solver)}", solver=solver, status=centre_status)
 
 
 # -- H2 by Gramian LMIs ---------------------------------------------------------------------
@@ -977,8 +984,10 @@ def h2_certificate(
 
     Raises
     ------
-    mjls.InfeasibleError
-        If the solver does not return an optimal solution.
+    mjls.SolverError
+        If the solver crashes or ends with a status other than ``'optimal'``: a loop with
+        a finite H2 norm is mean-square stable, so the Gramian LMI is feasible and the
+        failure is numerical (an unstable loop has norm ``inf``).
     ValueError
         On bad arguments.
     ImportError
@@ -1010,8 +1019,9 @@ def h2_certificate(
     cons = [Xi >> 0 for Xi in X] + [M << 0 for M in _gramian_blocks(X, A, W, Q, pi, discrete)]
     objective = cp.Minimize(sum(cp.trace(C[i] @ X[i] @ C[i].T) for i in range(N)))
     what = "H2 norm (Gramian LMI)"
-    status, elapsed = solve(cp.Problem(objective, cons), solver, solver_options, what, cp)
-    require_optimal(status, what, solver)
+    status, elapsed = run(cp.Problem(objective, cons), solver, solver_options, what, cp)
+    judge(status, what, solver, feasible="the loop is mean-square stable (its exact H2 norm "
+          "is finite), so the Gramian LMI is feasible and its minimum is that norm squared")
     Xv = sym(np.stack([Xi.value for Xi in X]))
     residual = max(np.linalg.eigvalsh(M)[-1] / max(norm2(M), norm2(Xv[j]), 1e-300)
                    for j, M in enumerate(_gramian_blocks(Xv, A, W, Q, pi, discrete)))

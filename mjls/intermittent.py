@@ -64,7 +64,7 @@ import scipy.linalg
 
 from . import _report
 from ._linalg import psd_factor, sym
-from ._sdp import require_cvxpy, require_optimal, resolve_solver, solve, values
+from ._sdp import judge, require_cvxpy, resolve_solver, run, values
 from ._validation import (
     as_matrix,
     check_distribution,
@@ -218,10 +218,10 @@ class _SinopoliLMI:
     def margin_at(self, lam: float) -> tuple[float, np.ndarray, np.ndarray]:
         """Smallest eigenvalue of Psi (computed in NumPy) at the solver's best (Y, Z)."""
         self.a.value, self.b.value = np.sqrt(lam), np.sqrt(1.0 - lam)
-        # The problem is always feasible (t is free): any other status is numerical.
         what = f"the LMI of Sinopoli et al. at lambda = {lam:.6g}"
-        status, _ = solve(self.problem, self.solver, None, what, self.cp)
-        require_optimal(status, what, self.solver)
+        status, _ = run(self.problem, self.solver, None, what, self.cp)
+        judge(status, what, self.solver, feasible="the problem is always feasible and "
+              "bounded (the margin t is free, and t <= 1 by Y <= I)")
         Y, Z = values([self.Y]), values([self.Z])
         Y, Z = sym(Y[0]), Z[0]
         return float(np.linalg.eigvalsh(self.psi(lam, Y, Z))[0]), Y, Z
@@ -263,8 +263,11 @@ def critical_arrival_probability(
         If the shapes disagree, ``tol`` or ``margin`` is not positive, ``solver`` is not
         an installed SDP solver, or the LMI is infeasible even with every measurement
         delivered (``(A, C)`` not detectable).
-    InfeasibleError
-        If the solver fails numerically (any status other than ``'optimal'``).
+    mjls.SolverError
+        If the solver crashes or ends with any status other than ``'optimal'``: the
+        problem maximising the margin is always feasible and bounded, so every such
+        failure is numerical (infeasibility of the LMI itself shows as a margin below
+        ``margin``, never as an error).
     ImportError
         If cvxpy is not installed.
 

@@ -102,7 +102,7 @@ def test_proven_statuses_are_infeasible_errors(status):
     _sdp.judge("optimal", "a design", "CLARABEL")   # returns
 
 
-def test_a_crash_is_a_solver_error_in_designs_and_an_infeasible_error_in_analysis():
+def test_a_crash_is_a_solver_error():
     import cvxpy as cp
 
     class Crashing:
@@ -111,9 +111,33 @@ def test_a_crash_is_a_solver_error_in_designs_and_an_infeasible_error_in_analysi
 
     with pytest.raises(mjls.SolverError, match="boom") as info:
         _sdp.run(Crashing(), "CLARABEL", None, "a design", cp)
-    assert info.value.status == "solver_error"
-    with pytest.raises(mjls.InfeasibleError, match="boom"):
-        _sdp.solve(Crashing(), "CLARABEL", None, "an analysis", cp)
+    assert info.value.status == "solver_error" and info.value.solver == "CLARABEL"
+    assert not hasattr(_sdp, "solve") and not hasattr(_sdp, "require_optimal")
+
+
+@pytest.mark.parametrize("status", ["infeasible", "unbounded", "optimal_inaccurate"])
+def test_a_problem_known_feasible_proves_nothing_by_its_status(status):
+    with pytest.raises(mjls.SolverError) as info:
+        _sdp.judge(status, "an analysis", "CLARABEL", feasible="the loop is stable")
+    err = info.value
+    assert not isinstance(err, mjls.InfeasibleError) and err.status == status
+    assert "the loop is stable" in str(err) and "solver='SCS'" in str(err)
+    _sdp.judge("optimal", "an analysis", "CLARABEL", feasible="the loop is stable")
+
+
+@pytest.mark.parametrize("name", ["ubs_analysis", "hinf_norm", "h2_certificate", "pgc_sweep"])
+def test_a_crash_in_an_analysis_is_a_solver_error(monkeypatch, name):
+    from _solver_faults import break_solver
+
+    break_solver(monkeypatch, "crash")
+    if name == "pgc_sweep":   # a sweep records a failed point, with the crash's status
+        row = SOLVER_OPTION_USERS[name]().table[0]
+        assert not row["feasible"] and row["status"] == "solver_error"
+        assert "injected solver crash" in row["message"]
+        return
+    with pytest.raises(mjls.SolverError, match="injected solver crash") as info:
+        SOLVER_OPTION_USERS[name]()
+    assert (info.value.solver, info.value.status) == ("CLARABEL", "solver_error")
 
 
 def test_candidate_policy_accepts_only_points_with_values():

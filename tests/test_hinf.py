@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.optimize
+from _solver_faults import break_solver, maximising
 from _systems import random_chain, stable_modes
 from conftest import requires
 from hypothesis import given, settings
@@ -251,6 +252,43 @@ def test_display():
     assert "<table>" in cert._repr_html_()
     h2 = mjls.h2_certificate(mjls.MarkovJumpSystem(-1.0, 1.0, 1.0, [[0.0]], process_noise=1.0))
     assert "exact" in repr(h2) and "<table>" in h2._repr_html_()
+
+
+# -- the status policy: a solver failure on a stable loop is numerical -------------------------
+STABLE_LOOP = mjls.MarkovJumpSystem([[[-1.0, 1.0], [0.0, -2.0]], [[-3.0, 0.0], [1.0, -1.0]]],
+                                    [[0.0], [1.0]], np.eye(2), [[-1, 1], [2, -2]],
+                                    process_noise=[[1.0], [0.5]])
+
+
+def assert_numerical(info, status):
+    err = info.value
+    assert not isinstance(err, mjls.InfeasibleError)
+    assert (err.solver, err.status) == ("CLARABEL", status)
+    assert "CLARABEL" in str(err) and "solver='SCS'" in str(err)
+
+
+@pytest.mark.parametrize("fault", ["crash", "optimal_inaccurate", "user_limit", "infeasible",
+                                   "unbounded"])
+@pytest.mark.parametrize("name", ["hinf_norm", "h2_certificate"])
+def test_solver_failures_of_the_norm_lmis_are_solver_errors(monkeypatch, name, fault):
+    """The loop is mean-square stable, so its LMI is feasible: even 'infeasible' proves
+    nothing here but a numerical failure."""
+    calls = break_solver(monkeypatch, fault)
+    with pytest.raises(mjls.SolverError) as info:
+        getattr(mjls, name)(STABLE_LOOP)
+    assert_numerical(info, "solver_error" if fault == "crash" else fault)
+    assert calls   # the fault was reached
+    if fault in ("infeasible", "unbounded"):
+        assert "mean-square stable" in str(info.value)
+
+
+def test_no_strictly_feasible_point_is_a_solver_error(monkeypatch):
+    # the optimum is solved for real; every centring step fails
+    break_solver(monkeypatch, "crash", when=maximising)
+    with pytest.raises(mjls.SolverError, match="no strictly feasible point") as info:
+        mjls.hinf_norm(STABLE_LOOP)
+    assert_numerical(info, "solver_error")
+    assert "numerical failure" in str(info.value)
 
 
 # -- H2 by Gramian LMIs -------------------------------------------------------------------------

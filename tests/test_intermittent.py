@@ -174,15 +174,32 @@ def test_unknown_solver_is_a_value_error_naming_solver():
 
 @requires("cvxpy")
 def test_only_an_optimal_status_is_accepted(monkeypatch):
-    # the status policy of the LMI functions: optimal_inaccurate is a failure here too
+    # the status policy of the LMI functions: optimal_inaccurate is a numerical failure
     import mjls.intermittent
 
-    monkeypatch.setattr(mjls.intermittent, "solve",
+    monkeypatch.setattr(mjls.intermittent, "run",
                         lambda problem, solver, options, what, cp: ("optimal_inaccurate", 0.0))
-    with pytest.raises(mjls.InfeasibleError) as info:
+    with pytest.raises(mjls.SolverError) as info:
         mjls.critical_arrival_probability([[1.2]], [[1.0]])
-    assert info.value.status == "optimal_inaccurate"
+    assert not isinstance(info.value, mjls.InfeasibleError)
+    assert (info.value.solver, info.value.status) == ("CLARABEL", "optimal_inaccurate")
     assert "numerical failure" in str(info.value)
+
+
+@requires("cvxpy")
+@pytest.mark.parametrize("fault", ["crash", "infeasible", "unbounded", "user_limit"])
+def test_every_solver_failure_is_a_solver_error(monkeypatch, fault):
+    """The margin problem is always feasible and bounded: no status proves anything."""
+    from _solver_faults import break_solver
+
+    break_solver(monkeypatch, fault)
+    with pytest.raises(mjls.SolverError) as info:
+        mjls.critical_arrival_probability([[1.5, 1.0], [0.0, 0.5]], [[1.0, 0.0]])
+    err = info.value
+    assert not isinstance(err, mjls.InfeasibleError)
+    assert (err.solver, err.status) == ("CLARABEL",
+                                        "solver_error" if fault == "crash" else fault)
+    assert "solver='SCS'" in str(err)
 
 
 def test_import_error_names_the_extra(monkeypatch):

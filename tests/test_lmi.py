@@ -11,6 +11,7 @@ import sys as _sys
 
 import numpy as np
 import pytest
+from _solver_faults import break_solver
 from _systems import rate_matrix
 from conftest import requires
 from hypothesis import assume, given, settings
@@ -493,6 +494,66 @@ class TestStatusPolicy:
         with pytest.raises(mjls.InfeasibleError) as info:
             mjls.pgc_synthesis(acc(), 3.2, 0.1, 1.0)
         assert info.value.status == "infeasible" and "solver=" not in str(info.value)
+
+    @pytest.mark.parametrize("fault", ["crash", "optimal_inaccurate", "infeasible_inaccurate",
+                                       "infeasible"])
+    def test_analysis_failure_on_a_stable_loop_is_a_solver_error(self, monkeypatch, fault):
+        """Proposition 1's LMI is feasible exactly when the loop is mean-square stable: on
+        a stable loop every failure, a claim of infeasibility included, is numerical."""
+        cl = acc().feedback(K_REF)
+        assert mjls.ms_stability(cl).certified
+        break_solver(monkeypatch, fault)
+        with pytest.raises(mjls.SolverError) as info:
+            mjls.ubs_analysis(cl)
+        err = info.value
+        assert not isinstance(err, mjls.InfeasibleError)
+        assert (err.solver, err.status) == ("CLARABEL",
+                                            "solver_error" if fault == "crash" else fault)
+        assert "solver='SCS'" in str(err)
+
+    @pytest.mark.parametrize("fault", ["crash", "optimal_inaccurate", "infeasible"])
+    def test_analysis_of_an_unstable_loop_is_infeasible_whatever_the_solver(self, monkeypatch,
+                                                                            fault):
+        """The exact test proves that no certificate exists; the solver cannot undo it."""
+        cl = acc().feedback([[[0, 3.0]], [[-2.61, -1.76]]])
+        verdict = mjls.ms_stability(cl)
+        assert not verdict.stable and verdict.certified
+        break_solver(monkeypatch, fault)
+        with pytest.raises(mjls.InfeasibleError, match="no Proposition 1 certificate") as info:
+            mjls.ubs_analysis(cl)
+        assert info.value.margin == pytest.approx(-verdict.abscissa)
+        assert "solver=" not in str(info.value)
+
+    def test_analysis_of_an_unstable_loop_solved_for_real(self):
+        cl = acc().feedback([[[0, 3.0]], [[-2.61, -1.76]]])
+        with pytest.raises(mjls.InfeasibleError) as info:
+            mjls.ubs_analysis(cl)
+        assert info.value.status in ("infeasible", "infeasible_inaccurate")
+
+    def test_uncertified_verdict_leaves_the_solver_proof(self, monkeypatch):
+        """Without a certified exact verdict, 'infeasible' proves only that the test
+        cannot certify; any other failure is numerical."""
+        import dataclasses
+
+        import mjls.lmi.analysis as analysis
+
+        cl = acc().feedback(K_REF)
+        real = analysis.ms_stability
+        monkeypatch.setattr(analysis, "ms_stability",
+                            lambda loop: dataclasses.replace(real(loop), certified=False))
+        break_solver(monkeypatch, "infeasible")
+        with pytest.raises(mjls.InfeasibleError, match="cannot certify") as info:
+            mjls.ubs_analysis(cl)
+        assert info.value.status == "infeasible"
+        break_solver(monkeypatch, "optimal_inaccurate")
+        with pytest.raises(mjls.SolverError):
+            mjls.ubs_analysis(cl)
+
+    def test_failed_verification_of_an_optimal_certificate_is_a_solver_error(self):
+        # a margin far below the verification tolerance cannot pass the strictness check
+        with pytest.raises(mjls.SolverError, match="verification") as info:
+            mjls.ubs_analysis(acc().feedback(K_REF), margin=1e-13, objective="gamma3")
+        assert info.value.status == "optimal" and info.value.margin < 0
 
 
 class TestBadInput:

@@ -57,9 +57,9 @@ import scipy.optimize
 
 from .. import _report
 from .._linalg import readonly, sym
-from .._sdp import Checks, failure_hint, require_cvxpy, resolve_solver, solve
+from .._sdp import PROVEN_STATUSES, Checks, judge, require_cvxpy, resolve_solver, run
 from .._validation import as_vector, check_mode, check_positive
-from ..exceptions import InfeasibleError
+from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem, check_system
 from ..moments import StabilityResult, ms_stability
 from ._common import (
@@ -261,8 +261,9 @@ def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, mar
     else:
         Qcal, rho = checked
     verdict = ms_stability(cl) if verdict is None else verdict
-    checks.require("exact mean-square test (abscissa < 0)", -verdict.abscissa)
-    checks.raise_if_failed(what, status)
+    if not verdict.stable:
+        raise _unstable(what, status, verdict)
+    checks.raise_if_failed(what, status, solver)
     eigP = np.linalg.eigvalsh(P)
     gamma1 = float(-max(np.linalg.eigvalsh(Qi)[-1] for Qi in Qcal))
     gamma2, gamma3 = float(eigP[:, 0].min()), float(eigP[:, -1].max())
@@ -277,6 +278,48 @@ def make_certificate(cl: MarkovJumpSystem, P: np.ndarray, *, objective: str, mar
         objective=objective, margin=margin, status=status, solver=solver,
         solve_time=solve_time, dt=cl.dt,
     )
+
+
+def _verdict_text(verdict: StabilityResult) -> str:
+    certified = "" if verdict.certified else ", not certified"
+    return (f"the exact test gives abscissa {verdict.abscissa:.4g} (mean-square "
+            f"{'stable' if verdict.stable else 'unstable'}{certified})")
+
+
+def _unstable(what: str, status: str, verdict: StabilityResult) -> InfeasibleError:
+    """The proof that no certificate exists: the loop is not mean-square stable."""
+    return InfeasibleError(
+        f"{what}: no Proposition 1 certificate exists: {_verdict_text(verdict)}, and the "
+        f"coupled Lyapunov inequalities hold only for a mean-square stable loop",
+        status=status, margin=-verdict.abscissa)
+
+
+def _judge_first(status: str, verdict: StabilityResult, what: str, solver: str,
+                 crash: SolverError | None) -> None:
+    """The status policy for the first solve, with the exact test as the arbiter.
+
+    The LMI is feasible exactly when the loop is mean-square stable, so a certified
+    verdict decides: unstable is a proof that no certificate exists, whatever the solver
+    said; stable makes every failure numerical.  An uncertified verdict leaves the
+    solver's own proof of infeasibility, which shows only that this test cannot certify
+    the loop.
+    """
+    if status == "optimal":
+        return
+    if not verdict.stable and verdict.certified:
+        raise _unstable(what, status, verdict)
+    if crash is not None:
+        raise crash
+    if verdict.certified:
+        judge(status, what, solver, feasible=f"{_verdict_text(verdict)}, so a certificate "
+              "exists in exact arithmetic: the problem is too badly conditioned for this "
+              "solver")
+    if status in PROVEN_STATUSES:
+        raise InfeasibleError(
+            f"{what}: solver {solver} shows the LMI infeasible (status {status!r}): "
+            f"Proposition 1 cannot certify this loop; {_verdict_text(verdict)}",
+            status=status)
+    judge(status, what, solver)
 
 
 def _bound_of(cl: MarkovJumpSystem, P: np.ndarray) -> float:
@@ -359,8 +402,9 @@ def _bound_search(cp, cl, margin, solver, solver_options, what, first: np.ndarra
         nonlocal elapsed
         kappa.value = math.exp(log_kappa)
         try:
-            s, dt_ = solve(search, solver, solver_options, what, cp)
-        except InfeasibleError:
+            s, dt_ = run(search, solver, solver_options, what, cp)
+        except SolverError:
+            # a kappa too small is infeasible; the search only needs its value to be inf
             return np.inf
         elapsed += dt_
         if s != "optimal":
@@ -434,8 +478,16 @@ def ubs_analysis(
     Raises
     ------
     mjls.InfeasibleError
-        If no certificate is found or the one found fails verification (for instance the
-        loop is not mean-square stable).
+        If no certificate exists: the exact test (:func:`mjls.ms_stability`) shows the
+        loop not mean-square stable (the inequalities are necessary for mean-square
+        stability), whatever the solver reports; or, when that test is not certified,
+        the solver shows the LMI infeasible (status ``'infeasible'``), which proves only
+        that Proposition 1 cannot certify the loop.
+    mjls.SolverError
+        If the loop is mean-square stable (so a certificate exists) and the solver crashes,
+        ends with a status other than ``'optimal'``, or returns a point that fails the
+        floating-point verification: a numerical failure; try another solver
+        (``solver='SCS'``) or better-scaled data.
     ValueError
         On bad arguments.
     ImportError
@@ -475,18 +527,13 @@ def ubs_analysis(
     t = cp.Variable(name="gamma3")
     problem = cp.Problem(cp.Minimize(t), _lyapunov_lmis(cp, cl, P, margin)
                          + [c for Pi in P for c in (Pi >> eye, Pi << t * eye)])
-    status, elapsed = solve(problem, solver, solver_options, what, cp)
+    crash = None
+    try:
+        status, elapsed = run(problem, solver, solver_options, what, cp)
+    except SolverError as exc:
+        crash, status, elapsed = exc, exc.status, 0.0
     verdict = ms_stability(cl)
-    if status != "optimal":
-        exists = ("; the loop is mean-square stable, so a certificate exists in exact "
-                  "arithmetic: the problem is too badly conditioned for this solver"
-                  if verdict.stable else "")
-        raise InfeasibleError(
-            f"{what}: solver {solver} found no certificate (status {status!r}); the exact "
-            f"test gives abscissa {verdict.abscissa:.4g} (mean-square "
-            f"{'stable' if verdict.stable else 'unstable'}){exists}"
-            f"{failure_hint(status, solver)}",
-            status=status, margin=-verdict.abscissa if not verdict.stable else None)
+    _judge_first(status, verdict, what, solver, crash)
     first = np.stack([Pi.value for Pi in P])
     candidates = [(_bound_of(cl, first), first)]
     if objective == "bound" and np.any(cl.stacked.process_noise):
@@ -499,7 +546,7 @@ def ubs_analysis(
             return make_certificate(cl, Pv, objective=objective, margin=margin,
                                     status=status, solver=solver, solve_time=elapsed,
                                     what=what, verdict=verdict)
-        except InfeasibleError as exc:
+        except SolverError as exc:
             first_error = first_error or exc
     raise first_error
 

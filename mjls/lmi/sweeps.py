@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import _report
-from .._sdp import require_cvxpy, resolve_solver, solve
+from .._sdp import require_cvxpy, resolve_solver, run
 from .._validation import check_positive
 from ..design.criteria import GuaranteedCost
 from ..exceptions import InfeasibleError, SolverError
@@ -281,7 +281,7 @@ def _sweep_point(cp, lmi: SynthesisLMI, design: tuple[float, float, float], solv
     else:
         lmi.set_design(g1, g2, g3)
         try:
-            status, elapsed = solve(lmi.problem, solver, solver_options, "PGC synthesis", cp)
+            status, elapsed = run(lmi.problem, solver, solver_options, "PGC synthesis", cp)
             result = verify_synthesis(lmi, status, solver, elapsed, design)
         except (InfeasibleError, SolverError) as exc:
             status, message = exc.status or status, str(exc)
