@@ -3,8 +3,9 @@
 The property under test, for every family, in both time domains: a call either returns a
 certificate or gains that verify independently (the eigenvalues of the returned P_i and of
 the coupled Lyapunov expression recomputed here in numpy, the recovered gains and the
-structural constraint), or raises ``mjls.InfeasibleError``; never an unverified answer,
-never another exception.  Hypothesis is seeded (tests/conftest.py).
+structural constraint), or raises ``mjls.InfeasibleError`` (analysis: only for a loop that
+is not mean-square stable) or ``mjls.SolverError`` (a numerical failure); never an
+unverified answer, never another exception.  Hypothesis is seeded (tests/conftest.py).
 """
 
 import numpy as np
@@ -131,7 +132,14 @@ def analyse(cl, **kwargs):
     try:
         cert = mjls.ubs_analysis(cl, **kwargs)
     except mjls.InfeasibleError as err:
+        # Proposition 1 is necessary for mean-square stability: only the exact test's
+        # proof (or, uncertified, the solver's) may say that no certificate exists
+        verdict = mjls.ms_stability(cl)
+        assert not (verdict.stable and verdict.certified), str(err)
         assert err.status is not None and str(err)
+        return None
+    except mjls.SolverError as err:
+        assert err.solver and err.status is not None and str(err)
         return None
     verify_certificate(cl, cert)
     return cert
@@ -200,7 +208,7 @@ class TestAnalysis:
         cl = fast_switching(0, 10.0)
         try:
             cert = mjls.ubs_analysis(cl)
-        except mjls.InfeasibleError as err:
+        except mjls.SolverError as err:
             assert err.status is not None
         else:
             verify_certificate(cl, cert)

@@ -130,7 +130,10 @@ def hinf_design(
     Raises
     ------
     mjls.InfeasibleError
-        If the synthesis or its verification fails.
+        If the synthesis is shown infeasible (:func:`mjls.hinf_synthesis`).
+    mjls.SolverError
+        If a solve of the synthesis or of :func:`mjls.hinf_norm` fails numerically, or the
+        gains fail verification.
 
     Examples
     --------

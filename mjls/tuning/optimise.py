@@ -99,7 +99,7 @@ HINF_EVALUATIONS = 60
 SEARCH_RTOL = 1e-2
 
 #: Failures of a numerical evaluation at one point: nothing is proven there.  An
-#: InfeasibleError of ``mjls.hinf_norm`` on a loop already found mean-square stable (whose
+#: InfeasibleError raised while evaluating a loop already found mean-square stable (whose
 #: norm is finite) is one of them.
 NUMERICAL_FAILURES = (SolverError, InfeasibleError, np.linalg.LinAlgError, ArithmeticError)
 
