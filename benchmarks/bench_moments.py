@@ -25,7 +25,7 @@ import scipy.linalg
 import scipy.sparse.linalg
 
 import mjls
-from mjls import _lyapunov, _moment_flow, moments
+from mjls import _lyapunov, _moment_flow
 
 
 def random_stable(n: int, N: int, seed: int = 0) -> mjls.MarkovJumpSystem:
@@ -164,7 +164,7 @@ def stiff(repeat: int) -> None:
           "min/median s | Krylov steps min/median s")
     for top in (1e2, 1e3, 1e4):
         sys = stiff_loop(2, 16, top)
-        M = moments._augmented_matrix(sys, None, True)
+        M = _moment_flow.augmented_matrix(sys, None, True)
         z = np.ones(M.shape[0])
         norm = abs(M).sum(axis=0).max()
         X0 = np.full((2, 16, 16), 0.5)

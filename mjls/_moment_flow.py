@@ -24,14 +24,21 @@ to the rounding unit times :math:`\|M h\|_1`: the accuracy the data allow (the r
 of a stiff ``A_i`` alone perturbs the slow moments that much; against a 50-digit
 exponential the steps were within it, a dense ``scipy.linalg.expm`` about 5 times
 closer).
+
+The module also builds that matrix (:func:`augmented_matrix`) and steps the moments of a
+mild loop driven by held disturbance samples (:func:`held_moments`): with the samples as
+a held state the matrix is the same at every step, so its exponential is taken once per
+step length.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 
-from ._lyapunov import noise_cov, single_thread
+from ._lyapunov import DENSE_LIMIT, noise_cov, operator_matrix, operator_sparse, single_thread
 from .model import MarkovJumpSystem
 
 #: Relative agreement of successive rational Krylov approximations at which a step stops,
@@ -168,4 +175,87 @@ def stiff_moments(cl: MarkovJumpSystem, t: np.ndarray, pi0: np.ndarray, m0: np.n
             z = _krylov_step(solve, z, KRYLOV_SHIFT)
             pis[k + 1], ms[k + 1] = z[:N], z[N:N + N * n].reshape(N, n)
             Xs[k + 1] = some.unpack(z[N + N * n:])
+    return pis, ms, Xs
+
+
+def augmented_matrix(cl: MarkovJumpSystem, d: np.ndarray | None, sparse: bool):
+    """Matrix of the linear ODE for z = [pi, vec m, vec X] with d held constant."""
+    N, n = cl.nmodes, cl.nstates
+    Q = cl.generator
+    lib = scipy.sparse if sparse else None
+    eye_n = np.eye(n)
+    Mmm = scipy.linalg.block_diag(*cl.stacked.A) + np.kron(Q.T, eye_n)
+    Mxx = operator_sparse(cl) if sparse else operator_matrix(cl)
+    GG = noise_cov(cl).reshape(N, n * n)
+    Mxp = scipy.linalg.block_diag(*[g[:, None] for g in GG])  # (N n^2, N)
+    Mmp = np.zeros((N * n, N))
+    Mxm = np.zeros((N * n * n, N * n))
+    if d is not None:
+        Ed = cl.stacked.disturbance @ d  # (N, n)
+        Mmp = scipy.linalg.block_diag(*[e[:, None] for e in Ed])
+        # X_i += E_i d m_i^T + m_i d^T E_i^T, linear in m_i: kron(e, I) m + kron(I, e) m
+        Mxm = scipy.linalg.block_diag(
+            *[np.kron(e[:, None], eye_n) + np.kron(eye_n, e[:, None]) for e in Ed]
+        )
+    Mpp = Q.T
+    blocks = [[Mpp, None, None], [Mmp, Mmm, None], [Mxp, Mxm, Mxx]]
+    if lib is None:
+        sizes = [N, N * n, N * n * n]
+        out = np.zeros((sum(sizes), sum(sizes)))
+        offs = np.cumsum([0, *sizes])
+        for r, row in enumerate(blocks):
+            for c, blk in enumerate(row):
+                if blk is not None:
+                    out[offs[r]:offs[r + 1], offs[c]:offs[c + 1]] = blk
+        return out
+    return scipy.sparse.bmat(
+        [[scipy.sparse.csr_matrix(b) if b is not None and not scipy.sparse.issparse(b) else b
+          for b in row] for row in blocks], format="csr")
+
+
+def held_moments(cl, t, pi0, m0, X0, dist):
+    """Several modes, a sampled disturbance: the loop with d as a state held over a step.
+
+    On [t_k, t_k+1) the disturbance d_k is constant, so [x; d] follows the loop
+    ``[[A_i, E_i], [0, 0]]`` whose moment system has one matrix for every step: its
+    exponential is taken once per step length (the matrix of the loop alone depends on
+    d_k, and would need an exponential per step).  At each step the d-blocks of the
+    augmented moments are set exactly: ``E[d 1_i] = pi_i d_k``,
+    ``E[x d^T 1_i] = m_i d_k^T``, ``E[d d^T 1_i] = pi_i d_k d_k^T``.
+    """
+    N, n, T = cl.nmodes, cl.nstates, t.size
+    s = cl.stacked
+    l = s.disturbance.shape[2]
+    Aa = np.zeros((N, n + l, n + l))
+    Aa[:, :n, :n], Aa[:, :n, n:] = s.A, s.disturbance
+    Ga = np.concatenate([s.process_noise, np.zeros((N, l, s.process_noise.shape[2]))], axis=1)
+    held = MarkovJumpSystem(Aa, np.zeros((N, n + l, 1)), np.zeros((N, 1, n + l)),
+                            cl.generator, process_noise=Ga)
+    k_size = n + l
+    sparse = N * k_size * k_size > DENSE_LIMIT
+    M = augmented_matrix(held, None, sparse)
+    cache: dict[float, np.ndarray] = {}
+    pis, ms, Xs = np.empty((T, N)), np.empty((T, N, n)), np.empty((T, N, n, n))
+    pis[0], ms[0], Xs[0] = pi0, m0, X0
+    pi, m, X = pi0, m0, X0
+    for k in range(T - 1):
+        d = dist[:, k]
+        ma = np.concatenate([m, pi[:, None] * d], axis=1)
+        Xa = np.empty((N, k_size, k_size))
+        Xa[:, :n, :n], Xa[:, :n, n:] = X, m[:, :, None] * d
+        Xa[:, n:, :n] = np.swapaxes(Xa[:, :n, n:], 1, 2)
+        Xa[:, n:, n:] = pi[:, None, None] * np.outer(d, d)
+        z = np.concatenate([pi, ma.reshape(-1), Xa.reshape(-1)])
+        h = t[k + 1] - t[k]
+        if sparse:
+            z = scipy.sparse.linalg.expm_multiply(M * h, z)
+        else:
+            key = round(h, 14)
+            if key not in cache:
+                cache[key] = scipy.linalg.expm(M * h)
+            z = cache[key] @ z
+        pi = z[:N]
+        m = z[N:N + N * k_size].reshape(N, k_size)[:, :n]
+        X = z[N + N * k_size:].reshape(N, k_size, k_size)[:, :n, :n]
+        pis[k + 1], ms[k + 1], Xs[k + 1] = pi, m, X
     return pis, ms, Xs

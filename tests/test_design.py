@@ -54,7 +54,7 @@ SOLVER_OPTION_USERS = {
     "ubs_analysis": lambda **kw: mjls.ubs_analysis(
         ACC.feedback([[[0.0, -2.52]], [[-2.61, -1.76]]]), **kw),
     "hinf_norm": lambda **kw: mjls.hinf_norm(plant().feedback([[[-1.0, -1.0]]] * 2),
-                                             input="disturbance", **kw),
+                                             input="disturbance", **{"method": "lmi", **kw}),
     "h2_certificate": lambda **kw: mjls.h2_certificate(plant().feedback([[[-1.0, -1.0]]] * 2),
                                                        input="process_noise", **kw),
 }

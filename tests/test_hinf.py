@@ -274,8 +274,9 @@ def test_solver_failures_of_the_norm_lmis_are_solver_errors(monkeypatch, name, f
     """The loop is mean-square stable, so its LMI is feasible: even 'infeasible' proves
     nothing here but a numerical failure."""
     calls = break_solver(monkeypatch, fault)
+    kw = {"method": "lmi"} if name == "hinf_norm" else {}
     with pytest.raises(mjls.SolverError) as info:
-        getattr(mjls, name)(STABLE_LOOP)
+        getattr(mjls, name)(STABLE_LOOP, **kw)
     assert_numerical(info, "solver_error" if fault == "crash" else fault)
     assert calls   # the fault was reached
     if fault in ("infeasible", "unbounded"):
@@ -286,7 +287,7 @@ def test_no_strictly_feasible_point_is_a_solver_error(monkeypatch):
     # the optimum is solved for real; every centring step fails
     break_solver(monkeypatch, "crash", when=maximising)
     with pytest.raises(mjls.SolverError, match="no strictly feasible point") as info:
-        mjls.hinf_norm(STABLE_LOOP)
+        mjls.hinf_norm(STABLE_LOOP, method="lmi")
     assert_numerical(info, "solver_error")
     assert "numerical failure" in str(info.value)
 

@@ -345,7 +345,7 @@ def test_arnoldi_falls_back_to_a_wider_subspace(monkeypatch):
 # -- one mode: the interval maps of simulate -----------------------------------------------------
 def moment_exponential(sys, t, x0, d=None):
     """The moment system's exponential (the general method), step by step, on mjls's matrix."""
-    from mjls.moments import _augmented_matrix
+    from mjls._moment_flow import augmented_matrix as _augmented_matrix
 
     n = sys.nstates
     z = np.concatenate([[1.0], x0, np.outer(x0, x0).ravel()])
