@@ -48,7 +48,7 @@ import numpy as np
 import scipy.optimize
 
 from .._linalg import readonly, sym
-from .._lyapunov import DENSE_LIMIT, balanced, decide_below
+from .._lyapunov import DENSE_LIMIT, balanced, decide_below, single_thread
 from ..exceptions import SolverError
 from ._game import GameProblem, GameSolution, solve_game
 from ._newton import solve_cost
@@ -233,6 +233,11 @@ class _LevelTest:
         self.levels = 0
 
     def __call__(self, gamma: float, X0, trail=None) -> tuple[GameSolution | None, bool]:
+        # one BLAS thread for the small products of the whole test (see ``solve_game``)
+        with single_thread():
+            return self._test(gamma, X0, trail)
+
+    def _test(self, gamma: float, X0, trail) -> tuple[GameSolution | None, bool]:
         g, local = gamma**2, self.eps
         while True:
             self.levels += 1

@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._linalg import sym
-from .._lyapunov import DENSE_LIMIT, balanced, decide_below
+from .._lyapunov import DENSE_LIMIT, balanced, decide_below, single_thread
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
 from ._newton import NEWTON_FORCING, solve_cost
@@ -221,16 +221,20 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
     increment was accepted (not certified stabilising: for the caller to test).
     """
     X0 = np.zeros((prob.N, prob.n, prob.n)) if X0 is None else X0
-    if prob.m:
-        found = newton(prob, g, X0, tol)
-        if found is _UNSTABLE_START:
-            # The recursion's first step is a cost solve of the same loop (the policies of
-            # X0): it would fail the same way, and a stabilising solution needs that loop
-            # stable (module docstring).
-            return None
-        if found is not None:
-            return found
-    return _recursion(prob, g, X0, tol, [] if trail is None else trail)
+    # Every product here is of n x n blocks: BLAS threads only cost their wake-ups (4x the
+    # whole level test at n = 40, N = 8 on a loaded two-core machine, mostly in the
+    # threaded dot products of norms of 12800 entries and in stacked eigh).
+    with single_thread():
+        if prob.m:
+            found = newton(prob, g, X0, tol)
+            if found is _UNSTABLE_START:
+                # The recursion's first step is a cost solve of the same loop (the policies
+                # of X0): it would fail the same way, and a stabilising solution needs that
+                # loop stable (module docstring).
+                return None
+            if found is not None:
+                return found
+        return _recursion(prob, g, X0, tol, [] if trail is None else trail)
 
 
 def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: list
