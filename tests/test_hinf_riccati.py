@@ -429,3 +429,15 @@ def test_next_level_finds_the_branch_point_of_a_square_root_model():
     # within the target of the estimate: a level just below the upper value closes it
     near = [(g, 2 - 3 * np.sqrt(g - 0.9)) for g in (0.9 + 1e-6, 0.9 + 1e-7, 0.9 + 1e-9)]
     assert next_level(0.5, 0.9 + 1e-9, near, 1e-3) == pytest.approx((0.9 + 1e-9) * (1 - 9e-4))
+
+
+def test_next_level_fits_the_linear_term_with_four_levels():
+    """||P(gamma)|| = 2 - 3 sqrt(gamma - 0.9) + 4 (gamma - 0.9): four passing levels find
+    the branch point 0.9 exactly, three (no linear term) an estimate well above it."""
+    def size(g):
+        return 2 - 3 * np.sqrt(g - 0.9) + 4 * (g - 0.9)
+
+    four = [(g, size(g)) for g in (1.0, 0.96, 0.94, 0.92)]
+    assert next_level(0.5, 0.92, four, 1e-8) == pytest.approx(0.902, rel=1e-9)
+    three = next_level(0.5, 0.92, four[1:], 1e-8)
+    assert 0.9025 < three < 0.92

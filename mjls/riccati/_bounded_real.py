@@ -220,8 +220,9 @@ class _LevelTest:
 
     A solution that fails the check needs a stronger regularisation to be strict in
     floating point (its margin is about eps): it is polished by a Newton step, then eps
-    raised for this level and the test repeated from the same start (still below the
-    solution, which only grows with eps).  A level starts from the eps of the last level
+    raised for this level and the test repeated from the solution found (below the new
+    solution, which only grows with eps, and with R(X) >= 0 there: the raise adds
+    (eps' - eps) I to the residual).  A level starts from the eps of the last level
     that passed (nearby levels need about the same); a raise that ends in a failed level
     is dropped, since it moves the regularised norm up, and with it the lowest level that
     can pass.  ``levels`` counts the level tests run.
@@ -256,7 +257,10 @@ class _LevelTest:
             if ok or found is None or local >= self.cap:
                 self.eps = local if ok else self.eps
                 return found, ok
-            local *= REGULARISATION_STEP
+            # The solution only grows with eps and R(X) grows by the raise itself, so the
+            # solution found is a valid start below the next one: a step or two from it
+            # instead of a whole solve (the class docstring).
+            X0, local = found.X, local * REGULARISATION_STEP
 
 
 def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: float,
@@ -353,30 +357,58 @@ def _newton_candidate(prob: GameProblem, g: float, X: np.ndarray, steps: int
 
 def next_level(below: float, upper: float, passes: list, target: float) -> float:
     """The next level of the upper value's refinement (module docstring): just above the
-    turning point estimated from the three lowest passing levels, else the geometric mean.
+    turning point estimated from the lowest passing levels, else the geometric mean.
 
     Near the norm the solution has a square-root branch point, ||P(gamma)|| = a - b
-    sqrt(gamma - gamma*) + O(gamma - gamma*); three passing levels give a, b and gamma*.
-    The level tried is a tenth of the way from gamma* to ``upper`` (at least ``target``
-    relative below it): a pass moves ``upper`` close to gamma* and sharpens the next
-    estimate, a failure lifts ``below`` to within the estimate's error.
+    sqrt(gamma - gamma*) + c (gamma - gamma*) + ...; four passing levels give a, b, c and
+    gamma* (three, without the linear term, while there are only three or the four-point
+    fit has no root).  The level tried is a tenth of the way from gamma* to ``upper`` (at
+    least ``target`` relative below it): a pass moves ``upper`` close to gamma* and
+    sharpens the next estimate, a failure lifts ``below`` to within the estimate's error.
     """
     bisect = math.sqrt(below * upper)
-    if len(passes) < 3:
+    lowest = sorted(passes, reverse=True)[-4:]
+    sizes = [s for _, s in lowest]
+    if len(lowest) < 3 or not all(np.diff(sizes) > 0):
         return bisect
-    (u0, s0), (u1, s1), (u2, s2) = sorted(passes, reverse=True)[-3:]
-    if not s2 > s1 > s0:
+    turning = None
+    if len(lowest) == 4:
+        turning = _branch_point(below, lowest, target * upper)
+    if turning is None:
+        turning = _branch_point(below, lowest[-3:], target * upper)
+    if turning is None:
         return bisect
-    ratio = (s1 - s0) / (s2 - s1)
+    return min(turning + TURNING_STEP * (upper - turning), upper * (1 - 0.9 * target))
+
+
+def _branch_point(below: float, points: list, xtol: float) -> float | None:
+    """gamma* in (below, lowest level) at which the sizes fit a - b sqrt(gamma - gamma*)
+    (+ c (gamma - gamma*) with four points) exactly, the root nearest the lowest level;
+    None without one.
+
+    The fit is exact where the columns 1, sqrt(u - gamma*), (u - gamma*) and the sizes
+    are linearly dependent: the determinant of that (column-scaled) matrix vanishes.  On
+    loops with n = 10 to 40 the four-point estimate's error was a quarter of the
+    three-point one's, which is biased towards the upper value far from the norm.
+    """
+    u = np.array([p[0] for p in points])
+    s = np.array([p[1] for p in points])
+    top = float(u.min())
+    if not below < top:
+        return None
 
     def mismatch(c: float) -> float:
-        return (math.sqrt(u0 - c) - math.sqrt(u1 - c)) - ratio * (
-            math.sqrt(u1 - c) - math.sqrt(u2 - c))
+        d = u - c
+        M = np.column_stack([*[np.ones_like(u), np.sqrt(d), d][:len(u) - 1], s])
+        return float(np.linalg.det(M / np.linalg.norm(M, axis=0)))
 
-    if not mismatch(below) * mismatch(u2) < 0:
-        return bisect
-    turning = scipy.optimize.brentq(mismatch, below, u2, xtol=1e-3 * target * upper)
-    return min(turning + TURNING_STEP * (upper - turning), upper * (1 - 0.9 * target))
+    # from the lowest level down: the first sign change is the root nearest to it
+    grid = top - (top - below) * np.logspace(-12, 0, 121)
+    values = [mismatch(c) for c in grid]
+    for k in range(len(grid) - 1):
+        if values[k] * values[k + 1] < 0:
+            return scipy.optimize.brentq(mismatch, grid[k + 1], grid[k], xtol=xtol)
+    return None
 
 
 def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
