@@ -29,7 +29,10 @@ solution near the norm: as :math:`\gamma \downarrow \gamma^*` the worst-case loo
 approaches the stability boundary and :math:`P(\gamma)` has a square-root branch point,
 :math:`\|P(\gamma)\| \approx a - b \sqrt{\gamma - \gamma^*}` (measured: its
 differences shrink by :math:`\sqrt{10}` per decade of :math:`\gamma - \gamma^*`).
-Three passing levels determine :math:`a, b, \gamma^*`; the next level is tried a tenth of
+Four passing levels determine :math:`a, b, \gamma^*` and the next term's coefficient
+(without it, three levels' estimate stays biased towards the upper value: on random loops
+with n = 10 to 40 the four-level error was a quarter of it, and the refinement of an
+n = 20, N = 8 loop took 15 levels instead of 18); the next level is tried a tenth of
 the way from that estimate to the upper value, and once the estimate is within the
 target a level just below the upper value closes the bracket (``next_level``).
 Where the estimate is not available or falls outside the bracket the step is the
