@@ -310,7 +310,9 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
             attempt: list = []
             found, ok = certified(mid, best.X, attempt)
             if not ok:
-                below, trail = mid, attempt
+                # a level that fails at once (sign conditions) leaves no policies: the
+                # trail of the next failed level above is kept for the lower value
+                below, trail = mid, attempt or trail
             else:
                 upper, best = mid, found
                 passes.append((mid, float(np.linalg.norm(found.X))))
