@@ -97,6 +97,14 @@ GAME_BLOWUP = 1e14
 GAME_STALL = 10
 
 
+#: Unknowns N n^2 up to which the cost solves of the game are dense Kronecker solves (one
+#: LU), above them matrix-free GMRES: the level tests near the norm drive nearly unstable
+#: loops on which GMRES needs many iterations, each with its Python overhead.  The whole
+#: hinf_norm(method="riccati") of a random n = 10, N = 4 loop took 1.2 s with dense solves
+#: and 3.1 s matrix-free; at n = 10, N = 8 (800 unknowns) dense solves were slower in
+#: discrete time (2.9 s against 1.7 s).
+COST_DENSE_LIMIT = 500
+
 #: Policies kept in a trail (the last ones before a failure).
 TRAIL = 3
 
@@ -323,7 +331,7 @@ def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
     """The cost of the loop Acl with stage weight W, or None if the solve does not reach
     a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
     on an unstable loop, and one near the boundary is not worth the iterations)."""
-    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts)
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts, dense_limit=COST_DENSE_LIMIT)
     if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
         return None
     return Z

@@ -123,21 +123,21 @@ def _cost_solve(prob: Problem, K: np.ndarray, W: np.ndarray, restarts: int,
 
 def solve_cost(A: np.ndarray, G: np.ndarray, discrete: bool, W: np.ndarray,
                restarts: int = NEWTON_RESTARTS, rtol: float = LYAPUNOV_RTOL,
-               x0: np.ndarray | None = None) -> np.ndarray:
+               x0: np.ndarray | None = None, dense_limit: int = DENSE_LIMIT) -> np.ndarray:
     """Solve the cost equation of the loop ``A`` with stage weight W (NaN on breakdown).
 
     Continuous: A_i^T Y_i + Y_i A_i + sum_j q_ij Y_j + W_i = 0.
     Discrete: Y_i = W_i + A_i^T E_i(Y) A_i.
 
     The operator is the adjoint of the loop's second-moment operator: a Kronecker solve up
-    to ``DENSE_LIMIT`` unknowns (its matrix is the transpose of ``operator_matrix``),
+    to ``dense_limit`` unknowns (its matrix is the transpose of ``operator_matrix``),
     matrix-free GMRES to the relative residual ``rtol`` from ``x0`` (default 0) with at
     most ``restarts`` restarts of 60 beyond.
     """
     N, n = A.shape[0], A.shape[1]
     sign = 1.0 if discrete else -1.0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if N * n**2 <= DENSE_LIMIT:
+        if N * n**2 <= dense_limit:
             M = moment_matrix(A, G, discrete).T
             if discrete:
                 M = np.eye(M.shape[0]) - M
