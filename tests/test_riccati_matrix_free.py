@@ -208,3 +208,31 @@ def test_gmres_from_a_guess_reaches_the_same_solution(discrete):
     # Started at the solution, it stays there.
     again, info = _lyapunov.gmres_shifted(A, Q, discrete, shift, rhs, rtol=1e-8, x0=cold)
     assert info == 0 and np.array_equal(again, cold)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_dense_cost_solve_of_the_game_is_the_matrix_free_one(discrete):
+    """Between DENSE_LIMIT and the game's COST_DENSE_LIMIT the level tests' cost solves are
+    Kronecker solves: the same cost as GMRES's (and as the Lyapunov equation's residual)."""
+    from mjls.riccati._game import COST_DENSE_LIMIT
+
+    rng = np.random.default_rng(11)
+    N, n = 4, 10
+    assert _lyapunov.DENSE_LIMIT < N * n**2 <= COST_DENSE_LIMIT
+    A = rng.standard_normal((N, n, n)) / np.sqrt(n) - (0.0 if discrete else 1.5) * np.eye(n)
+    Q = rng.uniform(0.5, 2.0, (N, N))
+    if discrete:
+        A *= 0.5
+        Q /= Q.sum(axis=1, keepdims=True)
+    else:
+        np.fill_diagonal(Q, 0.0)
+        np.fill_diagonal(Q, -Q.sum(axis=1))
+    W = rng.standard_normal((N, n, n))
+    W = W @ np.swapaxes(W, 1, 2)
+    iterative = _newton.solve_cost(A, Q, discrete, W)
+    dense = _newton.solve_cost(A, Q, discrete, W, dense_limit=COST_DENSE_LIMIT)
+    np.testing.assert_allclose(dense, iterative, rtol=0, atol=1e-9 * np.abs(dense).max())
+    EY = np.einsum("ij,jab->iab", Q, dense)
+    At = np.swapaxes(A, 1, 2)
+    residual = (At @ EY @ A - dense + W) if discrete else (At @ dense + dense @ A + EY + W)
+    assert np.abs(residual).max() <= 1e-10 * np.abs(W).max()
