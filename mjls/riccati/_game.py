@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .._linalg import sym
-from .._lyapunov import DENSE_LIMIT, balanced, decide_below
+from .._lyapunov import DENSE_LIMIT, balanced, decide_below, single_thread
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
 from ._newton import NEWTON_FORCING, solve_cost
@@ -96,6 +96,14 @@ GAME_BLOWUP = 1e14
 #: level: about 0.05 each step).
 GAME_STALL = 10
 
+
+#: Unknowns N n^2 up to which the cost solves of the game are dense Kronecker solves (one
+#: LU), above them matrix-free GMRES: the level tests near the norm drive nearly unstable
+#: loops on which GMRES needs many iterations, each with its Python overhead.  The whole
+#: hinf_norm(method="riccati") of a random n = 10, N = 4 loop took 1.2 s with dense solves
+#: and 3.1 s matrix-free; at n = 10, N = 8 (800 unknowns) dense solves were slower in
+#: discrete time (2.9 s against 1.7 s).
+COST_DENSE_LIMIT = 500
 
 #: Policies kept in a trail (the last ones before a failure).
 TRAIL = 3
@@ -221,16 +229,20 @@ def solve_game(prob: GameProblem, g: float, X0: np.ndarray | None = None,
     increment was accepted (not certified stabilising: for the caller to test).
     """
     X0 = np.zeros((prob.N, prob.n, prob.n)) if X0 is None else X0
-    if prob.m:
-        found = newton(prob, g, X0, tol)
-        if found is _UNSTABLE_START:
-            # The recursion's first step is a cost solve of the same loop (the policies of
-            # X0): it would fail the same way, and a stabilising solution needs that loop
-            # stable (module docstring).
-            return None
-        if found is not None:
-            return found
-    return _recursion(prob, g, X0, tol, [] if trail is None else trail)
+    # Every product here is of n x n blocks: BLAS threads only cost their wake-ups (4x the
+    # whole level test at n = 40, N = 8 on a loaded two-core machine, mostly in the
+    # threaded dot products of norms of 12800 entries and in stacked eigh).
+    with single_thread():
+        if prob.m:
+            found = newton(prob, g, X0, tol)
+            if found is _UNSTABLE_START:
+                # The recursion's first step is a cost solve of the same loop (the policies
+                # of X0): it would fail the same way, and a stabilising solution needs that
+                # loop stable (module docstring).
+                return None
+            if found is not None:
+                return found
+        return _recursion(prob, g, X0, tol, [] if trail is None else trail)
 
 
 def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: list
@@ -319,7 +331,7 @@ def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
     """The cost of the loop Acl with stage weight W, or None if the solve does not reach
     a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
     on an unstable loop, and one near the boundary is not worth the iterations)."""
-    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts)
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts, dense_limit=COST_DENSE_LIMIT)
     if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
         return None
     return Z
