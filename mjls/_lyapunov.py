@@ -107,6 +107,12 @@ FAST_SWITCHING = 1e4
 #: defective Perron vectors): under a second at 1152 unknowns on two cores.
 DENSE_FALLBACK_LIMIT = 1200
 
+#: Largest exponent of the powers of two by which :func:`perron_scaled` scales one
+#: coordinate (either way): large enough to bring the Perron eigenvector of the modes
+#: that non-normality makes hardest for the dense test (upper-triangular, off-diagonal
+#: entries a hundred times the diagonal) to a condition of a few units.
+PERRON_SCALE_EXP = 30
+
 #: Bisection steps at most when the spectrum estimate cannot be certified directly.
 BISECTION_STEPS = 120
 
@@ -397,16 +403,63 @@ def _dense_perron(A: np.ndarray, Q: np.ndarray, discrete: bool
         value = float(np.max(np.abs(eig))) if discrete else float(np.max(eig.real))
         if not np.isfinite(value):
             return value, None
-        shifted = M   # not used again: shifted in place
-        shifted.flat[::M.shape[0] + 1] -= value + 1e-10 * (abs(value) + np.abs(M).max()) + 1e-300
-        lu, piv, info = scipy.linalg.lapack.dgetrf(shifted, overwrite_a=1)
-        if info < 0:
-            return value, None
+        vectors = _inverse_iteration(M, value, N, left=False)
+    return value, None if vectors is None else vectors[0]
+
+
+def _inverse_iteration(M: np.ndarray, value: float, N: int, left: bool
+                       ) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """Right (and left) Perron stacks of N modes by two steps of inverse iteration.
+
+    The shift ``s'`` is a hair above ``value``; the iteration starts on the stack of
+    identities, and ``M`` is overwritten by the factors of ``M - s'``.  None if the factorization
+    fails (a singular pivot gives non-finite vectors, which the callers reject).
+    """
+    n = round((M.shape[0] // N) ** 0.5)
+    M.flat[::M.shape[0] + 1] -= value + 1e-10 * (abs(value) + np.abs(M).max()) + 1e-300
+    lu, piv, info = scipy.linalg.lapack.dgetrf(M, overwrite_a=1)
+    if info < 0:
+        return None
+    out = []
+    for trans in (0, 1) if left else (0,):
         v = np.broadcast_to(np.eye(n).reshape(-1), (N, n * n)).reshape(-1)
         for _ in range(2):
-            v, _ = scipy.linalg.lapack.dgetrs(lu, piv, v)
+            v, _ = scipy.linalg.lapack.dgetrs(lu, piv, v, trans=trans)
             v = v / np.abs(v).max()
-    return value, v.reshape(N, n, n)
+        out.append(v.reshape(N, n, n))
+    return out[0], out[1] if left else None
+
+
+def perron_scaled(A: np.ndarray, Q: np.ndarray, discrete: bool, value: float) -> np.ndarray:
+    """``D^-1 A_i D`` for one diagonal D of powers of two that conditions the Perron pair.
+
+    Non-normal modes can make the Perron eigenvector nearly rank one with entries spread
+    over many orders of magnitude, and the eigenvalue so ill-conditioned (about the square
+    of the modes' eigenvalue condition) that no shifted solve near it passes the residual
+    test.  With right and left Perron stacks ``X`` and ``W`` (eigenvalue near ``value``),
+    the similarity ``X_i -> D^-1 X_i D^-1``, ``W_i -> D W_i D`` with ``d_j = (sum_i |X_i|_jj
+    / sum_i |W_i|_jj)^(1/4)`` makes the two comparable in every coordinate, which lowers
+    the condition ``||X|| ||W|| / <W, X>``.  Like :func:`balanced` it leaves the spectrum
+    unchanged and is exact: A is returned as it is unless every scaled entry maps back
+    to the original exactly (no overflow or underflow).
+    """
+    N = A.shape[0]
+    with single_thread(N * A.shape[1] ** 2), np.errstate(all="ignore"):
+        vectors = _inverse_iteration(moment_matrix(A, Q, discrete), value, N, left=True)
+        if vectors is None:
+            return A
+        x, w = (np.abs(np.diagonal(V, axis1=1, axis2=2)).sum(axis=0) for V in vectors)
+        e = 0.25 * (np.log2(x) - np.log2(w))
+    finite = np.isfinite(e)
+    if not finite.any():
+        return A
+    e = np.where(np.isnan(e), 0.0, e - np.median(e[finite]))
+    e = np.clip(np.round(e), -PERRON_SCALE_EXP, PERRON_SCALE_EXP)
+    ratio = 2.0 ** (e[None, :] - e[:, None])
+    scaled = A * ratio
+    if not (e.any() and np.array_equal(scaled / ratio, A)):
+        return A
+    return scaled
 
 
 def _unique_pi(Q: np.ndarray) -> np.ndarray | None:
@@ -678,6 +731,8 @@ def certified_spectrum(A: np.ndarray, Q: np.ndarray, discrete: bool, dense: bool
         est, bounds = perron_bracket(A, Q, discrete, dense)
         if bounds is not None and narrow(*bounds) and not bounds[0] < threshold <= bounds[1]:
             return bounds[0], bounds[1], est, True, 1 if bounds[1] < threshold else -1
+        if dense and np.isfinite(est):
+            A = perron_scaled(A, Q, discrete, est)
     shifted = Shifted(A, Q, discrete, dense)
     if shifted.dense is not None and not np.isfinite(est):
         # In aggregated coordinates when possible, where fast switching cannot blur it.

@@ -254,21 +254,27 @@ def test_one_state_abscissa_over_twenty_decades_of_rates(log_a, data):
     assert res.tolerance <= _lyapunov.ABSCISSA_RTOL * abs(exact) * 1.001
 
 
-@pytest.mark.slow
-@settings(max_examples=25, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.floats(0, 8), st.floats(-2, 1), st.integers(1, 3))
-def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
-    # Every mode has the same upper-triangular A: the operator's abscissa is exactly
-    # 2 max(diag A) whatever the chain (its eigenvalues are those of A (+) A plus Q's).
+def triangular_loop(seed, log_ratio, log_gap, N):
+    """Every mode the same upper-triangular A; returns the system and its exact abscissa.
+
+    The operator's abscissa is exactly 2 max(diag A) whatever the chain (its eigenvalues
+    are those of A (+) A plus Q's).
+    """
     n = 13 if N > 1 else 18
     rng = np.random.default_rng(seed)
     diag = -rng.uniform(0.5, 2.0, n)
     diag[0] = -(10.0**log_gap) if rng.random() < 0.8 else 10.0**log_gap
     A = np.diag(diag) + np.triu(rng.standard_normal((n, n)), 1) * 10.0**log_ratio / n
     Q = rate_matrix(rng, N)
-    sys = mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q)
-    assert sys.nmodes * n * n > _lyapunov.DENSE_LIMIT
-    exact = 2 * diag.max()
+    return mjls.MarkovJumpSystem([A] * N, np.zeros((n, 1)), np.eye(n), Q), 2 * diag.max()
+
+
+@pytest.mark.slow
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0, 8), st.floats(-2, 1), st.integers(1, 3))
+def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
+    sys, exact = triangular_loop(seed, log_ratio, log_gap, N)
+    assert sys.nmodes * sys.nstates**2 > _lyapunov.DENSE_LIMIT
     # Matrix-free alone: right within the stated tolerance, whose width non-normality can
     # make large (shifted solves near the abscissa stall), and a certified verdict.
     res = mjls.ms_stability(sys, method="arnoldi")
@@ -283,6 +289,19 @@ def test_nonnormal_loops_above_the_dense_threshold(seed, log_ratio, log_gap, N):
         assert res.tolerance > _lyapunov.PERRON_RTOL * abs(res.abscissa)
     if log_ratio <= 2:
         assert auto.certified and auto.tolerance <= 1e-3 * abs(exact)
+
+
+def test_dense_test_of_a_nearly_rank_one_perron_vector_is_tight():
+    # Off-diagonal entries a hundred times the diagonal: the Perron eigenvector is rank one
+    # with entries over seven orders of magnitude and the operator's eigenvalue condition
+    # about 1e14, so without a Perron-vector scaling no shifted solve within 0.06 of the
+    # abscissa passed its residual test and the dense bracket stayed 0.58 wide.
+    sys, exact = triangular_loop(0, 2.0, 0.0, 2)
+    res = mjls.ms_stability(sys, method="dense")
+    assert res.method == "dense"
+    assert_within_stated(res, exact)
+    assert res.certified and res.stable
+    assert res.tolerance <= _lyapunov.ABSCISSA_RTOL * abs(exact) * 1.001
 
 
 @settings(max_examples=40, deadline=None)
