@@ -22,6 +22,9 @@ definite ``I - E`` to a semidefinite stack), so the abscissa is at least ``s``. 
 else is reported as inconclusive, never guessed.  Cheaper when it decides, and tried
 first: the Perron vector of the spectrum estimate, whose Collatz-Wielandt bounds (with a
 bound on their rounding computed from the operands) bracket the spectrum on both sides.
+When they do not decide, dense solves run on modes scaled by a diagonal similarity from
+the Perron pair (:func:`perron_scaled`), exact and spectrum-preserving, which keeps
+non-normal modes from defeating the residual test.
 
 Dense equations use the Kronecker matrix.  In continuous time, when the chain has a unique
 stationary distribution :math:`\pi`, they are written in aggregated coordinates
@@ -34,7 +37,7 @@ Hinrichsen) and spectra estimated by ARPACK, with BLAS limited to one thread ins
 loops (:func:`single_thread`), where the many small products otherwise lose more time to
 thread synchronisation than they gain.
 
-The module is about 800 lines because it is one idea: the certificates (shifted solves
+The module is about 880 lines because it is one idea: the certificates (shifted solves
 and Perron-vector bounds) and the solves they check belong together, and splitting them
 would make each half import the other's internals.
 
