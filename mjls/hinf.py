@@ -101,7 +101,7 @@ import numpy as np
 import scipy.linalg
 
 from ._linalg import readonly, sym
-from ._lyapunov import moment_matrix, single_thread
+from ._lyapunov import DENSE_LIMIT, moment_matrix, perron_bracket, single_thread
 from ._sdp import (
     Checks,
     definite_slack,
@@ -133,6 +133,8 @@ __all__ = [
     "hinf_norm",
 ]
 
+EPS = np.finfo(float).eps
+
 #: Default ``rtol`` of :func:`hinf_norm`: the bracket is verified when
 #: ``(upper - lower) <= rtol * upper``.
 HINF_RTOL = 1e-3
@@ -162,6 +164,11 @@ GRAMIAN_RESIDUAL = 1e-12
 
 #: Slow poles of the worst-case loop that get a matched excitation in the lower value.
 MATCHED = 3
+
+#: Margins (relative to that of the worst-case loop) to which its gains are scaled in the
+#: lower value (``_pushed``), and the trial step of the scaling that measures the slope.
+PUSHED = (1e-1, 1e-2, 1e-3)
+PUSH_STEP = 1e-3
 
 #: Decay rates a (relative to the size of A) of the continuous-time excitation e = v e^{-at}.
 _DECAYS = np.logspace(-2, 1, 7)
@@ -195,13 +202,28 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
         rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
         try:
             with single_thread():
-                Z = np.linalg.solve(lhs, rhs)
-        except np.linalg.LinAlgError:
+                Z = _refined_solve(lhs, rhs)
+        except (np.linalg.LinAlgError, ValueError):
             return None
         out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
     if check and not _positive(out[-1]):
         return None
     return out[:len(weights)]
+
+
+def _refined_solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """lhs^-1 rhs by LU and one step of refinement on the residual in extended precision.
+
+    Near the stability boundary the operator's condition number reaches 1e7 and more;
+    the refinement brings the error of the solution back to the rounding of its entries,
+    where a plain solve leaves eps times the condition number (a lower value that
+    may then exceed the norm).
+    """
+    lu = scipy.linalg.lu_factor(lhs, check_finite=True)
+    Z = scipy.linalg.lu_solve(lu, rhs)
+    wide = np.asarray(lhs, dtype=np.longdouble)
+    residual = np.asarray(rhs, dtype=np.longdouble) - wide @ np.asarray(Z, dtype=np.longdouble)
+    return Z + scipy.linalg.lu_solve(lu, residual.astype(float))
 
 
 def _positive(Z: np.ndarray) -> bool:
@@ -346,11 +368,11 @@ class _BaseLoop(NamedTuple):
 
 def _base_loop(A, E, C, F, Q, L, discrete) -> _BaseLoop | None:
     """The Gramians of the loop w = L x that every excitation of ``L`` shares (None if a
-    solve fails)."""
+    solve fails or the loop is not mean-square stable: its w has no finite energy)."""
     n = A.shape[1]
     Acl, Ccl = A + E @ L, C + F @ L
     found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, np.swapaxes(L, 1, 2) @ L],
-                      discrete, check=False)
+                      discrete)
     if found is None:
         return None
     blocks = scipy.linalg.block_diag(*np.swapaxes(Acl, 1, 2))
@@ -428,13 +450,12 @@ def _xi_block(G, Q, poles, V, l, discrete):
 
 def _excitation_forms(A, E, C, F, Q, L, discrete, base=None):
     """Quadratic forms (N_z, N_w, decay) of the energies of z and w in the excitation v."""
-    l = E.shape[2]
     base = _base_loop(A, E, C, F, Q, L, discrete) if base is None else base
     if base is None:
         return []
     if discrete:
-        return [(np.swapaxes(F, 1, 2) @ F + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zz) @ E,
-                 np.eye(l) + np.swapaxes(E, 1, 2) @ _expect(Q, base.Zw) @ E, None)]
+        found = _signal_forms(base, E, F, Q, True, None, None, False)
+        return [] if found is None else [(*found, None)]
     scale = max(norm2(M) for M in A) + np.max(np.abs(np.diag(Q))) + 1e-12
     found = [(_excited(base, E, F, Q, False, np.array([-a]), np.ones((1, 1))), float(a))
              for a in _DECAYS * scale]
@@ -468,19 +489,47 @@ def _matched_forms(A, E, C, F, Q, L, discrete, count=MATCHED, base=None):
         a, w = (abs(p), abs(np.angle(p))) if discrete else (-p.real, abs(p.imag))
         # a negative real pole (discrete time, w = pi) does not turn: e_k = (-a)^k v
         turning = abs(p.imag) > 1e-9 * max(abs(p), 1e-300)
-        if turning:
-            # xi = (xi_1, xi_2) turns at the frequency w: S's eigenvectors are (1, +-i)
-            first = a * np.exp(1j * w) if discrete else complex(-a, w)
-            pair = np.array([first, np.conj(first)])
-            basis = np.array([[1.0, 1.0], [1j, -1j]]) / math.sqrt(2.0)
-            found = _excited(base, E, F, Q, discrete, pair, basis)
-        else:
-            real = np.sign(p.real) * a if discrete else -a
-            found = _excited(base, E, F, Q, discrete, np.array([real]), np.ones((1, 1)))
+        w = float(w) if turning or (discrete and p.real < 0) else 0.0
+        found = _signal_forms(base, E, F, Q, discrete, float(a), w, turning)
         if found is not None:
-            forms.append((*found, float(a),
-                          float(w) if turning or (discrete and p.real < 0) else 0.0))
+            forms.append((*found, float(a), w))
     return forms
+
+
+def _signal_forms(base, E, F, Q, discrete, decay, frequency, turning):
+    """Forms (N_z, N_w) of one excitation of ``WorstCaseDisturbance`` (its decay, its
+    frequency, and whether it turns), or None (``_excited``)."""
+    if decay is None:
+        return _excited(base, E, F, Q, True, np.zeros(1), np.ones((1, 1)))
+    if turning:
+        # xi = (xi_1, xi_2) turns at the frequency w: S's eigenvectors are (1, +-i)
+        first = decay * np.exp(1j * frequency) if discrete else complex(-decay, frequency)
+        basis = np.array([[1.0, 1.0], [1j, -1j]]) / math.sqrt(2.0)
+        return _excited(base, E, F, Q, discrete, np.array([first, np.conj(first)]), basis)
+    real = decay * math.cos(frequency or 0.0) if discrete else -decay
+    return _excited(base, E, F, Q, discrete, np.array([real]), np.ones((1, 1)))
+
+
+def disturbance_gain(A, E, C, F, Q, direction: WorstCaseDisturbance, discrete) -> float:
+    """The exact gain of the signal ``direction`` on the loop (A, E, C, F, Q), or 0.0 if
+    its loop is not mean-square stable or a solve fails.
+
+    The signal is defined in any state coordinates (its feedback maps them), so this
+    evaluates a disturbance found on conditioned data on the data as given: data
+    rounded by a state similarity moves a pole at margin m by eps, the norm by about
+    eps / m, which the gain on the conditioned data would carry.
+    """
+    base = _base_loop(A, E, C, F, Q, direction.feedback, discrete)
+    if base is None:
+        return 0.0
+    turning = direction.vector.shape[0] == 2 * E.shape[2]
+    found = _signal_forms(base, E, F, Q, discrete, direction.decay, direction.frequency,
+                          turning)
+    if found is None:
+        return 0.0
+    v, i = direction.vector, direction.mode
+    ratio = float(v @ found[0][i] @ v) / float(v @ found[1][i] @ v) * (1 - 8 * len(v) * EPS)
+    return math.sqrt(ratio) if ratio > 0 else 0.0
 
 
 def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
@@ -495,10 +544,49 @@ def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
 
 
 def best_disturbance(A, E, C, F, Q, L, discrete, best=None) -> WorstCaseDisturbance:
-    """The excitation of w = L_r x + e with the largest exact gain (or ``best``)."""
-    N, l = E.shape[0], E.shape[2]
+    """The excitation of w = L_r x + e with the largest exact gain (or ``best``), over the
+    gains ``L`` and their scalings s L that bring the loop nearer the stability boundary
+    (``_pushed``)."""
+    l = E.shape[2]
     if best is None:
         best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
+    for K in [L, *(_pushed(A, E, Q, L, discrete) if np.any(L) else [])]:
+        best = _best_excitation(A, E, C, F, Q, K, discrete, best)
+    return best
+
+
+def _pushed(A, E, Q, L, discrete) -> list:
+    """Gains s L whose loop's mean-square margin is PUSHED times that of A + E L.
+
+    By completion of squares the gain of w = L x + e at the level of ``L`` is
+    gamma^2 (1 - ||e||^2 / ||w||^2); with w = s L x + e the signal e = w - L x has the
+    part (s - 1) L x, and ||w|| grows as the loop nears the boundary, so moving the
+    margin m (abscissa magnitude, or 1 - spectral radius) by a small s - 1 = O(m)
+    trades a gap of order m for one of order m^2.  The margin is linear in s near 1:
+    two spectrum estimates (``mjls._lyapunov.perron_bracket``) give its slope.  A loop
+    made unstable by rounding (m <= 0, the level just above the norm) is pulled back
+    instead, to fractions of the margin at s = 1 - PUSH_STEP.
+    """
+    dense = A.shape[0] * A.shape[1] ** 2 <= DENSE_LIMIT
+
+    def margin(s):
+        est = perron_bracket(A + s * (E @ L), Q, discrete, dense)[0]
+        return 1.0 - est if discrete else -est
+
+    m0 = margin(1.0)
+    if not np.isfinite(m0):
+        return []
+    step = PUSH_STEP if m0 > 0 else -PUSH_STEP
+    m1 = margin(1.0 + step)
+    reference = m0 if m0 > 0 else m1
+    if not (np.isfinite(m1) and reference > 0 and m1 != m0):
+        return []
+    return [(1.0 + step * (f * reference - m0) / (m1 - m0)) * L for f in PUSHED]
+
+
+def _best_excitation(A, E, C, F, Q, L, discrete, best) -> WorstCaseDisturbance:
+    """The excitation of w = L_r x + e with the largest exact gain, if above ``best``."""
+    N = E.shape[0]
     base = _base_loop(A, E, C, F, Q, L, discrete)
     if base is None:
         return best
@@ -506,13 +594,15 @@ def best_disturbance(A, E, C, F, Q, L, discrete, best=None) -> WorstCaseDisturba
     for Nz, Nw, a, freq in forms + _matched_forms(A, E, C, F, Q, L, discrete, base=base):
         for i in range(N):
             try:
-                w, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
+                _, V = scipy.linalg.eigh(sym(Nz[i]), sym(Nw[i]))
             except (np.linalg.LinAlgError, ValueError):
                 continue
-            if w[-1] > best.gain ** 2:
-                v = V[:, -1] / np.linalg.norm(V[:, -1])
+            v = V[:, -1] / np.linalg.norm(V[:, -1])
+            # the ratio evaluated at v, less the rounding of its own two products
+            ratio = float(v @ Nz[i] @ v) / float(v @ Nw[i] @ v) * (1 - 8 * len(v) * EPS)
+            if ratio > best.gain ** 2:
                 best = WorstCaseDisturbance(i, readonly(v), readonly(L), a,
-                                            float(math.sqrt(max(w[-1], 0.0))), freq)
+                                            float(math.sqrt(ratio)), freq)
     return best
 
 

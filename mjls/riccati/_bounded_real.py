@@ -381,7 +381,7 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
     size of the modes and rates (continuous time), states balanced (``balancing``), and
     z scaled by 1/gamma0, gamma0 the exact gain of a disturbance without feedback.
     """
-    from ..hinf import balancing, best_disturbance
+    from ..hinf import balancing, best_disturbance, disturbance_gain
 
     start = time.perf_counter()
     N, n, l = E.shape
@@ -400,6 +400,7 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
     E, C, F = E / e_size, C / c_size, F / (e_size * c_size)
     T = balancing(A, E, C, G, discrete, BALANCING_FLOOR)
     Ti = np.linalg.inv(T)
+    given = (A, E, C)
     A, E, C = Ti @ A @ T, Ti @ E, C @ T
     gamma0 = best_disturbance(A, E, C, F, G, np.zeros((N, l, n)), discrete).gain
     size = max(np.linalg.norm(Ci, 2) * np.linalg.norm(Ei, 2) + np.linalg.norm(Fi, 2)
@@ -425,7 +426,13 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
         # the bisection may hand the same policies back (an unchanged best level)
         key = L.tobytes()
         if key not in evaluated:
-            evaluated[key] = best_disturbance(A, E, C, F, G, L, discrete)
+            d = best_disturbance(A, E, C, F, G, L, discrete)
+            # the same signal on the data before the state similarity, whose rounding
+            # moves a pole near the boundary and so the norm (``disturbance_gain``)
+            moved = d._replace(feedback=d.feedback @ Ti)
+            exact = disturbance_gain(given[0], given[1], given[2] / gamma0, F, G, moved,
+                                     discrete) if d.gain > 0 else 0.0
+            evaluated[key] = d._replace(gain=min(d.gain, exact))
         return evaluated[key]
 
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
