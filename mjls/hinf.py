@@ -166,7 +166,8 @@ GRAMIAN_RESIDUAL = 1e-12
 MATCHED = 3
 
 #: Margins (relative to that of the worst-case loop) to which its gains are scaled in the
-#: lower value (``_pushed``), and the trial step of the scaling that measures the slope.
+#: lower value (``_pushed``; matrix-free, where each costs three GMRES solves, only the
+#: second), and the trial step of the scaling that measures the slope.
 PUSHED = (1e-1, 1e-2, 1e-3)
 PUSH_STEP = 1e-3
 
@@ -366,13 +367,14 @@ class _BaseLoop(NamedTuple):
     mean: np.ndarray
 
 
-def _base_loop(A, E, C, F, Q, L, discrete) -> _BaseLoop | None:
+def _base_loop(A, E, C, F, Q, L, discrete, check=True, guess=None) -> _BaseLoop | None:
     """The Gramians of the loop w = L x that every excitation of ``L`` shares (None if a
-    solve fails or the loop is not mean-square stable: its w has no finite energy)."""
+    solve fails or, with ``check``, the loop is not mean-square stable: its w has no
+    finite energy).  ``guess``: starts of the matrix-free solves (``_gramians``)."""
     n = A.shape[1]
     Acl, Ccl = A + E @ L, C + F @ L
     found = _gramians(Acl, Q, [np.swapaxes(Ccl, 1, 2) @ Ccl, np.swapaxes(L, 1, 2) @ L],
-                      discrete)
+                      discrete, check, guess)
     if found is None:
         return None
     blocks = scipy.linalg.block_diag(*np.swapaxes(Acl, 1, 2))
@@ -543,20 +545,34 @@ def _lower_value(A, E, C, F, Q, levels, discrete) -> WorstCaseDisturbance:
     return best
 
 
-def best_disturbance(A, E, C, F, Q, L, discrete, best=None) -> WorstCaseDisturbance:
+def best_disturbance(A, E, C, F, Q, L, discrete, best=None,
+                     enough: float = math.inf) -> WorstCaseDisturbance:
     """The excitation of w = L_r x + e with the largest exact gain (or ``best``), over the
-    gains ``L`` and their scalings s L that bring the loop nearer the stability boundary
-    (``_pushed``)."""
+    gains ``L`` and, while the gain is below ``enough``, their scalings s L that bring
+    the loop nearer the stability boundary (``_pushed``)."""
     l = E.shape[2]
     if best is None:
         best = WorstCaseDisturbance(0, readonly(np.eye(l)[0]), readonly(L), None, 0.0)
-    for K in [L, *(_pushed(A, E, Q, L, discrete) if np.any(L) else [])]:
-        best = _best_excitation(A, E, C, F, Q, K, discrete, best)
+    # L itself is the caller's stabilising gain; a scaled one is checked
+    base = _base_loop(A, E, C, F, Q, L, discrete, check=False)
+    if base is None:
+        return best
+    best = _best_excitation(A, E, C, F, Q, base, discrete, best)
+    if not np.any(L) or best.gain >= enough:
+        return best
+    N, n = A.shape[0], A.shape[1]
+    dense = N * n * n <= GRAMIAN_DENSE_LIMIT
+    for K in _pushed(A, E, Q, L, discrete, PUSHED if dense else PUSHED[1:2]):
+        pushed = _base_loop(A, E, C, F, Q, K, discrete, guess=[base.Zz, base.Zw, None])
+        if pushed is not None:
+            best = _best_excitation(A, E, C, F, Q, pushed, discrete, best)
+        if best.gain >= enough:
+            break
     return best
 
 
-def _pushed(A, E, Q, L, discrete) -> list:
-    """Gains s L whose loop's mean-square margin is PUSHED times that of A + E L.
+def _pushed(A, E, Q, L, discrete, fractions) -> list:
+    """Gains s L whose loop's mean-square margin is ``fractions`` times that of A + E L.
 
     By completion of squares the gain of w = L x + e at the level of ``L`` is
     gamma^2 (1 - ||e||^2 / ||w||^2); with w = s L x + e the signal e = w - L x has the
@@ -581,15 +597,13 @@ def _pushed(A, E, Q, L, discrete) -> list:
     reference = m0 if m0 > 0 else m1
     if not (np.isfinite(m1) and reference > 0 and m1 != m0):
         return []
-    return [(1.0 + step * (f * reference - m0) / (m1 - m0)) * L for f in PUSHED]
+    return [(1.0 + step * (f * reference - m0) / (m1 - m0)) * L for f in fractions]
 
 
-def _best_excitation(A, E, C, F, Q, L, discrete, best) -> WorstCaseDisturbance:
-    """The excitation of w = L_r x + e with the largest exact gain, if above ``best``."""
-    N = E.shape[0]
-    base = _base_loop(A, E, C, F, Q, L, discrete)
-    if base is None:
-        return best
+def _best_excitation(A, E, C, F, Q, base, discrete, best) -> WorstCaseDisturbance:
+    """The excitation of w = L_r x + e (the loop ``base``) with the largest exact gain, if
+    above ``best``."""
+    N, L = E.shape[0], base.L
     forms = [(*f, None) for f in _excitation_forms(A, E, C, F, Q, L, discrete, base=base)]
     for Nz, Nw, a, freq in forms + _matched_forms(A, E, C, F, Q, L, discrete, base=base):
         for i in range(N):

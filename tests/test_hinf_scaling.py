@@ -236,13 +236,7 @@ def assert_agrees_with_sdp(cert, sdp, factor, rtol):
     assert lower * (1 - 1e-6) <= sdp.optimum * factor <= upper * (1 + 1e-6)
 
 
-#: With several modes the upper value is tight (to a few 1e-9 of the SDP's optimum on the
-#: draws tried) but the explicit disturbances of the lower value are not always within
-#: 1e-6 of the norm: those members raise SolverError ("rtol not met"), never a quiet
-#: verified=False.  Marked so that the family passes as soon as the lower value is tight.
-LOWER_VALUE_LIMIT = pytest.mark.xfail(raises=mjls.SolverError, strict=False,
-                                      reason="lower value not tight to 1e-6 with N modes")
-N_MODE_RTOLS = [1e-4, pytest.param(1e-6, marks=LOWER_VALUE_LIMIT)]
+N_MODE_RTOLS = [1e-4, 1e-6]
 
 
 @pytest.mark.slow
@@ -326,20 +320,14 @@ def test_hard_loops(name, rtol):
 
 
 @pytest.mark.parametrize("rtol", [1e-3, 1e-8])
-def test_abscissa_near_zero_is_right_or_a_solver_error(rtol):
-    """Abscissa -1e-7 (norm 2e7 + 1 at frequency 0): right to rtol, or a SolverError.
+def test_abscissa_near_zero_is_right(rtol):
+    """Abscissa -1e-7 (norm 2e7 + 1 at frequency 0): right to rtol.
 
-    The upper value is tight here (to about 1e-10); the explicit disturbance's gain is
-    not exact to rtol on a loop this close to the boundary (it can even exceed the
-    certified upper value, which the method reports as such).
+    The upper value is tight here (to about 1e-10); the lower value is the gain of a
+    disturbance whose feedback is scaled to bring the loop's slow pole nearer the boundary.
     """
     A = np.array([[-1e-7, 1.0], [0.0, -1.0]])
-    try:
-        cert = riccati(A, E_ISSUE, C_ISSUE, np.zeros((1, 1)), 0.0, rtol)
-    except mjls.SolverError as err:
-        assert not isinstance(err, mjls.InfeasibleError)
-        assert err.status in ("lower value inaccurate", "rtol not met")
-        return
+    cert = riccati(A, E_ISSUE, C_ISSUE, np.zeros((1, 1)), 0.0, rtol)
     assert_contains(cert, (2 + 1e-7) / 1e-7, rtol, 1e-10)
 
 

@@ -258,11 +258,12 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                          lower_value, state_gain: float) -> Bracket:
     """Bracket [lower, upper] of the norm with (upper - lower) <= rtol * upper.
 
-    ``lower`` is a certified lower value to start from (> 0); ``lower_value(L)``
+    ``lower`` is a certified lower value to start from (> 0); ``lower_value(L, enough)``
     returns a WorstCaseDisturbance for the policies ``L`` (its ``gain`` an exact lower
-    value); ``state_gain`` a lower value of the gain from w to x, which sets the
-    regularisation (its effect on the level is about REGULARISATION relative).  Raises
-    SolverError when the bracket cannot be narrowed to ``rtol``.
+    value; its search may stop at a gain of ``enough``); ``state_gain`` a lower value
+    of the gain from w to x, which sets the regularisation (its effect on the level is
+    about REGULARISATION relative).  Raises SolverError when the bracket cannot be
+    narrowed to ``rtol``.
     """
     dense = A.shape[0] * A.shape[1] ** 2 <= DENSE_LIMIT
 
@@ -288,7 +289,8 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                           status="no upper level")
     upper, passes = gamma, [(gamma, float(np.linalg.norm(best.X)))]
     target = min(rtol / 8, UPPER_RTOL)
-    direction = lower_value(best.L)
+    # far above the norm the scaled gains of the lower value gain little: not tried
+    direction = lower_value(best.L, 0.0)
     trail, gap = [], math.inf
     while True:
         while upper - below > target * upper:
@@ -305,7 +307,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
         # The policies of the highest failed level drive a loop near the stability
         # boundary: their excitation gives the tight lower value (module docstring).
         for L in [best.L, *[L for _, L in reversed(trail) if stable(L)][:1]]:
-            candidate = lower_value(L)
+            candidate = lower_value(L, (1 - rtol) * upper)
             direction = candidate if candidate.gain > direction.gain else direction
         if upper - direction.gain <= rtol * upper:
             return Bracket(direction.gain, upper, best.X, direction, certified.levels)
@@ -422,18 +424,19 @@ def riccati_certificate(A, E, C, F, G, discrete: bool, rtol: float) -> dict:
 
     evaluated: dict = {}
 
-    def lower_value(L):
+    def lower_value(L, enough=math.inf):
         # the bisection may hand the same policies back (an unchanged best level)
         key = L.tobytes()
-        if key not in evaluated:
-            d = best_disturbance(A, E, C, F, G, L, discrete)
+        if key not in evaluated or (evaluated[key][0].gain < enough
+                                    and evaluated[key][1] < enough):
+            d = best_disturbance(A, E, C, F, G, L, discrete, enough=enough)
             # the same signal on the data before the state similarity, whose rounding
             # moves a pole near the boundary and so the norm (``disturbance_gain``)
             moved = d._replace(feedback=d.feedback @ Ti)
             exact = disturbance_gain(given[0], given[1], given[2] / gamma0, F, G, moved,
                                      discrete) if d.gain > 0 else 0.0
-            evaluated[key] = d._replace(gain=min(d.gain, exact))
-        return evaluated[key]
+            evaluated[key] = (d._replace(gain=min(d.gain, exact)), enough)
+        return evaluated[key][0]
 
     found = bounded_real_bracket(A, E, C, F, G, discrete, rtol, 1.0, lower_value, state_gain)
     if not found.lower < found.upper:
