@@ -153,6 +153,6 @@ def test_best_disturbance_is_attained_by_its_excitation(dt):
     d = best_disturbance(A, E, C, F, Q, L, bool(dt))
     assert d.gain > 0
     S = excitation_matrix(d.decay, d.frequency, 2, dt)
-    Rz, Rw = augmented_forms(A, E, C, F, Q, L, S, bool(dt))
+    Rz, Rw = augmented_forms(A, E, C, F, Q, d.feedback, S, bool(dt))
     v, i = d.vector, d.mode
     assert np.sqrt((v @ Rz[i] @ v) / (v @ Rw[i] @ v)) == pytest.approx(d.gain, rel=1e-10)
