@@ -69,7 +69,11 @@ output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
    a coupled Sylvester equation of :math:`N n l` unknowns and a Lyapunov equation of
    :math:`N l^2`, both diagonal in the excitation's eigenbasis.  By completion of squares
    the ratio is :math:`\gamma^2 (1 - \|e\|^2/\|w\|^2)`, which tends to the norm as the
-   worst-case loop approaches the stability boundary, so the bracket is tight.
+   worst-case loop approaches the stability boundary, so the bracket is tight.  The
+   gap left is of the order of the loop's mean-square margin; the gains are therefore
+   also scaled, :math:`w = s L_r x + e`, to bring that margin to a fraction of itself
+   (its slope in :math:`s` from two estimates of the second-moment spectrum), which
+   leaves a gap of the order of the margin squared.
 
 ``.norm`` is :math:`\gamma_\uparrow`; ``.verified`` says that the bracket
 :math:`[\gamma_\downarrow, \gamma_\uparrow]` is narrower than ``rtol`` relative.
@@ -84,7 +88,7 @@ Todorov 2013, ch. 5; Costa, Fragoso and Marques 2005, ch. 4).  The certificate s
 value next to the exact :func:`mjls.h2_norm`.
 
 cvxpy is imported when one of these functions is called, not by ``import mjls``.  The
-module is longer than most (about 1000 lines) because the two-sided certificate needs its own
+module is longer than most (about 1100 lines) because the two-sided certificate needs its own
 policy-iteration and excitation machinery (its exact Gramians solve the adjoint of the
 second-moment operator of ``mjls._lyapunov``), which the H2 certificate and
 ``mjls.norm_synthesis`` reuse; split, the pieces would only import each other.
@@ -789,8 +793,7 @@ def hinf_norm(
     2005); ``method='riccati'`` by coupled Riccati level tests and bisection, without an
     SDP (``mjls.riccati.riccati_certificate``), on data balanced in time, magnitude and state
     coordinates, with ``rtol`` a target it refines the bracket to or raises
-    :class:`mjls.SolverError`.  The Riccati method is not yet the default: on loops with
-    several modes its lower value can stall above ``rtol = 1e-6``, and above about
+    :class:`mjls.SolverError`.  The Riccati method is not yet the default: above about
     n N = 40 it is slower than the SDP.
 
     Parameters
