@@ -509,12 +509,13 @@ def _small_upper(A, E, C, F, G, discrete, size, state_gain):
     ZERO_LEVEL * size * 10^k at which the level test passes the strict check."""
     floor = float(max(np.linalg.norm(Fi, 2) for Fi in F)) if F.size else 0.0
     gamma = max(ZERO_LEVEL * size, 2 * floor)
+    # eps relative to the size of the loop, not to the (tiny) level: the check's margin
+    scale = size**2 / max(state_gain, 1e-300) ** 2
+    test = _LevelTest((A, E, C, F, G), discrete, REGULARISATION * scale,
+                      REGULARISATION_MAX * scale)
     for _ in range(12):
-        # relative to the size of the loop, not to the (tiny) level: the check's margin
-        eps = REGULARISATION * size**2 / max(state_gain, 1e-300) ** 2
-        found = solve_game(level_problem(A, E, C, F, G, discrete, eps), gamma**2)
-        if found is not None and strictly_feasible(found.X, gamma**2, (A, E, C, F, G),
-                                                   discrete):
+        found, ok = test(gamma, None)
+        if ok:
             return gamma, found.X
         gamma *= 10
     raise SolverError("no certified upper value of a norm that is zero to rounding",
