@@ -21,6 +21,10 @@ in discrete time) has the gains :math:`\tilde K = \operatorname{diag}(s_u)^{-1} 
 floating point) chosen so that every rate, input column, output row and the criterion's
 channels have magnitude about one, as the forward forms do (``_forward``).  No state
 similarity: the structural constraint of output feedback depends on the basis.
+
+Data whose scales are all within a factor ``BALANCE_SPREAD`` of one are solved as they
+are: the gains of an H-infinity design are a most strictly feasible point, which is not
+unique, and a rescaling that the solver does not need would move it.
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ import math
 import numpy as np
 
 from .criteria import BoundedReal
+
+#: Scales within this factor of one leave the data as they are (module docstring).
+BALANCE_SPREAD = 16.0
 
 
 def pow2(x: float) -> float:
@@ -76,6 +83,12 @@ class BalancedNorm:
         self.inner = make(scaled)
         self.name = self.inner.name
         self.unit = self.inner.unit * self.sw * self.sz
+
+    def needed(self) -> bool:
+        """Whether some scale is beyond ``BALANCE_SPREAD`` (else the data are solved as
+        they are)."""
+        scales = np.concatenate([self.su, self.sy, [self.sw, self.sz, self.rate]])
+        return bool(np.any(np.abs(np.log2(scales)) > math.log2(BALANCE_SPREAD)))
 
     def build(self, cp):
         return self.inner.build(cp)

@@ -166,7 +166,8 @@ def formulation_for(problem, form: str, dilation: float | None = None):
     if form == "forward":
         return ForwardFormulation(problem, dilation)
     if isinstance(problem.criterion, (Gramian, BoundedReal)):
-        return BalancedNorm(problem, CongruenceNorm)
+        balanced = BalancedNorm(problem, CongruenceNorm)
+        return balanced if balanced.needed() else CongruenceNorm(problem)
     return CongruenceLMI(problem, dilation)
 
 
