@@ -206,6 +206,15 @@ def _definite(M: np.ndarray) -> bool:
     return True
 
 
+def _saddle(prob: GameProblem, X: np.ndarray, g: float):
+    """(K, L, R(X), relative residual) for the saddle policies of X; None if they fail."""
+    found = prob.policies(X, g)
+    if found is None:
+        return None
+    K, L, terms = found
+    return (K, L, *_residual(terms))
+
+
 def _residual(terms: list) -> tuple[np.ndarray, float]:
     total = sym(sum(terms))
     scale = sum(float(np.linalg.norm(t)) for t in terms)
@@ -251,11 +260,10 @@ def _recursion(prob: GameProblem, g: float, X: np.ndarray, tol: float, trail: li
     first, increments = None, []
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
-            found = prob.policies(X, g)
+            found = _saddle(prob, X, g)
             if found is None:
                 return None
-            K, L, terms = found
-            W, residual = _residual(terms)
+            K, L, W, residual = found
             if not np.isfinite(residual):
                 return None
             if residual <= RESIDUAL_TOL and step > 1:
@@ -359,11 +367,10 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float):
     previous = np.inf
     with np.errstate(all="ignore"):
         for step in range(1, GAME_MAXITER + 1):
-            found = prob.policies(X, g)
+            found = _saddle(prob, X, g)
             if found is None:
                 return None
-            K, L, terms = found
-            _, residual = _residual(terms)
+            K, L, _, residual = found
             if not np.isfinite(residual) or (step > 8 and residual > 0.5 * previous):
                 return None
             if residual <= RESIDUAL_TOL and step > 1:
