@@ -69,10 +69,12 @@ depends on the gain and is not part of it.
 **Verification.**  Every strict inequality is imposed with ``margin``.  After the solve
 the gains are recovered, the loop is closed and analysed *independently of the solver's
 numbers*: the exact mean-square test (:func:`mjls.ms_stability`), then
-:func:`mjls.hinf_norm` (its certified upper value) or the exact :func:`mjls.h2_norm`.  The
-gains are returned only if the achieved norm is at most the promised level (the square
-root of the SDP optimum) to ``rtol``; otherwise :class:`mjls.SolverError` is raised (a
-solver's optimum whose gains do not keep its promise is a numerical failure).
+:func:`mjls.hinf_norm` (its certified upper value, by the coupled Riccati level tests
+whichever solver found the gains, so that the verdict does not depend on the data's units)
+or the exact :func:`mjls.h2_norm`.  The gains are returned only if the achieved norm is at
+most the promised level (the square root of the SDP optimum) to ``rtol``; otherwise
+:class:`mjls.SolverError` is raised (a solver's optimum whose gains do not keep its
+promise is a numerical failure).
 """
 
 from __future__ import annotations

@@ -164,20 +164,6 @@ FAMILY = {"time 1e-4": Scaling(c=TIME[0]), "input 1e5": Scaling(su=MAGNITUDE[1])
           "performance 1e5": Scaling(sz=MAGNITUDE[1]),
           "all": Scaling(c=1e3, su=1e-4, sy=1e4, sw=1e-3, sz=1e3)}
 
-#: Where the H-infinity designs are limited by mjls.hinf_norm, which verifies every gain on
-#: the user's data and is not scale-invariant: at time scale 1e-4 its upper value is 1.6e-4
-#: (state) and 1.3e-3 (output feedback) above the norm of the unscaled loop, and at norms
-#: near 3.6e-5 or 3.6e5 it is 1e-3 above the promised level or its SDP reports
-#: 'infeasible'.
-HINF_NORM_LIMITED = {"time 1e-4", "measurement 1e5", "performance 1e5"}
-
-
-def family(names, criterion, request):
-    if criterion == "hinf" and names in HINF_NORM_LIMITED:
-        request.applymarker(pytest.mark.xfail(
-            strict=True, reason="hinf_norm is not scale-invariant"))
-    return FAMILY[names]
-
 
 @pytest.mark.parametrize("scaling", FAST + STATE_ONLY)
 def test_hinf_state_feedback_is_invariant(scaling):
@@ -195,9 +181,8 @@ def test_output_feedback_is_invariant(criterion, scaling):
 @pytest.mark.parametrize("name", [*FAMILY, "similarity"])
 @pytest.mark.parametrize(("criterion", "dt"), [("hinf", 0.0), ("hinf", 0.2), ("h2", 0.0),
                                                ("h2", 0.2)])
-def test_state_feedback_scaling_families(criterion, dt, name, request):
-    scaling = (Scaling(T=similarity(2, 3)) if name == "similarity"
-               else family(name, criterion, request))
+def test_state_feedback_scaling_families(criterion, dt, name):
+    scaling = Scaling(T=similarity(2, 3)) if name == "similarity" else FAMILY[name]
     if dt and scaling.c != 1.0:
         pytest.skip("a discrete-time loop has no time scale")
     # H2: the LMI (the Riccati default is the test above); H-infinity: the default method
@@ -208,8 +193,8 @@ def test_state_feedback_scaling_families(criterion, dt, name, request):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", FAMILY)
 @pytest.mark.parametrize(("criterion", "dt"), [("hinf", 0.0), ("h2", 0.0), ("h2", 0.2)])
-def test_output_feedback_scaling_families(criterion, dt, name, request):
-    scaling = family(name, criterion, request)
+def test_output_feedback_scaling_families(criterion, dt, name):
+    scaling = FAMILY[name]
     if dt and scaling.c != 1.0:
         pytest.skip("a discrete-time loop has no time scale")
     check_norm_design(criterion, OUTPUT_SEED, dt, "output", scaling)

@@ -160,6 +160,32 @@ def test_scalar_hinf_optimum():
     assert res.norm <= res.level <= res.optimum * (1 + 1e-3) * (1 + 1e-9)
 
 
+def units_plant(c):
+    """Two modes, two states, the clock in units 1/c."""
+    return mjls.MarkovJumpSystem(c * np.array([[-1.0, -0.5], [0.0, -2.0]]), c * np.ones((2, 1)),
+                                 np.eye(2), [[-c, c], [2 * c, -2 * c]],
+                                 disturbance=c * np.array([[1.0], [0.3]]))
+
+
+@pytest.mark.parametrize(("c", "sz"), [(1e-4, 1e5), (1e4, 1e-5)])
+def test_lmi_hinf_design_is_verified_in_any_units(c, sz):
+    """The SDP analysis of these loops failed ('infeasible', a crash); the Riccati one holds.
+
+    The gains are verified by the coupled Riccati analysis, not by the SDP solver; the
+    achieved norm, mapped back (it scales with z), is that of the unscaled design, and the
+    SDP analysis of the loop in unit data agrees with it.
+    """
+    base = mjls.hinf_synthesis(units_plant(1.0), method="lmi")
+    res = mjls.hinf_synthesis(units_plant(c), method="lmi", output=sz * np.eye(2),
+                              control_weight=[[sz]])
+    assert res.analysis.solver == "riccati"
+    assert res.norm / sz == pytest.approx(base.norm, rel=1e-6)
+    assert res.norm <= res.level * (1 + res.rtol)
+    unit_loop = closed_loop(units_plant(1.0), res.gains, "state", hinf=True)
+    lmi = mjls.hinf_norm(unit_loop, method="lmi")
+    assert lmi.verified and lmi.norm == pytest.approx(res.norm / sz, rel=1e-6)
+
+
 def test_acc_output_feedback_puts_no_gain_on_the_blind_channel():
     sys = mjls.MarkovJumpSystem([[0, 1], [0, 0]], [[0], [1]], [np.diag([0, 1]), np.eye(2)],
                                 [[-4, 4], [0.5, -0.5]], disturbance=[[0], [-1]])

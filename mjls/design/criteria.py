@@ -196,5 +196,8 @@ class BoundedReal:
         return _performance_loop(problem, gains, disturbance=True)
 
     def verify(self, problem, cl, P, level, what, facts, solver_options) -> NormCheck:
-        analysis = hinf_norm(cl, solver=facts.name, solver_options=solver_options)
+        # The coupled Riccati level tests, not the SDP that found the gains: their upper
+        # value is certified in extended precision on balanced data, so the verdict does
+        # not depend on the units of the problem, and it is independent of the solver.
+        analysis = hinf_norm(cl, method="riccati")
         return _norm_verify(cl, analysis, level, self.rtol, what, facts)
