@@ -76,7 +76,9 @@ output (:math:`\gamma_0 = 0`) gets the upper value :math:`10^{-4} \max_i \|C_i\|
    leaves a gap of the order of the margin squared.
 
 ``.norm`` is :math:`\gamma_\uparrow`; ``.verified`` says that the bracket
-:math:`[\gamma_\downarrow, \gamma_\uparrow]` is narrower than ``rtol`` relative.
+:math:`[\gamma_\downarrow, \gamma_\uparrow]` is narrower than ``rtol`` relative, and a
+bracket that is not raises :class:`mjls.SolverError` (status ``'rtol not met'``) instead,
+but for a norm that is zero to rounding.
 
 **H2** (:func:`h2_certificate`).  With the mode chain stationary, :math:`\pi`, and the loop
 driven by white noise through :math:`W_i`, the squared H2 norm is the minimum of
@@ -719,7 +721,8 @@ class HinfCertificate(_RowDisplay):
         Tolerance on the bracket.
     verified : bool
         ``upper - lower <= rtol * upper`` (always True for an unstable loop, whose norm is
-        ``inf`` by the exact test).
+        ``inf`` by the exact test).  :func:`hinf_norm` raises rather than return a wider
+        bracket, except where the norm is zero to rounding (the bracket ``(0, upper)``).
     abscissa : float
         Exact mean-square abscissa of the loop.
     dt : float
@@ -820,9 +823,11 @@ def hinf_norm(
         ``method='lmi'``: an installed cvxpy SDP solver (default ``'CLARABEL'``).
     rtol : float
         Relative width of the bracket, ``upper - lower <= rtol * upper`` (default
-        ``HINF_RTOL`` = 1e-3).  ``method='riccati'`` refines the bracket until it holds
-        and raises :class:`mjls.SolverError` if it cannot; ``method='lmi'`` reports it in
-        ``verified``.  The upper value itself is refined to ``min(rtol, UPPER_RTOL)``.
+        ``HINF_RTOL`` = 1e-3).  ``method='riccati'`` refines the bracket until it holds;
+        either method raises :class:`mjls.SolverError` (status ``'rtol not met'``) if the
+        bracket it reaches is wider, except for a norm that is zero to rounding, whose
+        bracket is ``(0, upper)`` with ``verified`` False.  The upper value itself is
+        refined to ``min(rtol, UPPER_RTOL)``.
     backoff : float
         ``method='lmi'``: first relative step :math:`\eta` above the optimum :math:`t^*`
         (default ``HINF_BACKOFF`` = 1e-8); doubled until the floating-point check passes.
@@ -839,7 +844,9 @@ def hinf_norm(
         ``method='riccati'``: if no certified upper level is found, the bracket cannot
         be narrowed to ``rtol``, or the lower value comes out at or above the certified
         upper value (rounding in its evaluation).  Try a larger ``rtol`` (not for the
-        last), or ``method='lmi'``.  ``method='lmi'``: if the solver crashes or ends
+        last), or ``method='lmi'``.  ``method='lmi'``: if the bracket is wider than
+        ``rtol`` (its lower value is not refined: try ``method='riccati'`` or a larger
+        ``rtol``), or if the solver crashes or ends
         with a status other than ``'optimal'``, or no strictly feasible point is
         verified up to a backoff of ``max(backoff, 1e-2)``: the loop was found
         mean-square stable, so the bounded real LMI is feasible and each of these is a
@@ -912,7 +919,8 @@ def _hinf_lmi(A, E, C, F, Q, discrete, solver, rtol, backoff, solver_options, ab
     size = max(norm2(Ci) * norm2(Ei) + norm2(Fi) for Ci, Ei, Fi in zip(C, E, F, strict=True))
     # 1/gamma0 first; the unscaled problem if the solver fails there; a w that reaches no z
     # (gamma0 = 0) leaves the floor of _upper_value, 1e-4 * max ||C_i|| ||E_i||, as the value.
-    scales = [1.0 / gamma0, 1.0] if gamma0 > 1e-12 * size else [1.0 / max(size, 1e-300)]
+    reaches = gamma0 > 1e-12 * size
+    scales = [1.0 / gamma0, 1.0] if reaches else [1.0 / max(size, 1e-300)]
     for k, scale in enumerate(scales):
         try:
             scaled = (data[0], data[1], scale * data[2], scale * F, Q)
@@ -930,12 +938,31 @@ def _hinf_lmi(A, E, C, F, Q, discrete, solver, rtol, backoff, solver_options, ab
                                    gain=direction.gain / scale)
     upper = math.sqrt(t_up) / scale
     lower = min(direction.gain, upper)
+    if reaches:   # a w that reaches no z has the bracket (0, upper) only
+        _require_rtol(lower, upper, rtol, solver)
     return HinfCertificate(
         norm=upper, bracket=(lower, upper),
         P=[readonly(sym(Ti.T @ Pi @ Ti) / scale**2) for Pi in Pv],
         direction=direction, optimum=math.sqrt(t_opt) / scale, backoff=eta, rtol=rtol,
         verified=bool(upper - lower <= rtol * upper), abscissa=abscissa, dt=float(dt),
         status=status, solver=solver, solve_time=elapsed)
+
+
+def _require_rtol(lower: float, upper: float, rtol: float, solver: str) -> None:
+    """SolverError unless the bracket of ``hinf_norm(method='lmi')`` meets ``rtol``.
+
+    The SDP fixes the upper value; the lower value, the exact gain of the explicit
+    disturbances of the worst-case policies at that level, is not refined further, so a
+    bracket that misses ``rtol`` stays missed.  The Riccati level tests refine both ends.
+    """
+    if upper - lower <= rtol * upper:
+        return
+    raise SolverError(
+        f"H-infinity norm (bounded real lemma): the bracket [{lower:.10g}, {upper:.10g}] is "
+        f"{(upper - lower) / upper:.2g} wide (relative), wider than rtol = {rtol:.1e}; its "
+        "upper value is certified, but the explicit disturbances of the lower value are not "
+        "tight enough here: pass a larger rtol, or method='riccati' (which refines the "
+        "bracket)", solver=solver, status="rtol not met")
 
 
 def _upper_value(cp, data, discrete, solver, backoff, solver_options):
@@ -1019,7 +1046,8 @@ class H2Certificate(_RowDisplay):
     rtol : float
         Tolerance on ``relative_gap``.
     verified : bool
-        The inequalities hold to ``GRAMIAN_RTOL`` and ``relative_gap <= rtol``.
+        The inequalities hold to ``GRAMIAN_RTOL`` and ``relative_gap <= rtol``: always
+        True (:func:`h2_certificate` raises :class:`mjls.SolverError` otherwise).
     status, solver : str
         Solver facts (``''`` when no solve was needed).
     solve_time : float
@@ -1088,7 +1116,7 @@ def h2_certificate(
         An installed cvxpy SDP solver (default ``'CLARABEL'``).
     rtol : float
         Largest accepted relative gap between the LMI value and the exact one (default
-        ``H2_RTOL`` = 1e-6).
+        ``H2_RTOL`` = 1e-6); a larger gap raises :class:`mjls.SolverError`.
     solver_options : dict, optional
         Keyword arguments for ``cvxpy.Problem.solve``.
 
@@ -1099,9 +1127,13 @@ def h2_certificate(
     Raises
     ------
     mjls.SolverError
-        If the solver crashes or ends with a status other than ``'optimal'``: a loop with
-        a finite H2 norm is mean-square stable, so the Gramian LMI is feasible and the
-        failure is numerical (an unstable loop has norm ``inf``).
+        If the solver crashes or ends with a status other than ``'optimal'``, if its
+        Gramians violate the inequalities by more than ``GRAMIAN_RTOL`` (relative), or if
+        the LMI value misses the exact one by more than ``rtol`` (status
+        ``'rtol not met'``; try a larger ``rtol``, tighter solver tolerances or another
+        solver).  A loop with a finite H2 norm is mean-square stable, so the Gramian LMI
+        is feasible and each of these is a numerical failure (an unstable loop has norm
+        ``inf``).
     ValueError
         On bad arguments.
     ImportError
@@ -1139,9 +1171,19 @@ def h2_certificate(
     Xv = sym(np.stack([Xi.value for Xi in X]))
     residual = max(np.linalg.eigvalsh(M)[-1] / max(norm2(M), norm2(Xv[j]), 1e-300)
                    for j, M in enumerate(_gramian_blocks(Xv, A, W, Q, pi, discrete)))
+    checks = Checks()
+    checks.require(f"Gramian inequalities <= 0 to a relative {GRAMIAN_RTOL:g} (largest "
+                   f"relative eigenvalue {residual:.3g})", GRAMIAN_RTOL - residual)
+    checks.raise_if_failed(what, status, solver)
     value = math.sqrt(max(float(np.einsum("iab,ibc,iac->", C, Xv, C)), 0.0))
     gap = abs(value - exact) / exact if exact > 0 else abs(value)
-    ok = residual <= GRAMIAN_RTOL and gap <= rtol
+    if not gap <= rtol:
+        raise SolverError(
+            f"{what}: the LMI value {value:.10g} differs from the exact H2 norm {exact:.10g} "
+            f"by {gap:.2g} (relative), more than rtol = {rtol:.1e}: the solver's optimum is "
+            "not that accurate here; pass a larger rtol, a tighter solver tolerance through "
+            "solver_options, or another solver (mjls.h2_norm gives the exact value without "
+            "one)", solver=solver, status="rtol not met", margin=rtol - gap)
     return H2Certificate(value, exact, gap, [readonly(M) for M in Xv], float(residual), rtol,
-                         bool(ok), status, solver, elapsed)
+                         True, status, solver, elapsed)
 

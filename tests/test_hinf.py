@@ -292,6 +292,40 @@ def test_no_strictly_feasible_point_is_a_solver_error(monkeypatch):
     assert "numerical failure" in str(info.value)
 
 
+# -- rtol is a target: one missed is a SolverError, never a quiet verified=False --------------
+def test_a_missed_rtol_of_the_hinf_lmi_is_a_solver_error():
+    """The SDP's bracket on this loop is about 1e-8 wide: within rtol = 1e-6, and out of
+    reach at 1e-10 (its lower value is not refined), which raises."""
+    cert = mjls.hinf_norm(STABLE_LOOP, method="lmi", rtol=1e-6)
+    lower, upper = cert.bracket
+    assert cert.verified and upper - lower <= 1e-6 * upper
+    with pytest.raises(mjls.SolverError, match=r"wider than rtol = 1\.0e-10") as info:
+        mjls.hinf_norm(STABLE_LOOP, method="lmi", rtol=1e-10)
+    err = info.value
+    assert not isinstance(err, mjls.InfeasibleError)
+    assert (err.solver, err.status) == ("CLARABEL", "rtol not met")
+    assert f"{upper:.10g}" in str(err) and "method='riccati'" in str(err)
+
+
+def test_a_missed_rtol_of_the_h2_lmi_is_a_solver_error():
+    """The Gramian LMI's value agrees with the exact H2 norm to about 1e-10 here."""
+    cert = mjls.h2_certificate(STABLE_LOOP)
+    assert cert.verified and cert.relative_gap <= cert.rtol
+    with pytest.raises(mjls.SolverError, match=r"more than rtol = 1\.0e-14") as info:
+        mjls.h2_certificate(STABLE_LOOP, rtol=1e-14)
+    err = info.value
+    assert (err.solver, err.status) == ("CLARABEL", "rtol not met")
+    assert f"{cert.exact:.10g}" in str(err) and err.margin < 0
+
+
+def test_violated_gramian_inequalities_are_a_solver_error(monkeypatch):
+    # no Gramian satisfies the inequalities with a relative margin of 1
+    monkeypatch.setattr(mjls.hinf, "GRAMIAN_RTOL", -1.0)
+    with pytest.raises(mjls.SolverError, match="Gramian inequalities") as info:
+        mjls.h2_certificate(STABLE_LOOP)
+    assert_numerical(info, "optimal")
+
+
 # -- H2 by Gramian LMIs -------------------------------------------------------------------------
 def stationary_h2(cl):
     """sqrt(sum_i tr C_i X_i C_i^T), X the stationary moments by one Kronecker solve here."""

@@ -261,7 +261,12 @@ def test_hard_loops_give_a_right_answer_or_a_solver_error(name):
 def test_backoff_is_accepted_by_both_methods():
     cl = one_mode(A_ISSUE, E_ISSUE, C_ISSUE, 0.0)
     assert riccati_norm(cl, backoff=0.05).norm == pytest.approx(2.0, rel=1e-3)
-    assert mjls.hinf_norm(cl, method="lmi", backoff=0.05).norm >= 2.0
+    # the SDP's upper value is then about 2.5 % above the norm: a bracket within rtol = 0.05,
+    # and a SolverError at the default rtol, which it cannot meet
+    assert mjls.hinf_norm(cl, method="lmi", backoff=0.05, rtol=0.05).norm >= 2.0
+    with pytest.raises(mjls.SolverError, match="wider than rtol") as info:
+        mjls.hinf_norm(cl, method="lmi", backoff=0.05)
+    assert info.value.status == "rtol not met"
 
 
 def test_default_input_of_a_loop_without_inputs():
