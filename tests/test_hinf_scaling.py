@@ -287,10 +287,13 @@ A_ISSUE = np.array([[-1.0, 2.0], [0.0, -3.0]])
 E_ISSUE, C_ISSUE = np.array([[1.0], [1.0]]), np.array([[1.0, 1.0]])
 
 
-#: The lower value is the gain of an explicit disturbance evaluated in floating point
-#: without a bound on its rounding; on the loop with a pole at radius 1 - 1e-7 it lands
-#: about 2e-9 (relative) above the norm at rtol = 1e-8, outside the slack.
-ROUNDED_LOWER = pytest.mark.xfail(strict=False, reason="lower value's rounding not bounded")
+#: On the loop with a pole at radius 1 - 1e-7 at rtol = 1e-8 the level tests fail the
+#: strict check up to about 2.3e-8 (relative) above the norm, so no upper value within
+#: rtol is found and hinf_norm raises 'rtol not met'; the lower value, the gain of an
+#: explicit disturbance evaluated in floating point without a bound on its rounding,
+#: lands 5e-10 to 7e-10 above the norm there (within the slack, but not a proof).
+ROUNDED_LOWER = pytest.mark.xfail(strict=False, reason="upper value 2e-8 above the norm; "
+                                  "lower value's rounding not bounded")
 
 
 @pytest.mark.parametrize(("name", "rtol"), [
