@@ -335,11 +335,14 @@ def _semidefinite(Z: np.ndarray) -> bool:
 
 
 def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
-                  restarts: int = GAME_RESTARTS) -> np.ndarray | None:
+                  restarts: int = GAME_RESTARTS, x0: np.ndarray | None = None
+                  ) -> np.ndarray | None:
     """The cost of the loop Acl with stage weight W, or None if the solve does not reach
     a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
-    on an unstable loop, and one near the boundary is not worth the iterations)."""
-    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts, dense_limit=COST_DENSE_LIMIT)
+    on an unstable loop, and one near the boundary is not worth the iterations).  ``x0``:
+    a guess of the cost, the start of a matrix-free solve."""
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts, x0=x0,
+                   dense_limit=COST_DENSE_LIMIT)
     if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
         return None
     return Z
@@ -371,13 +374,18 @@ def newton(prob: GameProblem, g: float, X: np.ndarray, tol: float):
             if found is None:
                 return None
             K, L, _, residual = found
-            if not np.isfinite(residual) or (step > 8 and residual > 0.5 * previous):
+            # Where it converges (to a solution near the start) the residual falls at
+            # every step after the second; a rise shows a level with no solution near
+            # (measured at n = 20, N = 8: the iterates then wander for all 9 steps)
+            if not np.isfinite(residual) or (step > 2 and residual > previous) or (
+                    step > 8 and residual > 0.5 * previous):
                 return None
             if residual <= RESIDUAL_TOL and step > 1:
                 return _accept(prob, g, X, step)
             previous = residual
+            # the cost of the new policies is near the current iterate: GMRES starts there
             new = _checked_cost(prob, prob.loop(K, L), prob.stage(K, L, g),
-                                GAME_RESTARTS if step == 1 else NEWTON_GAME_RESTARTS)
+                                GAME_RESTARTS if step == 1 else NEWTON_GAME_RESTARTS, X)
             if new is None:
                 return _UNSTABLE_START if step == 1 else None
             change = float(np.linalg.norm(new - X))
