@@ -10,12 +10,24 @@ Marques 2005, ch. 8; Dragan, Morozan and Stoica 2010); the gains of the saddle p
 :math:`-M_i^{-1} \bar B_i^T \mathcal{E}_i(X) A_i`), then achieve a norm below
 :math:`\gamma`.  Every level is solved from the LQ solution :math:`P` of
 :func:`mjls.lqr` (the game operator is :math:`\ge 0` there at every level, a valid start of
-the recursion) or from the solution at the lowest passing level so far.  The first bracket
-starts at :math:`\gamma_0^2 = \max_i \lambda_{\max}(E_i^T P_i E_i)` and steps down by
-``LEVEL_STEP`` while the levels pass (up by its square while they fail); the level is then
-bisected geometrically to ``rtol``.  A failed level proves nothing (the iterations can
-miss a solution near an optimum that needs high gains), so the bracket is not a proof of
-optimality.
+the recursion) or from the solution at the lowest passing level so far.  In continuous time
+the first bracket starts at :math:`\gamma_0^2 = \max_i \lambda_{\max}(E_i^T P_i E_i)`
+and steps down by ``LEVEL_STEP`` while the levels pass (up by its square while they
+fail); the level is then refined to ``rtol`` (``_bounded_real.next_level``).  A failed
+level proves nothing (the iterations can miss a solution near an optimum that needs high
+gains), so the bracket is not a proof of optimality.
+
+In discrete time the disturbance's sign condition
+:math:`\gamma^2 I > E_i^T \mathcal{E}_i(X) E_i` gives a proven lower end instead.  The
+game's value :math:`x^T X_i x` (min over u, max over w) is at least the LQ value
+(w = 0) and does not increase with :math:`\gamma`, so the solution at any level below a
+passing level :math:`\gamma_1` is :math:`\ge X(\gamma_1) \ge P`: no level at or below
+:math:`\max_i \lambda_{\max}(E_i^T \mathcal{E}_i(X) E_i)^{1/2}`, X the solution at the
+lowest passing level (or P), has a stabilising solution (``_sign_level``).  The search
+starts ``SIGN_STEP`` above that bound of P, and each passing level raises the lower end
+to its own bound; where the sign condition is what limits the level, that bound closes
+the bracket without a failing level near the optimum, the most expensive kind (the
+iterations there run until they stall).
 
 The gains are those of the lowest passing level, verified by :func:`mjls.ms_stability`
 and a certified upper value of the closed loop's norm: with :math:`u = K x` the game
@@ -23,10 +35,11 @@ solution :math:`X` solves the closed loop's bounded real Riccati equation at the
 level (the saddle point), so the level test of ``_bounded_real`` on the loop (output
 regularised by :math:`\sqrt\epsilon I`) starts from :math:`X` with its operator
 :math:`\epsilon I \ge 0` and converges in a step or two; its solution passes
-``strictly_feasible`` at the level, which proves the norm below it.  The lower end of the
-certificate is the exact gain of the game's worst disturbance :math:`w = L x`
-(``mjls.hinf.best_disturbance``).  Should the check fail, :func:`mjls.hinf_norm` by level
-tests runs instead.
+``strictly_feasible`` at the level, which proves the norm below it (its regularisation
+``CERTIFICATE_REGULARISATION``, moved while it fails).  The lower end of the certificate
+is the exact gain of the game's worst disturbance :math:`w = L x`
+(``mjls.hinf.best_disturbance``, its search stopped once within ``rtol`` of the level).
+Should the check fail, :func:`mjls.hinf_norm` by level tests runs instead.
 """
 
 from __future__ import annotations
@@ -48,7 +61,7 @@ from ._bounded_real import (
     next_level,
     strictly_feasible,
 )
-from ._game import GameProblem, solve_game
+from ._game import GameProblem, mT, solve_game
 from ._solver import lqr
 
 #: Default relative width of the bisection on gamma.
@@ -58,14 +71,29 @@ HINF_FEEDBACK_RTOL = 1e-3
 #: factor while the levels pass, up by its square while they fail.
 LEVEL_STEP = 2.0
 
+#: Discrete time: the first level tried, relative to the sign bound of the LQ solution
+#: (module docstring).  The optimum was 1.04 to 1.15 times that bound on the n = 20, N = 8
+#: plants of ``benchmarks/bench_design.py`` (seeds 0 to 5).
+SIGN_STEP = 1.25
+
 #: Levels tried at most in the search for the first bracket.
 SEARCH_LEVELS = 40
+
+#: Regularisation (relative to max ||C_i||^2) of the certificate's first level test.  The
+#: strict check needs a margin above its rounding bound, about (4 (n + l) + 1) eps ||M||
+#: (1e-13 to 1e-12 of the regularisation at n = 20), while the 1e-10-relative move of the
+#: loop's norm is far below the design's slack: on the DT n = 20, N = 8 plants of
+#: ``benchmarks/bench_design.py`` every value from 1e-11 to 1e-6 passed and 1e-16 to 1e-13
+#: failed the check, each a wasted level test.  Lowered (down to ``REGULARISATION``) while
+#: the test finds no solution, raised (up to ``REGULARISATION_MAX``) while the check fails.
+CERTIFICATE_REGULARISATION = 1e-10
 
 
 class HinfStateFeedback(NamedTuple):
     """Gains ``K`` (N, m, n) for u = K_i x, the promised ``level`` (achieved norm below it,
-    certified), the highest failed ``lower`` level (a failed level test proves nothing: near an
-    optimum that needs high gains the iterations can miss an existing solution),
+    certified), the ``lower`` end: the highest failed level (a failed level test proves
+    nothing: near an optimum that needs high gains the iterations can miss an existing
+    solution) or, in discrete time, the sign bound where higher (a proof),
     the achieved ``norm`` (certified upper value of the analysis), the game solution ``P``,
     the number of ``levels`` tried and the analysis certificate."""
 
@@ -110,6 +138,7 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
         else:
             upper, best = mid, found
             passes.append((mid, float(np.linalg.norm(found.X))))
+            lower = max(lower, _sign_level(prob, found.X))
     K = best.K
     cl = _loop(A, B, E, Cz, Du, G, dt, K)
     verdict = ms_stability(cl)
@@ -125,22 +154,28 @@ def hinf_state_feedback(A, B, E, Cz, Du, G, discrete: bool,
 
 
 def _first_bracket(prob: GameProblem, P0: np.ndarray):
-    """(lower, upper, solution at upper, levels): a failed and a passing level LEVEL_STEP
-    apart, searched from the level of the LQ solution P0 (module docstring).
+    """(lower, upper, solution at upper, levels): a passing level and a failed one (or, in
+    discrete time, a sign bound) below it, searched from the level of the LQ solution P0
+    (module docstring).
 
     Every level is solved from the solution at the lowest passing level so far, or from
     P0 (the game operator is >= 0 at P0 at every level: a valid start of the recursion).
     """
-    gain = max(float(np.linalg.eigvalsh(sym(Ei.T @ Pi @ Ei))[-1]) for Ei, Pi in
-               zip(prob.E, P0, strict=True))
-    gamma = math.sqrt(max(gain, 1e-300))
-    lower, upper, best = 0.0, math.inf, None
+    lower = _sign_level(prob, P0)
+    if lower > 0.0:
+        gamma = lower * SIGN_STEP
+    else:
+        gain = max(float(np.linalg.eigvalsh(sym(Ei.T @ Pi @ Ei))[-1]) for Ei, Pi in
+                   zip(prob.E, P0, strict=True))
+        gamma = math.sqrt(max(gain, 1e-300))
+    upper, best = math.inf, None
     for levels in range(1, SEARCH_LEVELS + 1):
         found = solve_game(prob, gamma**2, P0 if best is None else best.X)
         if found is None:
             lower = gamma
         else:
             upper, best = gamma, found
+            lower = max(lower, _sign_level(prob, found.X))
         if best is not None and lower > 0.0:
             return lower, upper, best, levels
         gamma = gamma / LEVEL_STEP if best is not None else gamma * LEVEL_STEP**2
@@ -148,6 +183,16 @@ def _first_bracket(prob: GameProblem, P0: np.ndarray):
         raise SolverError("the game Riccati equations have no stabilising solution at any "
                           "level tried", solver="riccati", status="no upper level")
     return lower, upper, best, SEARCH_LEVELS
+
+
+def _sign_level(prob: GameProblem, X: np.ndarray) -> float:
+    """Discrete time: max_i lambda_max(E_i^T E_i(X) E_i)^(1/2), the level at or below which
+    the disturbance's sign condition fails at X and at every larger X (module docstring);
+    0 in continuous time, which has no such condition."""
+    if not prob.discrete:
+        return 0.0
+    weight = sym(mT(prob.E) @ prob.coupling(X) @ prob.E)
+    return math.sqrt(max(float(np.linalg.eigvalsh(weight)[:, -1].max()), 0.0))
 
 
 def _certificate(cl: MarkovJumpSystem, abscissa: float, level: float, game, rtol: float):
@@ -159,12 +204,14 @@ def _certificate(cl: MarkovJumpSystem, abscissa: float, level: float, game, rtol
     A, E, C = (np.asarray(S, dtype=float) for S in (cl.stacked.A, cl.stacked.B, cl.stacked.C))
     F, G, discrete = np.zeros((cl.nmodes, C.shape[1], E.shape[2])), cl.generator, cl.isdtime()
     size = max(float(np.linalg.norm(Ci, 2)) for Ci in C) ** 2
-    eps = REGULARISATION * size
-    while eps <= REGULARISATION_MAX * size:
+    eps, step = CERTIFICATE_REGULARISATION * size, None
+    while REGULARISATION * size <= eps <= REGULARISATION_MAX * size:
         found = solve_game(level_problem(A, E, C, F, G, discrete, eps), level**2, game.X)
         if found is not None and strictly_feasible(found.X, level**2, (A, E, C, F, G),
                                                    discrete):
-            direction = best_disturbance(A, E, C, F, G, game.L, discrete)
+            # its search for a larger gain stops once the bracket meets rtol
+            direction = best_disturbance(A, E, C, F, G, game.L, discrete,
+                                         enough=(1 - rtol) * level)
             lower = min(direction.gain, level)
             return HinfCertificate(
                 norm=level, bracket=(lower, level), P=[readonly(Pi) for Pi in found.X],
@@ -172,7 +219,12 @@ def _certificate(cl: MarkovJumpSystem, abscissa: float, level: float, game, rtol
                 verified=bool(level - lower <= rtol * level), abscissa=abscissa,
                 dt=float(cl.dt), status="certified at the level", solver="riccati",
                 solve_time=time.perf_counter() - start)
-        eps *= 100
+        # no solution: the regularisation moved the loop's norm above the level (less);
+        # a solution that fails the check needs a wider margin (more): one direction only
+        wanted = 100.0 if found is not None else 0.01
+        if step is not None and wanted != step:
+            break
+        eps, step = eps * wanted, wanted
     return hinf_norm(cl, method="riccati", rtol=rtol)
 
 
