@@ -22,7 +22,7 @@ import mjls
 from mjls.hinf import brl_blocks
 from mjls.riccati._bounded_real import next_level, strictly_feasible
 from mjls.riccati._game import GameProblem, solve_game
-from mjls.riccati._hinf_feedback import hinf_state_feedback
+from mjls.riccati._hinf_feedback import _sign_level, hinf_state_feedback
 
 #: The subject of this file: hinf_norm by coupled Riccati level tests.
 riccati_norm = functools.partial(mjls.hinf_norm, method="riccati")
@@ -414,6 +414,51 @@ def test_state_feedback_one_mode_level_is_the_scipy_riccati_level(seed, dt):
     res = game_feedback(sys, rtol=1e-4)
     assert reference <= res.level * (1 + 1e-8) and res.level <= reference * (1 + 2e-3)
     assert res.level - res.lower <= 1e-4 * res.level
+
+
+@pytest.mark.parametrize("seed", [0, *[pytest.param(s, marks=pytest.mark.slow) for s in (1, 2)]])
+def test_discrete_sign_bound_is_below_the_optimum(seed):
+    """Discrete time: max_i lambda_max(E_i' E_i(X) E_i)^(1/2) of the LQ solution and of the
+    solution at any passing level is a lower value of the optimum (scipy's ARE level with
+    one mode; the SDP synthesis optimum with two modes), and it grows as the level falls."""
+    one = stabilisable(seed, 1.0, N=1, n=4)
+    A, B, E = one.stacked.A[0], one.stacked.B[0], one.stacked.disturbance[0]
+    two = plant(seed, 1.0)
+    references = [hamiltonian_level(A, B, E, 1.0), mjls.hinf_synthesis(two, method="lmi").optimum]
+    for sys, reference in zip([one, two], references, strict=True):
+        N, n, m = sys.nmodes, sys.nstates, sys.ninputs
+        Cz = np.concatenate([np.repeat(np.eye(n)[None], N, 0), np.zeros((N, m, n))], axis=1)
+        E = sys.stacked.disturbance
+        prob = GameProblem(sys.stacked.A, sys.stacked.B, E, Cz, np.zeros((N, n + m, E.shape[2])),
+                           np.repeat(np.eye(m)[None], N, 0), sys.generator, True)
+        P0 = np.stack(mjls.lqr(sys, np.eye(n), np.eye(m)).P)
+        bounds = [_sign_level(prob, P0)]
+        for factor in (2.0, 1.1, 1.01):
+            found = solve_game(prob, (factor * reference) ** 2, P0)
+            assert found is not None
+            bounds.append(_sign_level(prob, found.X))
+        assert 0 < bounds[0] and np.all(np.diff(bounds) >= -1e-12 * reference)
+        assert bounds[-1] <= reference * (1 + 1e-6)
+        res = game_feedback(sys)
+        assert bounds[0] <= res.lower <= reference * (1 + 1e-6)
+        assert reference <= res.level * (1 + 2e-6)
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+@pytest.mark.parametrize("start", [1e-16, 1e-4])
+def test_certificate_moves_its_regularisation_until_the_check_passes(monkeypatch, dt, start):
+    """From a regularisation too small for the strict check (raised) or so large that the
+    loop's regularised norm is above the level (lowered), the certificate still ends at
+    the level, with the same gains."""
+    from mjls.riccati import _hinf_feedback
+
+    sys = plant(0, dt)
+    reference = game_feedback(sys)
+    monkeypatch.setattr(_hinf_feedback, "CERTIFICATE_REGULARISATION", start)
+    res = game_feedback(sys)
+    assert res.analysis.status == "certified at the level"
+    assert res.norm == res.level == reference.level
+    assert np.array_equal(res.gains, reference.gains)
 
 
 def test_next_level_finds_the_branch_point_of_a_square_root_model():
