@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import mjls
 from mjls.hinf import brl_blocks
-from mjls.riccati._bounded_real import next_level, strictly_feasible
+from mjls.riccati._bounded_real import _wide_blocks, next_level, strictly_feasible
 from mjls.riccati._game import GameProblem, solve_game
 from mjls.riccati._hinf_feedback import _sign_level, hinf_state_feedback
 
@@ -132,6 +132,28 @@ def test_certificate_is_strict_for_the_given_loop(dt):
     assert strictly_feasible(P, g, (A, E, C, F, Q), bool(dt))
     for Pi, M in zip(P, brl_blocks(P, g, A, E, C, F, Q, bool(dt), np.block), strict=True):
         assert np.linalg.eigvalsh(Pi)[0] > 0 and np.linalg.eigvalsh(M)[-1] < 0
+
+
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+def test_strict_check_evaluates_the_bounded_real_matrices(dt):
+    """Mode by mode in extended precision, the matrices of ``brl_blocks`` (to the rounding
+    of double); a P whose last mode fails is refused."""
+    rng = np.random.default_rng(6)
+    N, n, l = 3, 4, 2
+    A, E, C = stable(rng, N, n, dt), rng.normal(size=(N, n, l)), rng.normal(size=(N, 2, n))
+    F, Q = rng.normal(size=(N, 2, l)) * 0.1, chain(rng, N, dt)
+    P = np.stack([X @ X.T for X in rng.normal(size=(N, n, n))])
+    wide = [np.asarray(x, dtype=np.longdouble) for x in (P, A, E, C, F, Q)]
+    blocks = brl_blocks(P, 3.0, A, E, C, F, Q, bool(dt), np.block)
+    for M, W in zip(blocks, _wide_blocks(wide[0], 3.0, *wide[1:], bool(dt)), strict=True):
+        assert W.dtype == np.longdouble
+        assert np.allclose(W.astype(float), M, rtol=1e-12, atol=1e-12 * np.abs(M).max())
+    cert = riccati_norm(mjls.MarkovJumpSystem(A, E, C, Q, dt=dt), rtol=1e-6)
+    P, g = np.stack(cert.P), cert.norm**2
+    zero = np.zeros((N, 2, l))
+    assert strictly_feasible(P, g, (A, E, C, zero, Q), bool(dt))
+    P[-1] *= -1
+    assert not strictly_feasible(P, g, (A, E, C, zero, Q), bool(dt))
 
 
 # -- scalings: hypothesis families (one mode against SLICOT, N modes against the unscaled)

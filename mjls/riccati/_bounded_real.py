@@ -123,39 +123,35 @@ def strictly_feasible(P: np.ndarray, g: float, data, discrete: bool) -> bool:
     """P_i > 0 and the bounded real matrices at level g < 0, rounding of their evaluation
     and eigenvalues bounded.
 
-    The matrices are those of ``mjls.hinf._brl_blocks``, evaluated in extended precision
-    (``numpy.longdouble``, the same as double where the platform has no wider type); each
-    entry is a sum of at most k products, so its rounding is at most gamma_k (of that
-    precision) times the same expression in absolute values (Higham 2002, ch. 3), which
-    can exceed the matrix itself by orders of magnitude on a non-normal loop.  Rounding
-    to double adds ``eps/2`` relative per entry, and the symmetric eigenvalue solver at
-    most ``4 d eps ||M||_F`` for a matrix of size d (LAPACK Users' Guide, section 4.7).
-    All bounds are taken after the congruence D M D with D the powers of two nearest
-    ``|M_jj|^-1/2`` (exact in floating point, and definiteness is invariant under it):
-    a bound relative to the norm of M itself would be dominated by its largest block,
-    g I or the fast modes' terms, and miss the small margin (about the regularisation)
-    that a graded matrix has in its small entries.
+    The matrices are those of ``mjls.hinf.brl_blocks``, evaluated mode by mode in extended
+    precision (``numpy.longdouble``, the same as double where the platform has no wider
+    type; ``_wide_blocks``), so that a failing mode ends the check before the others cost
+    anything; each entry is a sum of at most k products, so its rounding is at most
+    gamma_k (of that precision) times the same expression in absolute values (Higham 2002,
+    ch. 3), which can exceed the matrix itself by orders of magnitude on a non-normal loop.
+    That expression, a sum of nonnegative terms, is evaluated in double precision: its
+    own rounding is at most gamma_k of double relative (no cancellation), covered by the
+    factor 1 + k eps.  Rounding to double adds ``eps/2`` relative per entry, and the
+    symmetric eigenvalue solver at most ``4 d eps ||M||_F`` for a matrix of size d (LAPACK
+    Users' Guide, section 4.7).  All bounds are taken after the congruence D M D with D
+    the powers of two nearest ``|M_jj|^-1/2`` (exact in floating point, and definiteness
+    is invariant under it): a bound relative to the norm of M itself would be dominated
+    by its largest block, g I or the fast modes' terms, and miss the small margin (about
+    the regularisation) that a graded matrix has in its small entries.
     """
-    from ..hinf import brl_blocks
-
     E, C = data[1], data[2]
     N, n, l = E.shape
     k = 3 * n + 2 * N + C.shape[1] + l + 5
     wide = np.finfo(np.longdouble).eps
     gamma_k = k * wide / (1 - k * wide)
     exact = [np.asarray(x, dtype=np.longdouble) for x in (P, *data)]
-    Pw, Aw, _, Cw, _, Gw = exact
-    tops = _discrete_top(Pw, Aw, Cw, Gw) if discrete else None
     with np.errstate(all="ignore"):
-        for i, (M, B) in enumerate(zip(brl_blocks(exact[0], g, *exact[1:], discrete, np.block),
-                                       _abs_blocks(*exact[:1], g, *exact[1:], discrete),
-                                       strict=True)):
-            if discrete:
-                M[:n, :n] = tops[i]
+        bounds = _abs_blocks(P, g, *data, discrete)
+        for i, M in enumerate(_wide_blocks(exact[0], g, *exact[1:], discrete)):
             d = _equilibration(M.astype(float))
             M = (d[:, None] * M * d).astype(float)
-            B = (d[:, None] * B * d).astype(float)
-            pad = (float(gamma_k) * np.linalg.norm(B) * (1 + EPS)
+            B = d[:, None] * bounds[i] * d
+            pad = (float(gamma_k) * np.linalg.norm(B) * (1 + k * EPS) * (1 + EPS)
                    + (4 * (n + l) + 1) * EPS * np.linalg.norm(M))
             if not (np.isfinite(pad) and np.linalg.eigvalsh(sym(M))[-1] + pad < 0):
                 return False
@@ -203,15 +199,30 @@ def _shifted(G: np.ndarray) -> np.ndarray:
     return G - np.eye(G.shape[0], dtype=G.dtype)
 
 
-def _discrete_top(P, A, C, G):
-    """A_i' E_i(P) A_i - P_i + C_i' C_i evaluated as D' E(P) D + D' E(P) + E(P) D
-    + sum_j (p_ij - delta_ij) P_j + C' C with D = A - I: near the unit circle the terms
-    A' E(P) A and P nearly cancel (by the factor 1 - rho^2), and their rounding would
-    swamp the margin; in this form there is nothing to cancel."""
-    D = _step(A)
+def _wide_blocks(P, g, A, E, C, F, G, discrete):
+    """The bounded real matrices of ``mjls.hinf.brl_blocks``, one mode at a time.
+
+    In discrete time the top block A_i' E_i(P) A_i - P_i + C_i' C_i is evaluated as
+    D' E(P) D + D' E(P) + E(P) D + sum_j (p_ij - delta_ij) P_j + C' C with D = A - I:
+    near the unit circle the terms A' E(P) A and P nearly cancel (by the factor
+    1 - rho^2), and their rounding would swamp the margin; in this form there is nothing
+    to cancel.
+    """
     EP = np.einsum("ij,jab->iab", G, P)
-    KP = np.einsum("ij,jab->iab", _shifted(G), P)
-    return mT(D) @ EP @ D + mT(D) @ EP + EP @ D + KP + mT(C) @ C
+    KP = np.einsum("ij,jab->iab", _shifted(G), P) if discrete else None
+    eye = np.eye(E.shape[2], dtype=P.dtype)
+    for i in range(A.shape[0]):
+        Ai, Ei, Ci, Fi, EPi = A[i], E[i], C[i], F[i], EP[i]
+        if discrete:
+            D = _step(Ai)
+            top = D.T @ EPi @ D + D.T @ EPi + EPi @ D + KP[i] + Ci.T @ Ci
+            off = Ai.T @ EPi @ Ei + Ci.T @ Fi
+            bottom = Ei.T @ EPi @ Ei + Fi.T @ Fi - g * eye
+        else:
+            top = Ai.T @ P[i] + P[i] @ Ai + EPi + Ci.T @ Ci
+            off = P[i] @ Ei + Ci.T @ Fi
+            bottom = Fi.T @ Fi - g * eye
+        yield np.block([[top, off], [off.T, bottom]])
 
 
 def mT(stack: np.ndarray) -> np.ndarray:
