@@ -107,6 +107,7 @@ from .._validation import (
     check_positive,
     real_array,
 )
+from ._measured import Blocks, measured_basis
 from .balance import pow2
 from .congruence import shared_output
 
@@ -216,6 +217,24 @@ class _Data:
         self.wscale = pow2(np.abs(E).max(initial=0.0))
         return E / self.wscale
 
+    def measured_coordinates(self) -> int | None:
+        """Rotate the state onto the common measured subspace; its dimension, or None.
+
+        :mod:`mjls.design._measured`: the gains act on the outputs, so the map back is
+        unchanged; the fed-back outputs are exactly zero on the complement.
+        """
+        found = measured_basis(self.C)
+        if found is None:
+            return None
+        T, r = found
+        self.A, self.B, self.C = T.T @ self.A @ T, T.T @ self.B, self.C @ T
+        self.C[:, :, r:] = 0.0
+        if self.In is not None:
+            self.In = T.T @ self.In
+        if self.Cz is not None:
+            self.Cz = self.Cz @ T
+        return r
+
     def user_gains(self, K: np.ndarray) -> np.ndarray:
         """Gains of the scaled problem in the user's coordinates: u = Su u~, y = Sy y~."""
         return self.su[None, :, None] * K / self.sy[None, None, :]
@@ -239,9 +258,11 @@ class _GainMap:
     output structure of :func:`mjls.design.congruence.shared_output`.
     """
 
-    def __init__(self, cp, d: _Data, W: list):
+    def __init__(self, cp, d: _Data, W: list, blocks: Blocks | None = None):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
         self.W, self.m, self.p = W, d.m, d.p
+        # split coordinates (mjls.design._measured): the structure lives on the first block
+        self.blocks = Blocks(cp, d.n, None) if blocks is None else blocks
         for g in range(int(d.index.max()) + 1):
             members = np.flatnonzero(d.index == g)
             self._parts.append(self._group(cp, d, members))
@@ -256,13 +277,15 @@ class _GainMap:
             self.Z[a] = Z
             self.free.append(Z)
             return ("free", a, Z, np.linalg.pinv(d.C[a]))
-        cons, products, gain, F = shared_output(cp, d.C[members],
-                                                [self.W[a] for a in members], m,
+        r = self.blocks.r
+        C = d.C[members] if r is None else d.C[members][:, :, :r]
+        cons, products, gain, F = shared_output(cp, C, [self.blocks.measured(self.W[a])
+                                                        for a in members], m,
                                                 f"{members[0]}")
         self.constraints += cons
         self.free += [] if F is None else [F]
         for a, product in zip(members, products, strict=True):
-            self.Z[a] = product
+            self.Z[a] = product if r is None else cp.hstack([product, np.zeros((m, n - r))])
         return ("shared", gain)
 
     def gains(self) -> np.ndarray:
@@ -599,21 +622,21 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     s = cp.Variable(name="s") if centred else None
     margin = margin if s is None else s
     n, cones, edges = d.n, [], _edges(d)
-    S = [cp.Variable((n, n), symmetric=True, name=f"S{a}") for a in range(d.N)]
-    gm = _GainMap(cp, d, S)
-    cons = list(gm.constraints) + [_psd(cp, Sa, n, cones, margin) for Sa in S]
+    blocks = Blocks(cp, n, d.measured_coordinates())
+    S = [blocks.variable(f"S{a}") for a in range(d.N)]
+    gm = _GainMap(cp, d, S, blocks)
+    cons = list(gm.constraints) + [c for Sa in S for c in blocks.psd([[Sa]], cones, margin)]
     unit = d.wscale * d.zscale
     t = cp.Variable(name="gamma2") if gamma is None else (
         check_positive(gamma, "gamma") / unit) ** 2
-    R = {(a, b): cp.Variable((n, n), symmetric=True, name=f"R{a}_{b}")
-         for a, succ in edges.items() for b in succ}
-    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{a}") for a in range(d.N)]
+    R = {(a, b): blocks.variable(f"R{a}_{b}") for a, succ in edges.items() for b in succ}
+    Phi = [blocks.variable(f"Phi{a}") for a in range(d.N)]
     for a, succ in edges.items():
         for b in succ:
             inner = Phi[a] if d.discrete else S[a]
-            cons.append(_psd(cp, cp.bmat([[R[a, b], inner], [inner, S[b]]]), 2 * n, cones))
+            cons += blocks.psd([[R[a, b], inner], [inner, S[b]]], cones)
         if d.discrete:
-            cons.append(Phi[a] >> sum(d.P[a, b] * R[a, b] for b in succ))
+            cons += blocks.psd([[Phi[a] - sum(d.P[a, b] * R[a, b] for b in succ)]], [])
     Rmap = {a: {b: R[a, b] for b in succ} for a, succ in edges.items()}
     for a in range(d.N):
         if d.discrete:
