@@ -38,6 +38,9 @@ time, one :math:`R_{ij} \ge S_i S_j^{-1} S_i` per edge (:math:`[R_{ij}, S_i; S_i
 in the Schur form of the bounded real lemma, by :math:`\Phi_i \ge \sum_j p_{ij} R_{ij}`,
 :math:`[R_{ij}, \Phi_i; \Phi_i, S_j] \ge 0`.  Cones of size 2n per edge and one of
 :math:`2n + l + r + k` per mode (:math:`n + l + r + k` in continuous time).
+When every mode measures the same subspace, the form is built in a basis adapted to it
+(:mod:`mjls.design._measured`): :math:`S_a`, :math:`R_{ab}` and :math:`\Phi_a` are block
+diagonal and each 2n cone splits in two, the same LMI with fewer unknowns.
 
 **Gains, and the structural trick.**  Every form needs :math:`Z_a = K_{g(a)} C_a W_a`
 (:math:`S_a` for H-infinity) for the gain index g(a) of mode a (the mode itself; the
@@ -84,7 +87,7 @@ change exact in floating point, and the gains and level are those of the user's 
 The caller solves it (solver choice, status policy), recovers the gains and verifies the
 loop by exact analysis; nothing here proves anything about the recovered gains.
 
-The module is about 650 lines: the three formulations share the scaling, the gain map and
+The module is about 660 lines: the three formulations share the scaling, the gain map and
 the forward-form pieces, and read best next to each other.
 """
 
