@@ -38,6 +38,9 @@ time, one :math:`R_{ij} \ge S_i S_j^{-1} S_i` per edge (:math:`[R_{ij}, S_i; S_i
 in the Schur form of the bounded real lemma, by :math:`\Phi_i \ge \sum_j p_{ij} R_{ij}`,
 :math:`[R_{ij}, \Phi_i; \Phi_i, S_j] \ge 0`.  Cones of size 2n per edge and one of
 :math:`2n + l + r + k` per mode (:math:`n + l + r + k` in continuous time).
+When every mode measures the same subspace, the form is built in a basis adapted to it
+(:mod:`mjls.design._measured`): :math:`S_a`, :math:`R_{ab}` and :math:`\Phi_a` are block
+diagonal and each 2n cone splits in two, the same LMI with fewer unknowns.
 
 **Gains, and the structural trick.**  Every form needs :math:`Z_a = K_{g(a)} C_a W_a`
 (:math:`S_a` for H-infinity) for the gain index g(a) of mode a (the mode itself; the
@@ -84,7 +87,7 @@ change exact in floating point, and the gains and level are those of the user's 
 The caller solves it (solver choice, status policy), recovers the gains and verifies the
 loop by exact analysis; nothing here proves anything about the recovered gains.
 
-The module is about 650 lines: the three formulations share the scaling, the gain map and
+The module is about 660 lines: the three formulations share the scaling, the gain map and
 the forward-form pieces, and read best next to each other.
 """
 
@@ -107,6 +110,7 @@ from .._validation import (
     check_positive,
     real_array,
 )
+from ._measured import Blocks, measured_basis
 from .balance import pow2
 from .congruence import shared_output
 
@@ -216,6 +220,24 @@ class _Data:
         self.wscale = pow2(np.abs(E).max(initial=0.0))
         return E / self.wscale
 
+    def measured_coordinates(self) -> int | None:
+        """Rotate the state onto the common measured subspace; its dimension, or None.
+
+        :mod:`mjls.design._measured`: the gains act on the outputs, so the map back is
+        unchanged; the fed-back outputs are exactly zero on the complement.
+        """
+        found = measured_basis(self.C)
+        if found is None:
+            return None
+        T, r = found
+        self.A, self.B, self.C = T.T @ self.A @ T, T.T @ self.B, self.C @ T
+        self.C[:, :, r:] = 0.0
+        if self.In is not None:
+            self.In = T.T @ self.In
+        if self.Cz is not None:
+            self.Cz = self.Cz @ T
+        return r
+
     def user_gains(self, K: np.ndarray) -> np.ndarray:
         """Gains of the scaled problem in the user's coordinates: u = Su u~, y = Sy y~."""
         return self.su[None, :, None] * K / self.sy[None, None, :]
@@ -239,9 +261,11 @@ class _GainMap:
     output structure of :func:`mjls.design.congruence.shared_output`.
     """
 
-    def __init__(self, cp, d: _Data, W: list):
+    def __init__(self, cp, d: _Data, W: list, blocks: Blocks | None = None):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
         self.W, self.m, self.p = W, d.m, d.p
+        # split coordinates (mjls.design._measured): the structure lives on the first block
+        self.blocks = Blocks(cp, d.n, None) if blocks is None else blocks
         for g in range(int(d.index.max()) + 1):
             members = np.flatnonzero(d.index == g)
             self._parts.append(self._group(cp, d, members))
@@ -256,13 +280,15 @@ class _GainMap:
             self.Z[a] = Z
             self.free.append(Z)
             return ("free", a, Z, np.linalg.pinv(d.C[a]))
-        cons, products, gain, F = shared_output(cp, d.C[members],
-                                                [self.W[a] for a in members], m,
+        r = self.blocks.r
+        C = d.C[members] if r is None else d.C[members][:, :, :r]
+        cons, products, gain, F = shared_output(cp, C, [self.blocks.measured(self.W[a])
+                                                        for a in members], m,
                                                 f"{members[0]}")
         self.constraints += cons
         self.free += [] if F is None else [F]
         for a, product in zip(members, products, strict=True):
-            self.Z[a] = product
+            self.Z[a] = product if r is None else cp.hstack([product, np.zeros((m, n - r))])
         return ("shared", gain)
 
     def gains(self) -> np.ndarray:
@@ -599,21 +625,21 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     s = cp.Variable(name="s") if centred else None
     margin = margin if s is None else s
     n, cones, edges = d.n, [], _edges(d)
-    S = [cp.Variable((n, n), symmetric=True, name=f"S{a}") for a in range(d.N)]
-    gm = _GainMap(cp, d, S)
-    cons = list(gm.constraints) + [_psd(cp, Sa, n, cones, margin) for Sa in S]
+    blocks = Blocks(cp, n, d.measured_coordinates())
+    S = [blocks.variable(f"S{a}") for a in range(d.N)]
+    gm = _GainMap(cp, d, S, blocks)
+    cons = list(gm.constraints) + [c for Sa in S for c in blocks.psd([[Sa]], cones, margin)]
     unit = d.wscale * d.zscale
     t = cp.Variable(name="gamma2") if gamma is None else (
         check_positive(gamma, "gamma") / unit) ** 2
-    R = {(a, b): cp.Variable((n, n), symmetric=True, name=f"R{a}_{b}")
-         for a, succ in edges.items() for b in succ}
-    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{a}") for a in range(d.N)]
+    R = {(a, b): blocks.variable(f"R{a}_{b}") for a, succ in edges.items() for b in succ}
+    Phi = [blocks.variable(f"Phi{a}") for a in range(d.N)]
     for a, succ in edges.items():
         for b in succ:
             inner = Phi[a] if d.discrete else S[a]
-            cons.append(_psd(cp, cp.bmat([[R[a, b], inner], [inner, S[b]]]), 2 * n, cones))
+            cons += blocks.psd([[R[a, b], inner], [inner, S[b]]], cones)
         if d.discrete:
-            cons.append(Phi[a] >> sum(d.P[a, b] * R[a, b] for b in succ))
+            cons += blocks.psd([[Phi[a] - sum(d.P[a, b] * R[a, b] for b in succ)]], [])
     Rmap = {a: {b: R[a, b] for b in succ} for a, succ in edges.items()}
     for a in range(d.N):
         if d.discrete:
