@@ -239,9 +239,9 @@ class _GainMap:
     output structure of :func:`mjls.design.congruence.shared_output`.
     """
 
-    def __init__(self, cp, d: _Data, W: list):
+    def __init__(self, cp, d: _Data, W: list, weights: np.ndarray | None = None):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
-        self.W, self.m, self.p = W, d.m, d.p
+        self.W, self.m, self.p, self.weights = W, d.m, d.p, weights
         for g in range(int(d.index.max()) + 1):
             members = np.flatnonzero(d.index == g)
             self._parts.append(self._group(cp, d, members))
@@ -256,9 +256,10 @@ class _GainMap:
             self.Z[a] = Z
             self.free.append(Z)
             return ("free", a, Z, np.linalg.pinv(d.C[a]))
+        w = None if self.weights is None else self.weights[members]
         cons, products, gain, F = shared_output(cp, d.C[members],
                                                 [self.W[a] for a in members], m,
-                                                f"{members[0]}")
+                                                f"{members[0]}", w)
         self.constraints += cons
         self.free += [] if F is None else [F]
         for a, product in zip(members, products, strict=True):
@@ -295,7 +296,7 @@ def _neg(cp, M, size: int, cones: list, margin: float):
 class _Forward:
     """W_a, the products H_a = A_cl,a V_a (V_a = W_a, or the slack V_g of the dilated form)."""
 
-    def __init__(self, cp, d: _Data, dilation: float | None):
+    def __init__(self, cp, d: _Data, dilation: float | None, weights: np.ndarray | None):
         n = d.n
         self.d, self.dilation = d, dilation
         self.W = [cp.Variable((n, n), symmetric=True, name=f"W{a}") for a in range(d.N)]
@@ -303,8 +304,10 @@ class _Forward:
         self.slack = []
         if dilation is not None:
             self.slack = [cp.Variable((n, n), name=f"V{g}") for g in range(int(d.index.max()) + 1)]
-            self.V = [self.slack[g] for g in d.index]
-        self.gm = _GainMap(cp, d, self.V)
+            w = np.ones(d.N) if weights is None else weights
+            # the slack of state a is w_a V_g: C V_g = Y_g C is the structure of every member
+            self.V = [w[a] * self.slack[g] for a, g in enumerate(d.index)]
+        self.gm = _GainMap(cp, d, self.V, weights)
         self.Z = self.gm.Z
         self.H = [d.A[a] @ self.V[a] + d.B[a] @ self.Z[a] for a in range(d.N)]
 
@@ -366,9 +369,20 @@ def _check_forward(coupling: str, margin: float, dilation: Any) -> tuple[str, fl
     return coupling, margin, dilation
 
 
+def _check_weights(weights: Any, N: int) -> np.ndarray | None:
+    if weights is None:
+        return None
+    w = real_array(weights, "weights")
+    if w.shape != (N,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
+        raise ValueError(f"weights must hold {N} positive finite numbers (one per mode), got "
+                         f"{weights!r}")
+    return w
+
+
 def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = False,
                   index: Any = None, alpha: float = 0.0, coupling: str = "lifted",
-                  dilation: float | None = None, margin: float = STAB_MARGIN) -> Formulation:
+                  dilation: float | None = None, margin: float = STAB_MARGIN,
+                  weights: Any = None) -> Formulation:
     r"""Mean-square stabilising gains ``u = K_g C_a x`` in the forward form (module docstring).
 
     Continuous time: :math:`\mathcal{L}_K(W)_a + 2\alpha W_a \le -\text{margin}\,I`
@@ -378,7 +392,10 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
     solutions it takes one minimising :math:`s \ge \lambda_{\max}(W_a)` and
     :math:`s \ge \|Z_a\|_F` (or :math:`\|F_g\|_F`): a bounded certificate and no
     arbitrarily large gains.  Exact (necessary and sufficient) for state feedback with
-    mode-dependent gains; sufficient otherwise.
+    mode-dependent gains; sufficient otherwise.  With ``weights`` :math:`w_a` the
+    structure of the shared gains is :math:`\hat C_a W_a = w_a Y_g \hat C_a` (dilated:
+    the slack of mode a is :math:`w_a V_g`) and the bounds scale alike,
+    :math:`w_a I \le W_a \le s\,w_a I`.
 
     Parameters
     ----------
@@ -402,6 +419,12 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
         value selects it.
     margin : float
         Strictness relative to :math:`W_a \ge I` (default ``STAB_MARGIN``).
+    weights : array_like, optional
+        Positive scalars, one per mode, that let the variables of modes sharing a gain
+        differ in scale (:func:`mjls.design.congruence.shared_output`): with the
+        stationary distribution the form contains :math:`W_a = \pi_a X`, the second
+        moments of a loop with the common Lyapunov function :math:`x^T X^{-1} x`.
+        Default: all one.
 
     Returns
     -------
@@ -420,14 +443,16 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
     d = _Data(A, B, C, Q, discrete, index)
     alpha = check_positive(alpha, "alpha", allow_zero=True)
     coupling, margin, dilation = _check_forward(coupling, margin, dilation)
+    weights = _check_weights(weights, d.N)
     if d.discrete and alpha >= 1:
         raise ValueError(f"alpha must be below 1 in discrete time, got {alpha!r}")
     n, cones = d.n, []
-    form = _Forward(cp, d, dilation)
+    form = _Forward(cp, d, dilation, weights)
+    w = np.ones(d.N) if weights is None else weights
     s = cp.Variable(name="s")
     cons = list(form.gm.constraints)
-    cons += [_psd(cp, Wa - np.eye(n), n, cones) for Wa in form.W]
-    cons += [Wa << s * np.eye(n) for Wa in form.W]
+    cons += [_psd(cp, Wa - wa * np.eye(n), n, cones) for Wa, wa in zip(form.W, w, strict=True)]
+    cons += [Wa << s * wa * np.eye(n) for Wa, wa in zip(form.W, w, strict=True)]
     cons += [cp.norm(V, "fro") <= s for V in form.gm.free + form.slack]
     extra_vars = {}
     if d.discrete:
@@ -444,7 +469,8 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
 
 def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
        discrete: bool = False, index: Any = None, coupling: str = "lifted",
-       dilation: float | None = None, margin: float = H2_MARGIN) -> Formulation:
+       dilation: float | None = None, margin: float = H2_MARGIN,
+       weights: Any = None) -> Formulation:
     r"""H2 gains in the forward form (Costa, do Val and Geromel 1997; module docstring).
 
     The loop :math:`dx = (A_a + B_a K_g C_a) x\,dt + G_a\,dw`, performance output
@@ -455,7 +481,7 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
 
     Parameters
     ----------
-    A, B, Q, C, discrete, index, coupling, dilation
+    A, B, Q, C, discrete, index, coupling, dilation, weights
         As :func:`stabilisation`.
     G : array_like
         Noise input (N, n, l), one for all modes or a stack.
@@ -484,7 +510,7 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
     coupling, margin, dilation = _check_forward(coupling, margin, dilation)
     pi = stationary_distribution(d.Q)
     n, k, cones = d.n, d.Du.shape[1], []
-    form = _Forward(cp, d, dilation)
+    form = _Forward(cp, d, dilation, _check_weights(weights, d.N))
     X = [cp.Variable((k, k), symmetric=True, name=f"X{a}") for a in range(d.N)]
     noise = [pi[a] * d.In[a] @ d.In[a].T for a in range(d.N)]
     cons = list(form.gm.constraints)

@@ -255,16 +255,19 @@ def output_structure(cp, C: np.ndarray, Y, m: int, name: str):
     return cons, (G @ Vr.T if G is not None else np.zeros((m, C.shape[1]))), gain
 
 
-def shared_output(cp, C: np.ndarray, X: list, m: int, name: str):
+def shared_output(cp, C: np.ndarray, X: list, m: int, name: str,
+                  weights: np.ndarray | None = None):
     r"""Constraints, products :math:`K C_a X_a` and the gain recovery of one shared gain.
 
     For the loop states a that share ``u = K y`` (measurements ``C[a]``, Lyapunov-type
     variables ``X[a]``): with :math:`U` an orthonormal basis of the outputs some member
-    sees and :math:`\hat C_a = U^T C_a`, impose :math:`\hat C_a X_a = Y \hat C_a` and
-    write :math:`K C_a X_a = F \hat C_a`; then :math:`K = F Y^{-1} U^T` (zero on the
-    outputs no member sees).  Every form's output structure (congruence, forward, lifted)
-    is this one.  Returns the constraints, the products, ``gain()`` and the variable
-    :math:`F` (None when no member measures anything).
+    sees and :math:`\hat C_a = U^T C_a`, impose :math:`\hat C_a X_a = w_a Y \hat C_a` and
+    write :math:`K C_a X_a = w_a F \hat C_a`; then :math:`K = F Y^{-1} U^T` (zero on the
+    outputs no member sees).  The positive scalars :math:`w_a` (``weights``, default one)
+    let the members' variables differ in scale, as second moments do.  Every form's output
+    structure (congruence, forward, lifted) is this one.  Returns the constraints, the
+    products, ``gain()`` and the variable :math:`F` (None when no member measures
+    anything).
     """
     p = C.shape[1]
     Uc, sv, _ = np.linalg.svd(np.concatenate(list(C), axis=1))
@@ -274,11 +277,12 @@ def shared_output(cp, C: np.ndarray, X: list, m: int, name: str):
     U = Uc[:, :r]
     Y, F = cp.Variable((r, r), name=f"Z{name}"), cp.Variable((m, r), name=f"G{name}")
     hats = [U.T @ Ca for Ca in C]
-    cons = [hat @ Xa == Y @ hat for hat, Xa in zip(hats, X, strict=True)]
+    w = np.ones(len(C)) if weights is None else np.asarray(weights, dtype=float)
+    cons = [hat @ Xa == wa * Y @ hat for hat, Xa, wa in zip(hats, X, w, strict=True)]
 
     def gain():
         return np.linalg.solve(Y.value.T, F.value.T).T @ U.T
-    return cons, [F @ hat for hat in hats], gain, F
+    return cons, [wa * F @ hat for hat, wa in zip(hats, w, strict=True)], gain, F
 
 
 class CongruenceNorm:

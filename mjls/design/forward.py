@@ -14,6 +14,11 @@ on the loop states of a :class:`~mjls.design.problem.DesignProblem`:
   congruence form, the gains are those of the most strictly feasible point at the level
   ``(1 + backoff)`` times the optimum.
 
+When loop states share a gain (a detector's joint chain), the structure of the stabilisation
+and H2 forms is weighted by the stationary distribution (:func:`moment_weights`), and in
+continuous time the H-infinity Lyapunov variables are shared like the gains
+(:mod:`mjls.design._clustered`).
+
 The forward variables certify the *adjoint* of the coupled Lyapunov inequality.  The
 certificate the Lyapunov criteria verify is therefore computed from the recovered loop: the
 solution :math:`P` of :math:`\mathcal{L}^*(P) = -I` (continuous time;
@@ -35,7 +40,7 @@ from .._sdp import Checks, is_candidate, judge, solve_tight
 from .._validation import check_option
 from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem
-from . import _forward
+from . import _clustered, _forward
 from .balance import BalancedNorm
 from .criteria import BoundedReal, Gramian
 
@@ -55,6 +60,7 @@ class ForwardFormulation:
         if problem.feedback == "state" and problem.sharing.ngains != len(problem.sharing.modes):
             raise ValueError("state feedback is designed with one gain per mode")
         self.problem, self.dilation = problem, dilation
+        self.weights = moment_weights(problem)
         self.hinf = isinstance(problem.criterion, BoundedReal)
         self.built = self.current = None
         self.gains = None
@@ -71,16 +77,27 @@ class ForwardFormulation:
     def build(self, cp) -> tuple[list, Any]:
         d, criterion = self.problem, self.problem.criterion
         if self.hinf:
-            f = _forward.hinf(E=d.W, margin=criterion.margin, **self._common(),
-                              **self._weights())
+            f = self._hinf_builder()(E=d.W, margin=criterion.margin, **self._common(),
+                                     **self._weights())
         elif isinstance(criterion, Gramian):
             f = _forward.h2(G=d.W, margin=criterion.margin, dilation=self.dilation,
-                            **self._common(), **self._weights())
+                            weights=self.weights, **self._common(), **self._weights())
         else:
             f = _forward.stabilisation(margin=criterion.margin, dilation=self.dilation,
-                                       **self._common())
+                                       weights=self.weights, **self._common())
         self.built = self.current = f
         return f.constraints, f.objective
+
+    def _hinf_builder(self):
+        """Continuous time, shared gains share their Lyapunov variables (:mod:`._clustered`).
+
+        One variable per loop state needs a lifted cone per edge of the chain, and a
+        detector's joint chain has nearly every edge.  In discrete time the shared form
+        ended "optimal_inaccurate" on the test family (tests/test_detector_forms.py) where
+        the per-state form ended "optimal", so discrete time keeps the per-state form.
+        """
+        shared = self.weights is not None and not self.problem.domain.discrete
+        return _clustered.hinf if shared else _forward.hinf
 
     @property
     def unit(self) -> float:
@@ -102,8 +119,8 @@ class ForwardFormulation:
             return 0.0
         d = self.problem
         level = self.level(self.built.level())
-        centre = _forward.hinf(E=d.W, gamma=level, centred=True, **self._common(),
-                               **self._weights())
+        centre = self._hinf_builder()(E=d.W, gamma=level, centred=True, **self._common(),
+                                      **self._weights())
         compiled = centre.problem()
         status, elapsed = solve_tight(compiled, solver, solver_options, what, cp)
         # The centre point is only a candidate: the analysis of the loop is its proof.
@@ -135,6 +152,29 @@ class ForwardFormulation:
     def certificate(self) -> np.ndarray:
         """:math:`P` with :math:`\\mathcal{L}^*(P) = -I` on the recovered loop (docstring)."""
         return adjoint_certificate(self.problem, self.gains)
+
+
+#: The least weight of a loop state relative to the largest (a state the chain hardly visits
+#: keeps a variable of its own scale).
+MIN_WEIGHT = 1e-6
+
+
+def moment_weights(problem) -> np.ndarray | None:
+    r"""The weights :math:`w_a \propto \pi_a` of the forward form when a gain is shared.
+
+    The second moment of loop state a is of the order of its stationary probability
+    :math:`\pi_a`: a loop with the common Lyapunov function :math:`x^T X^{-1} x` has
+    :math:`W_a = \pi_a X` in the forward form.  Structure imposed with equal weights,
+    :math:`\hat C_a W_a = Y_g \hat C_a` (or one slack :math:`V_g`), asks the members of a
+    gain to have second moments of one scale; with :math:`w_a = \pi_a` it holds at that
+    point (:func:`mjls.design._forward.stabilisation`).  None when no gain is shared (the
+    weights would only rescale the variables).
+    """
+    sharing = problem.sharing
+    if all(len(sharing.members(g)) <= 1 for g in range(sharing.ngains)):
+        return None
+    pi = problem.stationary()
+    return np.maximum(pi / pi.max(), MIN_WEIGHT)
 
 
 def adjoint_certificate(problem, gains: np.ndarray) -> np.ndarray:

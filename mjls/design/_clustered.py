@@ -1,0 +1,145 @@
+r"""The lifted H-infinity form with Lyapunov variables shared by the states of a gain.
+
+The lifted congruence form (:func:`mjls.design._forward.hinf`) has one Lyapunov variable
+:math:`S_a` per loop state and one cone :math:`[R_{ab}, S_a; S_a, S_b] \ge 0` of size 2n
+per edge of the chain.  On the joint chain of a detector every pair of joint states is
+typically an edge: 16 joint states (4 modes, 4 outputs) give 240 cones, and the solve of
+such a problem at n = 10 takes minutes.  Here the Lyapunov variable is indexed like the
+gain, :math:`S_a = S_{h(a)}` with :math:`h` the gain index (the detector output): a
+Lyapunov function of what the controller sees, as the gain is.  Then
+
+* an edge inside one index needs no cone, :math:`S_h S_h^{-1} S_h = S_h`;
+* in continuous time the edges from index h to index k share one
+  :math:`R_{hk} \ge S_h S_k^{-1} S_h`, so the coupling term of state a is
+  :math:`q_{aa} S_h + \sum_{b \ne a,\ h(b) = h} q_{ab} S_h + \sum_{k \ne h} (\sum_{h(b) = k}
+  q_{ab}) R_{hk}`: one cone per ordered pair of indices, :math:`M (M - 1)` for M outputs;
+* in discrete time :math:`\Phi_a \ge \sum_k (\sum_{h(b) = k} p_{ab}) R_{ak}` with
+  :math:`[R_{ak}, \Phi_a; \Phi_a, S_k] \ge 0`: one cone per state and index.
+
+It is the congruence bounded real lemma restricted to :math:`S_a = S_{h(a)}`: sufficient,
+and more conservative than per-state variables, but it keeps every point with a Lyapunov
+function common to the states of an index (in particular a common quadratic one), and with
+a perfect detector (one state per index) it is the mode-dependent form exactly.
+
+The level enters linearly: the blocks of :mod:`mjls.design._forward` with :math:`-\gamma I`
+on both the disturbance and the performance rows (instead of :math:`-\gamma^2 I` and
+:math:`-I`), the same condition after the congruence :math:`S \to \gamma S` (de Souza and
+Fragoso 1993 write it so).  Its Lyapunov variables stay of the order of one where those of
+the :math:`\gamma^2` form are of the order of :math:`1/\gamma`: at the benchmark's level
+(about 35 in balanced units) the :math:`\gamma^2` form ends "optimal_inaccurate" at any
+tolerance, this one "optimal" in fewer iterations.  The objective is :math:`\gamma^2`
+(``level = unit * sqrt(objective)`` as for every formulation).  Scaling, gain map and
+protocol are those of :mod:`mjls.design._forward`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._sdp import require_cvxpy
+from .._validation import check_positive
+from ._forward import (
+    HINF_MARGIN,
+    Formulation,
+    _Data,
+    _GainMap,
+    _hinf_ct_block,
+    _hinf_dt_block,
+    _neg,
+    _psd,
+)
+
+
+def _coupling(cp, d: _Data, S: list, cones: list) -> tuple[list, dict, list, list]:
+    """The lifted coupling with S indexed by the gain (module docstring).
+
+    Returns the constraints, for every state a the map ``b -> X`` of its successors
+    (:math:`S_h` or the shared :math:`R`) as the bounded real blocks of
+    :mod:`mjls.design._forward` take it, the lifting variables and ``Phi`` (discrete time).
+    """
+    n, h = d.n, d.index
+    cons, lifted, successors = [], {}, {}
+    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{a}") for a in range(d.N)] \
+        if d.discrete else []
+    for a in range(d.N):
+        successors[a] = {}
+        for b in range(d.N):
+            if d.P[a, b] <= 0 or (not d.discrete and b == a):
+                continue
+            if not d.discrete and h[b] == h[a]:
+                successors[a][b] = S[h[a]]       # S_h S_h^-1 S_h = S_h: no cone
+                continue
+            key = (a, h[b]) if d.discrete else (h[a], h[b])
+            if key not in lifted:
+                lifted[key] = cp.Variable((n, n), symmetric=True, name=f"R{key[0]}_{key[1]}")
+                inner = Phi[a] if d.discrete else S[h[a]]
+                cons.append(_psd(cp, cp.bmat([[lifted[key], inner], [inner, S[h[b]]]]),
+                                 2 * n, cones))
+            successors[a][b] = lifted[key]
+        if d.discrete and successors[a]:
+            cons.append(Phi[a] >> sum(d.P[a, b] * X for b, X in successors[a].items()))
+    return cons, successors, list(lifted.values()), Phi
+
+
+def _symmetric(M, size: int, d: _Data, g):
+    """A bounded real block of :mod:`._forward` at level g with -g I on the output rows."""
+    out = d.Cz.shape[1] + d.Du.shape[1]
+    J = np.zeros((size, size))
+    J[size - out:, size - out:] = np.eye(out)     # the output rows come last
+    return M + (1 - g) * J
+
+
+def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
+         discrete: bool = False, index: Any = None, gamma: float | None = None,
+         margin: float = HINF_MARGIN, centred: bool = False) -> Formulation:
+    r"""H-infinity gains with Lyapunov variables indexed by the gain (module docstring).
+
+    Arguments, objective, ``centred`` and the returned formulation as
+    :func:`mjls.design._forward.hinf`; only the Lyapunov variables differ, one
+    :math:`S_g` per gain index g instead of one per mode.
+
+    Examples
+    --------
+    One gain (and one Lyapunov variable) for two modes:
+
+    >>> import numpy as np
+    >>> f = hinf([[[-1.0]], [[-2.0]]], 1.0, [[-1, 1], [1, -1]], 1.0, index=[0, 0])
+    >>> _ = f.problem().solve(solver="CLARABEL")
+    >>> f.gains().shape, bool(f.level() > 0)
+    ((1, 1, 1), True)
+    """
+    cp = require_cvxpy("design")
+    d = _Data(A, B, C, Q, discrete, index, inputs=E, Cz=np.eye(np.shape(A)[-1]) if Cz is None
+              else Cz, Du=Du, white=False)
+    margin = check_positive(margin, "margin")
+    if centred and gamma is None:
+        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
+    s = cp.Variable(name="s") if centred else None
+    margin = margin if s is None else s
+    n, cones = d.n, []
+    S = [cp.Variable((n, n), symmetric=True, name=f"S{g}") for g in range(int(d.index.max()) + 1)]
+    per_state = [S[g] for g in d.index]
+    gm = _GainMap(cp, d, per_state)
+    cons = list(gm.constraints) + [_psd(cp, Sg, n, cones, margin) for Sg in S]
+    unit = d.wscale * d.zscale
+    g = cp.Variable(name="gamma") if gamma is None else check_positive(gamma, "gamma") / unit
+    more, successors, lifted, Phi = _coupling(cp, d, S, cones)
+    cons += more
+    for a in range(d.N):
+        if d.discrete:
+            M, size = _hinf_dt_block(cp, d, per_state, gm.Z, Phi, a, g)
+        else:
+            M, size = _hinf_ct_block(cp, d, per_state, gm.Z, successors[a], a, g)
+        cons.append(_neg(cp, _symmetric(M, size, d, g), size, cones, margin))
+    objective = cp.square(g) if gamma is None else None
+    if s is not None:
+        cons.append(s <= 1)
+        objective = -s
+
+    def level():
+        return max(float(g.value) if gamma is None else g, 0.0) * unit
+    variables = {"S": S, "R": lifted, **({"Phi": Phi} if Phi else {})}
+    return Formulation("clustered-hinf", variables, cons, objective,
+                       tuple(cones), lambda: d.user_gains(gm.gains()), level, unit=unit)

@@ -1,0 +1,198 @@
+"""Detector-indexed designs in the forms whose cones do not grow with the joint chain.
+
+The family: plants stabilised in every mode by one static output gain K0 whose loops
+``M_i = A_i + B_i K0 C`` share the Lyapunov function |x|^2 (continuous time
+``M_i + M_i^T < 0``, discrete time ``|M_i| < 1``), so gains indexed by any detector exist.
+A form that contains that point must be feasible on them.  The forward form of the
+second moments ``W_a`` contains it when the structure is weighted by the stationary
+distribution (``W_a = pi_a I``); with equal weights (one shared ``Y_l`` or slack ``V_l``
+per output) it does not, as soon as the joint states of an output are visited at
+different rates, as a detector's right and wrong outputs are.  Every design returned is
+verified by the exact analysis (the pipeline's own checks, repeated here).
+"""
+
+import math
+from functools import partial
+
+import numpy as np
+import pytest
+
+import mjls
+from mjls.design import _clustered, _forward
+from mjls.design.criteria import Stabilising
+from mjls.design.forward import moment_weights
+from mjls.design.problem import DesignProblem, GainSharing
+
+cp = pytest.importorskip("cvxpy")
+
+
+def _generator(rng, N: int, discrete: bool) -> np.ndarray:
+    Q = rng.uniform(0.2, 2.0, size=(N, N))
+    if discrete:
+        return Q / Q.sum(axis=1, keepdims=True)
+    np.fill_diagonal(Q, 0.0)
+    return Q - np.diag(Q.sum(axis=1))
+
+
+def _common_lyapunov_family(seed: int, n: int, N: int, discrete: bool, m: int = 2):
+    """(plant, K0) with loops M_i = A_i + B_i K0 C sharing the Lyapunov function |x|^2."""
+    rng = np.random.default_rng([seed, n, N, int(discrete)])
+    p = n // 2
+    C = np.eye(n)[:p]
+    M = np.empty((N, n, n))
+    for i in range(N):
+        T = rng.normal(size=(n, n))
+        T = 0.25 * T / np.linalg.norm(T, 2)
+        if discrete:
+            O, R = np.linalg.qr(rng.normal(size=(n, n)))
+            M[i] = 0.9 * (O * np.sign(np.diag(R)) + T) / 1.25
+        else:
+            S = rng.normal(size=(n, n)) / math.sqrt(n)
+            M[i] = (S - S.T) + T - 0.5 * np.eye(n)
+    Q = _generator(rng, N, discrete)
+    B = rng.normal(size=(N, n, m))
+    dt = True if discrete else 0
+    while True:
+        K0 = 2.0 * rng.normal(size=(m, p)) / math.sqrt(p)
+        A = M - B @ K0 @ C
+        if not mjls.ms_stability(mjls.MarkovJumpSystem(A, np.zeros((N, n, 0)),
+                                                       np.zeros((N, 0, n)), Q, dt=dt)).stable:
+            break
+    noise = rng.normal(size=(N, n, 2))
+    sys = mjls.MarkovJumpSystem(A, B, C, Q, disturbance=noise, process_noise=noise, dt=dt)
+    return sys, K0
+
+
+def _detector(sys) -> mjls.Detector:
+    if sys.isdtime():
+        return mjls.Detector.symmetric(sys.nmodes, 0.1, dt=True)
+    return mjls.Detector.symmetric(sys.nmodes, 0.1, refresh_rate=3.0)
+
+
+def _problem(sys) -> DesignProblem:
+    detector = _detector(sys)
+    return DesignProblem.of(sys, Stabilising(1e-3), GainSharing.by_output(
+        sys, detector, partial(mjls.detector_feedback, sys, detector)))
+
+
+def _fixed_gain_status(problem: DesignProblem, K0, weights, eps: float = 3.0) -> str:
+    """The dilated forward form (continuous time) at the fixed gain K0, slack free.
+
+    The gain fixed, the form is linear in (W_a, V_l) without any output structure: a proven
+    infeasibility shows that no point of the form has the gain K0 in every output.  In
+    the time unit of the largest rate, as the builders balance it.
+    """
+    A, B, C, Q = problem.A, problem.B, problem.C, problem.sharing.generator
+    index, (K, n) = problem.sharing.index, problem.A.shape[:2]
+    rate = 2.0 ** round(math.log2(max(np.abs(np.diag(Q)).max(),
+                                      np.linalg.norm(A, 2, axis=(1, 2)).max())))
+    Acl, Q = (A + B @ K0 @ C) / rate, Q / rate
+    W = [cp.Variable((n, n), symmetric=True) for _ in range(K)]
+    V = [cp.Variable((n, n)) for _ in range(int(index.max()) + 1)]
+    cons = []
+    for a in range(K):
+        Va = weights[a] * V[index[a]]
+        H = Acl[a] @ Va
+        cross = W[a] - Va.T + eps * H
+        block = cp.bmat([[H + H.T + sum(Q[b, a] * W[b] for b in range(K)), cross],
+                         [cross.T, -eps * (Va + Va.T)]])
+        cons += [(block + block.T) / 2 << -1e-3 * np.eye(2 * n), W[a] >> np.eye(n)]
+    problem = cp.Problem(cp.Minimize(0), cons)
+    problem.solve(solver="CLARABEL")
+    return problem.status
+
+
+def _verified(res) -> None:
+    assert res.verified is True and res.method == "lmi-forward"
+    cl = res.closed_loop
+    assert mjls.ms_stability(cl).stable and res.abscissa < 0
+    if res.criterion == "H2":
+        assert mjls.h2_norm(cl) <= res.level * (1 + res.rtol)
+    if res.criterion == "Hinf":
+        assert mjls.hinf_norm(cl).norm <= res.level * (1 + res.rtol)
+
+
+# -- the common-Lyapunov point ---------------------------------------------------------------
+def test_stationary_weights_hold_the_common_lyapunov_point():
+    # W_a = pi_a I: L(W)_a = pi_a (M_a + M_a^T) + (pi Q)_a I = pi_a (M_a + M_a^T) < 0, and
+    # C W_a = pi_a C = w_a Y C with Y = pi_max I: the weighted structure holds exactly
+    sys, K0 = _common_lyapunov_family(0, 4, 3, False)
+    problem = _problem(sys)
+    pi, w = problem.stationary(), moment_weights(problem)
+    np.testing.assert_allclose(w, pi / pi.max())
+    assert pi.max() / pi.min() > 5          # the joint states are visited at unequal rates
+    W = pi[:, None, None] * np.eye(4)
+    Acl = problem.loop_matrices(np.repeat(K0[None], 3, axis=0))
+    L = (Acl @ W + W @ np.swapaxes(Acl, 1, 2)
+         + np.einsum("ba,bij->aij", problem.sharing.generator, W))
+    assert np.linalg.eigvalsh(L).max() < 0
+    for a, Ca in enumerate(problem.C):
+        np.testing.assert_allclose(Ca @ W[a], w[a] * pi.max() * Ca, atol=1e-15)
+
+
+def test_equal_weights_exclude_the_common_lyapunov_gain():
+    # the cause of the InfeasibleError of the dilated forward form on the benchmark family
+    sys, K0 = _common_lyapunov_family(0, 4, 3, False)
+    problem = _problem(sys)
+    assert _fixed_gain_status(problem, K0, np.ones(len(problem.A))) == "infeasible"
+    assert _fixed_gain_status(problem, K0, moment_weights(problem)) == "optimal"
+
+
+def test_no_weights_without_shared_gains():
+    sys, _ = _common_lyapunov_family(0, 4, 3, False)
+    perfect = mjls.Detector.perfect(3)
+    problem = DesignProblem.of(sys, Stabilising(1e-3), GainSharing.by_output(
+        sys, perfect, partial(mjls.detector_feedback, sys, perfect)))
+    assert moment_weights(problem) is None
+
+
+# -- the designs on the family ---------------------------------------------------------------
+@pytest.mark.parametrize("design,discrete", [("ssc", False), ("h2", False), ("h2", True),
+                                             ("hinf", False), ("hinf", True)])
+def test_detector_designs_certify_on_the_common_lyapunov_family(design, discrete):
+    sys, _ = _common_lyapunov_family(1, 4, 3, discrete)
+    call = {"ssc": mjls.detector_ssc_synthesis, "h2": mjls.detector_h2_synthesis,
+            "hinf": mjls.detector_hinf_synthesis}[design]
+    res = call(sys, _detector(sys), form="forward")
+    _verified(res)
+    assert len(res.gains) == 3
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_shared_lyapunov_hinf_with_a_perfect_detector_is_the_per_mode_form(discrete):
+    # one loop state per gain index: S_a = S_g(a) is no restriction
+    sys, _ = _common_lyapunov_family(2, 4, 3, discrete)
+    args = (sys.stacked.A, sys.stacked.B, sys.generator, sys.stacked.disturbance,
+            sys.stacked.C)
+    levels = []
+    for build in (_clustered.hinf, _forward.hinf):
+        f = build(*args, discrete=discrete, index=[0, 1, 2])
+        f.problem().solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
+                          tol_feas=1e-10)
+        levels.append(f.level())
+    assert levels[0] == pytest.approx(levels[1], rel=1e-5)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_shared_lyapunov_hinf_needs_fewer_cones(discrete):
+    sys, _ = _common_lyapunov_family(1, 4, 3, discrete)
+    A, B, C, Q = _problem(sys).A, _problem(sys).B, _problem(sys).C, \
+        _problem(sys).sharing.generator
+    index = _problem(sys).sharing.index
+    E = sys.stacked.disturbance[_problem(sys).sharing.modes]
+    shared = _clustered.hinf(A, B, Q, E, C, discrete=discrete, index=index)
+    per_state = _forward.hinf(A, B, Q, E, C, discrete=discrete, index=index)
+    K, M = len(index), 3
+    lifted = M * (M - 1) if not discrete else K * M
+    assert shared.cones.count(8) == lifted
+    assert per_state.cones.count(8) == sum(
+        1 for a in range(K) for b in range(K) if Q[a, b] > 0 and (discrete or a != b))
+
+
+def test_weights_are_checked():
+    A, B, Q = [[[1.0]], [[2.0]]], [[[1.0]], [[1.0]]], [[-1, 1], [1, -1]]
+    for bad in ([1.0], [1.0, 0.0], [1.0, np.inf], [[1.0, 1.0]]):
+        with pytest.raises(ValueError, match="weights"):
+            _forward.stabilisation(A, B, Q, index=[0, 0], weights=bad)
+    with pytest.raises(ValueError, match="weights"):
+        _forward.h2(A, B, Q, [[[1.0]], [[1.0]]], index=[0, 0], weights=[-1.0, 1.0])
