@@ -196,3 +196,16 @@ def test_weights_are_checked():
             _forward.stabilisation(A, B, Q, index=[0, 0], weights=bad)
     with pytest.raises(ValueError, match="weights"):
         _forward.h2(A, B, Q, [[[1.0]], [[1.0]]], index=[0, 0], weights=[-1.0, 1.0])
+
+
+@pytest.mark.slow
+def test_detector_designs_at_n10_on_a_4x4_joint_chain():
+    # the size of the target: 16 joint states, n = 10, three inputs
+    sys, _ = _common_lyapunov_family(0, 10, 4, False, m=3)
+    detector = _detector(sys)
+    assert len(detector.joint(sys.generator).modes) == 16
+    for call in (mjls.detector_ssc_synthesis, mjls.detector_h2_synthesis,
+                 mjls.detector_hinf_synthesis):
+        res = call(sys, detector, form="forward")
+        _verified(res)
+        assert len(res.gains) == 4

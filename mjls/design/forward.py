@@ -228,7 +228,10 @@ FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
         whose coupling needs a Schur block of size n (N - 1) per mode.  ``'forward'``: the
         linear-coupling forms, whose cones have size about 2n for any N: the forward
         (moment) form for stabilisation and H2, the congruence bounded real lemma with a
-        lifted coupling (one 2n cone per chain edge) for H-infinity.  ``'auto'``: the
+        lifted coupling (one 2n cone per chain edge) for H-infinity; for gains shared by
+        several chain states (a detector), the structure weighted by the stationary
+        distribution and, continuous-time H-infinity, Lyapunov variables shared like the
+        gains (one cone per pair of gains).  ``'auto'``: the
         forward form, and the congruence form if that fails numerically or is infeasible
         (both are sufficient conditions).  ``None``: ``'congruence'`` while n K (loop
         states times chain states) is at most ``DEFAULT_CONGRUENCE_LIMIT`` = 24, which

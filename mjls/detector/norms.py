@@ -99,7 +99,10 @@ _DOCS = {"head": """
     """ + SAMPLE_PERIOD_DOC + "\n    " + FORM_DOC + """
         Here K is the number of joint states (modes times detector outputs).  The forward
         H2 form is the dilated one with
-        :math:`\\epsilon` = ``DETECTOR_DILATION`` = 3.""", "returns": """
+        :math:`\\epsilon` = ``DETECTOR_DILATION`` = 3, its structure weighted by the
+        stationary distribution of the joint chain; the forward H-infinity form shares
+        the Lyapunov variables like the gains in continuous time (user guide, LMI
+        forms).""", "returns": """
     NormSynthesis
         ``.gains`` one (m, p) gain per detector output (``u = K_l y``); ``.level`` the
         promised norm, ``.norm`` the achieved one by analysis of ``.closed_loop``, the
