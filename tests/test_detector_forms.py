@@ -183,7 +183,9 @@ def test_shared_lyapunov_hinf_needs_fewer_cones(discrete):
     shared = _clustered.hinf(A, B, Q, E, C, discrete=discrete, index=index)
     per_state = _forward.hinf(A, B, Q, E, C, discrete=discrete, index=index)
     K, M = len(index), 3
-    lifted = M * (M - 1) if not discrete else K * M
+    # continuous time one R per ordered pair of outputs; discrete time one per mode (the
+    # outputs of a mode share a transition row) and output
+    lifted = M * (M - 1) if not discrete else sys.nmodes * M
     assert shared.cones.count(8) == lifted
     assert per_state.cones.count(8) == sum(
         1 for a in range(K) for b in range(K) if Q[a, b] > 0 and (discrete or a != b))
@@ -209,3 +211,23 @@ def test_detector_designs_at_n10_on_a_4x4_joint_chain():
         res = call(sys, detector, form="forward")
         _verified(res)
         assert len(res.gains) == 4
+
+
+def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
+    # discrete time, a detector that draws its output afresh: the joint states of a mode
+    # have one transition row, one Phi and one R per successor, and the same optimum
+    sys, _ = _common_lyapunov_family(1, 4, 3, True)
+    problem = _problem(sys)
+    args = (problem.A, problem.B, problem.sharing.generator,
+            sys.stacked.disturbance[problem.sharing.modes], problem.C)
+    index = problem.sharing.index
+    shared = _clustered.hinf(*args, discrete=True, index=index, per_state=True)
+    per_edge = _forward.hinf(*args, discrete=True, index=index)
+    K = len(index)
+    assert shared.cones.count(8) == 3 * K < per_edge.cones.count(8) == K * K
+    levels = []
+    for f in (shared, per_edge):
+        f.problem().solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
+                          tol_feas=1e-10)
+        levels.append(f.level())
+    assert levels[0] == pytest.approx(levels[1], rel=1e-5)

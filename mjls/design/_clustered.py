@@ -21,6 +21,12 @@ and more conservative than per-state variables, but it keeps every point with a 
 function common to the states of an index (in particular a common quadratic one), and with
 a perfect detector (one state per index) it is the mode-dependent form exactly.
 
+With ``per_state=True`` the Lyapunov variables stay one per state (the form of
+:mod:`mjls.design._forward`, exactly) and only the discrete-time lifting is shared: states
+whose transition rows are equal have one :math:`\mathcal{E}_a(P)`, so one :math:`\Phi`
+and one :math:`R` per successor (a detector that draws its output afresh at every step
+gives all the joint states of a mode one row: N K cones instead of K^2).
+
 The level enters linearly: the blocks of :mod:`mjls.design._forward` with :math:`-\gamma I`
 on both the disturbance and the performance rows (instead of :math:`-\gamma^2 I` and
 :math:`-I`), the same condition after the congruence :math:`S \to \gamma S` (de Souza and
@@ -52,17 +58,34 @@ from ._forward import (
 )
 
 
-def _coupling(cp, d: _Data, S: list, cones: list) -> tuple[list, dict, list, list]:
-    """The lifted coupling with S indexed by the gain (module docstring).
+def _row_classes(d: _Data, h: np.ndarray) -> np.ndarray:
+    r"""Discrete time: the states whose rows to every Lyapunov index are equal share Phi.
+
+    :math:`\mathcal{E}_a(P) = \sum_k \bar p_{ak} S_k^{-1}` with
+    :math:`\bar p_{ak} = \sum_{h(b) = k} p_{ab}` depends on these rows only (a detector
+    that draws its output afresh at every step gives every output of a mode one row).
+    """
+    rows = np.stack([np.bincount(h, weights=d.P[a], minlength=int(h.max()) + 1)
+                     for a in range(d.N)])
+    first = [next(c for c in range(a + 1) if np.array_equal(rows[c], rows[a]))
+             for a in range(d.N)]
+    return np.unique(first, return_inverse=True)[1]
+
+
+def _coupling(cp, d: _Data, S: list, h: np.ndarray, cones: list
+              ) -> tuple[list, dict, list, list]:
+    r"""The lifted coupling with :math:`S_a = S_{h(a)}` (module docstring).
 
     Returns the constraints, for every state a the map ``b -> X`` of its successors
     (:math:`S_h` or the shared :math:`R`) as the bounded real blocks of
-    :mod:`mjls.design._forward` take it, the lifting variables and ``Phi`` (discrete time).
+    :mod:`mjls.design._forward` take it, the lifting variables and, discrete time, the
+    :math:`\Phi` of every state (one per :func:`_row_classes` class).
     """
-    n, h = d.n, d.index
+    n = d.n
     cons, lifted, successors = [], {}, {}
-    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{a}") for a in range(d.N)] \
-        if d.discrete else []
+    source = _row_classes(d, h) if d.discrete else h
+    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{c}")
+           for c in range(int(source.max()) + 1)] if d.discrete else []
     for a in range(d.N):
         successors[a] = {}
         for b in range(d.N):
@@ -71,16 +94,17 @@ def _coupling(cp, d: _Data, S: list, cones: list) -> tuple[list, dict, list, lis
             if not d.discrete and h[b] == h[a]:
                 successors[a][b] = S[h[a]]       # S_h S_h^-1 S_h = S_h: no cone
                 continue
-            key = (a, h[b]) if d.discrete else (h[a], h[b])
+            key = (source[a], h[b])
             if key not in lifted:
                 lifted[key] = cp.Variable((n, n), symmetric=True, name=f"R{key[0]}_{key[1]}")
-                inner = Phi[a] if d.discrete else S[h[a]]
+                inner = Phi[source[a]] if d.discrete else S[h[a]]
                 cons.append(_psd(cp, cp.bmat([[lifted[key], inner], [inner, S[h[b]]]]),
                                  2 * n, cones))
             successors[a][b] = lifted[key]
-        if d.discrete and successors[a]:
-            cons.append(Phi[a] >> sum(d.P[a, b] * X for b, X in successors[a].items()))
-    return cons, successors, list(lifted.values()), Phi
+        if d.discrete and successors[a] and source[a] not in source[:a]:
+            cons.append(Phi[source[a]] >> sum(d.P[a, b] * X
+                                              for b, X in successors[a].items()))
+    return cons, successors, list(lifted.values()), [Phi[c] for c in source] if Phi else []
 
 
 def _symmetric(M, size: int, d: _Data, g):
@@ -93,12 +117,14 @@ def _symmetric(M, size: int, d: _Data, g):
 
 def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
          discrete: bool = False, index: Any = None, gamma: float | None = None,
-         margin: float = HINF_MARGIN, centred: bool = False) -> Formulation:
+         margin: float = HINF_MARGIN, centred: bool = False,
+         per_state: bool = False) -> Formulation:
     r"""H-infinity gains with Lyapunov variables indexed by the gain (module docstring).
 
     Arguments, objective, ``centred`` and the returned formulation as
     :func:`mjls.design._forward.hinf`; only the Lyapunov variables differ, one
-    :math:`S_g` per gain index g instead of one per mode.
+    :math:`S_g` per gain index g instead of one per mode.  ``per_state=True`` keeps one per
+    mode and shares only the discrete-time lifting (module docstring).
 
     Examples
     --------
@@ -119,19 +145,20 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     s = cp.Variable(name="s") if centred else None
     margin = margin if s is None else s
     n, cones = d.n, []
-    S = [cp.Variable((n, n), symmetric=True, name=f"S{g}") for g in range(int(d.index.max()) + 1)]
-    per_state = [S[g] for g in d.index]
-    gm = _GainMap(cp, d, per_state)
+    h = np.arange(d.N) if per_state else d.index
+    S = [cp.Variable((n, n), symmetric=True, name=f"S{k}") for k in range(int(h.max()) + 1)]
+    S_of = [S[k] for k in h]
+    gm = _GainMap(cp, d, S_of)
     cons = list(gm.constraints) + [_psd(cp, Sg, n, cones, margin) for Sg in S]
     unit = d.wscale * d.zscale
     g = cp.Variable(name="gamma") if gamma is None else check_positive(gamma, "gamma") / unit
-    more, successors, lifted, Phi = _coupling(cp, d, S, cones)
+    more, successors, lifted, Phi = _coupling(cp, d, S, h, cones)
     cons += more
     for a in range(d.N):
         if d.discrete:
-            M, size = _hinf_dt_block(cp, d, per_state, gm.Z, Phi, a, g)
+            M, size = _hinf_dt_block(cp, d, S_of, gm.Z, Phi, a, g)
         else:
-            M, size = _hinf_ct_block(cp, d, per_state, gm.Z, successors[a], a, g)
+            M, size = _hinf_ct_block(cp, d, S_of, gm.Z, successors[a], a, g)
         cons.append(_neg(cp, _symmetric(M, size, d, g), size, cones, margin))
     objective = cp.square(g) if gamma is None else None
     if s is not None:
@@ -140,6 +167,7 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
 
     def level():
         return max(float(g.value) if gamma is None else g, 0.0) * unit
-    variables = {"S": S, "R": lifted, **({"Phi": Phi} if Phi else {})}
+    variables = {"S": S, "R": lifted,
+                 **({"Phi": list({id(X): X for X in Phi}.values())} if Phi else {})}
     return Formulation("clustered-hinf", variables, cons, objective,
                        tuple(cones), lambda: d.user_gains(gm.gains()), level, unit=unit)

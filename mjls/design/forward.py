@@ -15,9 +15,9 @@ on the loop states of a :class:`~mjls.design.problem.DesignProblem`:
   ``(1 + backoff)`` times the optimum.
 
 When loop states share a gain (a detector's joint chain), the structure of the stabilisation
-and H2 forms is weighted by the stationary distribution (:func:`moment_weights`), and in
-continuous time the H-infinity Lyapunov variables are shared like the gains
-(:mod:`mjls.design._clustered`).
+and H2 forms is weighted by the stationary distribution (:func:`moment_weights`), and the
+H-infinity form is that of :mod:`mjls.design._clustered` (continuous time: Lyapunov
+variables shared like the gains).
 
 The forward variables certify the *adjoint* of the coupled Lyapunov inequality.  The
 certificate the Lyapunov criteria verify is therefore computed from the recovered loop: the
@@ -30,6 +30,7 @@ designs report the same stack; their proof is the exact analysis of the loop.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -89,15 +90,17 @@ class ForwardFormulation:
         return f.constraints, f.objective
 
     def _hinf_builder(self):
-        """Continuous time, shared gains share their Lyapunov variables (:mod:`._clustered`).
+        """Shared gains: the lifted form of :mod:`._clustered`, fewer cones than per edge.
 
-        One variable per loop state needs a lifted cone per edge of the chain, and a
-        detector's joint chain has nearly every edge.  In discrete time the shared form
-        ended "optimal_inaccurate" on the test family (tests/test_detector_forms.py) where
-        the per-state form ended "optimal", so discrete time keeps the per-state form.
+        One Lyapunov variable per loop state needs a lifted cone per edge of the chain, and
+        a detector's joint chain has nearly every edge.  Continuous time: the Lyapunov
+        variables shared like the gains.  Discrete time: per state (the shared ones ended
+        "optimal_inaccurate" on the test family, tests/test_detector_forms.py, where these
+        end "optimal"), the lifting shared by states with equal transition rows.
         """
-        shared = self.weights is not None and not self.problem.domain.discrete
-        return _clustered.hinf if shared else _forward.hinf
+        if self.weights is None:
+            return _forward.hinf
+        return partial(_clustered.hinf, per_state=self.problem.domain.discrete)
 
     @property
     def unit(self) -> float:
