@@ -146,6 +146,17 @@ def test_no_weights_without_shared_gains():
     assert moment_weights(problem) is None
 
 
+def test_equal_weights_when_the_joint_chain_has_several_closed_classes():
+    # no jumps of the mode: each mode with its outputs is a closed class
+    sys = mjls.MarkovJumpSystem([[[1.0]], [[-1.0]]], 1.0, 1.0, np.zeros((2, 2)))
+    detector = mjls.Detector.symmetric(2, 0.1, refresh_rate=3.0)
+    problem = DesignProblem.of(sys, Stabilising(1e-3), GainSharing.by_output(
+        sys, detector, partial(mjls.detector_feedback, sys, detector)))
+    assert moment_weights(problem) is None
+    res = mjls.detector_ssc_synthesis(sys, detector, form="forward")
+    assert mjls.ms_stability(res.closed_loop).stable
+
+
 # -- the designs on the family ---------------------------------------------------------------
 @pytest.mark.parametrize("design,discrete", [("ssc", False), ("h2", False), ("h2", True),
                                              ("hinf", False), ("hinf", True)])

@@ -171,12 +171,16 @@ def moment_weights(problem) -> np.ndarray | None:
     :math:`\hat C_a W_a = Y_g \hat C_a` (or one slack :math:`V_g`), asks the members of a
     gain to have second moments of one scale; with :math:`w_a = \pi_a` it holds at that
     point (:func:`mjls.design._forward.stabilisation`).  None when no gain is shared (the
-    weights would only rescale the variables).
+    weights would only rescale the variables) or the stationary distribution is not
+    unique.
     """
     sharing = problem.sharing
     if all(len(sharing.members(g)) <= 1 for g in range(sharing.ngains)):
         return None
-    pi = problem.stationary()
+    try:
+        pi = problem.stationary()
+    except ValueError:  # several closed classes: no one scale per state, equal weights
+        return None
     return np.maximum(pi / pi.max(), MIN_WEIGHT)
 
 
