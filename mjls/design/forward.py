@@ -14,6 +14,11 @@ on the loop states of a :class:`~mjls.design.problem.DesignProblem`:
   congruence form, the gains are those of the most strictly feasible point at the level
   ``(1 + backoff)`` times the optimum.
 
+When loop states share a gain (a detector's joint chain), the structure of the stabilisation
+and H2 forms is weighted by the stationary distribution (:func:`moment_weights`), and the
+H-infinity form is that of :mod:`mjls.design._clustered` (continuous time: Lyapunov
+variables shared like the gains).
+
 The forward variables certify the *adjoint* of the coupled Lyapunov inequality.  The
 certificate the Lyapunov criteria verify is therefore computed from the recovered loop: the
 solution :math:`P` of :math:`\mathcal{L}^*(P) = -I` (continuous time;
@@ -25,6 +30,7 @@ designs report the same stack; their proof is the exact analysis of the loop.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -35,7 +41,7 @@ from .._sdp import Checks, is_candidate, judge, solve_tight
 from .._validation import check_option
 from ..exceptions import InfeasibleError, SolverError
 from ..model import MarkovJumpSystem
-from . import _forward
+from . import _clustered, _forward
 from .balance import BalancedNorm
 from .criteria import BoundedReal, Gramian
 
@@ -55,6 +61,7 @@ class ForwardFormulation:
         if problem.feedback == "state" and problem.sharing.ngains != len(problem.sharing.modes):
             raise ValueError("state feedback is designed with one gain per mode")
         self.problem, self.dilation = problem, dilation
+        self.weights = moment_weights(problem)
         self.hinf = isinstance(problem.criterion, BoundedReal)
         self.built = self.current = None
         self.gains = None
@@ -71,16 +78,29 @@ class ForwardFormulation:
     def build(self, cp) -> tuple[list, Any]:
         d, criterion = self.problem, self.problem.criterion
         if self.hinf:
-            f = _forward.hinf(E=d.W, margin=criterion.margin, **self._common(),
-                              **self._weights())
+            f = self._hinf_builder()(E=d.W, margin=criterion.margin, **self._common(),
+                                     **self._weights())
         elif isinstance(criterion, Gramian):
             f = _forward.h2(G=d.W, margin=criterion.margin, dilation=self.dilation,
-                            **self._common(), **self._weights())
+                            weights=self.weights, **self._common(), **self._weights())
         else:
             f = _forward.stabilisation(margin=criterion.margin, dilation=self.dilation,
-                                       **self._common())
+                                       weights=self.weights, **self._common())
         self.built = self.current = f
         return f.constraints, f.objective
+
+    def _hinf_builder(self):
+        """Shared gains: the lifted form of :mod:`._clustered`, fewer cones than per edge.
+
+        One Lyapunov variable per loop state needs a lifted cone per edge of the chain, and
+        a detector's joint chain has nearly every edge.  Continuous time: the Lyapunov
+        variables shared like the gains.  Discrete time: per state (the shared ones ended
+        "optimal_inaccurate" on the test family, tests/test_detector_forms.py, where these
+        end "optimal"), the lifting shared by states with equal transition rows.
+        """
+        if self.weights is None:
+            return _forward.hinf
+        return partial(_clustered.hinf, per_state=self.problem.domain.discrete)
 
     @property
     def unit(self) -> float:
@@ -102,8 +122,8 @@ class ForwardFormulation:
             return 0.0
         d = self.problem
         level = self.level(self.built.level())
-        centre = _forward.hinf(E=d.W, gamma=level, centred=True, **self._common(),
-                               **self._weights())
+        centre = self._hinf_builder()(E=d.W, gamma=level, centred=True, **self._common(),
+                                      **self._weights())
         compiled = centre.problem()
         status, elapsed = solve_tight(compiled, solver, solver_options, what, cp)
         # The centre point is only a candidate: the analysis of the loop is its proof.
@@ -135,6 +155,33 @@ class ForwardFormulation:
     def certificate(self) -> np.ndarray:
         """:math:`P` with :math:`\\mathcal{L}^*(P) = -I` on the recovered loop (docstring)."""
         return adjoint_certificate(self.problem, self.gains)
+
+
+#: The least weight of a loop state relative to the largest (a state the chain hardly visits
+#: keeps a variable of its own scale).
+MIN_WEIGHT = 1e-6
+
+
+def moment_weights(problem) -> np.ndarray | None:
+    r"""The weights :math:`w_a \propto \pi_a` of the forward form when a gain is shared.
+
+    The second moment of loop state a is of the order of its stationary probability
+    :math:`\pi_a`: a loop with the common Lyapunov function :math:`x^T X^{-1} x` has
+    :math:`W_a = \pi_a X` in the forward form.  Structure imposed with equal weights,
+    :math:`\hat C_a W_a = Y_g \hat C_a` (or one slack :math:`V_g`), asks the members of a
+    gain to have second moments of one scale; with :math:`w_a = \pi_a` it holds at that
+    point (:func:`mjls.design._forward.stabilisation`).  None when no gain is shared (the
+    weights would only rescale the variables) or the stationary distribution is not
+    unique.
+    """
+    sharing = problem.sharing
+    if all(len(sharing.members(g)) <= 1 for g in range(sharing.ngains)):
+        return None
+    try:
+        pi = problem.stationary()
+    except ValueError:  # several closed classes: no one scale per state, equal weights
+        return None
+    return np.maximum(pi / pi.max(), MIN_WEIGHT)
 
 
 def adjoint_certificate(problem, gains: np.ndarray) -> np.ndarray:
@@ -188,7 +235,10 @@ FORM_DOC = """form : {None, 'congruence', 'forward', 'auto'}
         whose coupling needs a Schur block of size n (N - 1) per mode.  ``'forward'``: the
         linear-coupling forms, whose cones have size about 2n for any N: the forward
         (moment) form for stabilisation and H2, the congruence bounded real lemma with a
-        lifted coupling (one 2n cone per chain edge) for H-infinity.  ``'auto'``: the
+        lifted coupling (one 2n cone per chain edge) for H-infinity; for gains shared by
+        several chain states (a detector), the structure weighted by the stationary
+        distribution and, continuous-time H-infinity, Lyapunov variables shared like the
+        gains (one cone per pair of gains).  ``'auto'``: the
         forward form, and the congruence form if that fails numerically or is infeasible
         (both are sufficient conditions).  ``None``: ``'congruence'`` while n K (loop
         states times chain states) is at most ``DEFAULT_CONGRUENCE_LIMIT`` = 24, which
