@@ -198,7 +198,10 @@ def test_shared_lyapunov_hinf_needs_fewer_cones(discrete):
     # outputs of a mode share a transition row) and output
     lifted = M * (M - 1) if not discrete else sys.nmodes * M
     assert shared.cones.count(8) == lifted
-    assert per_state.cones.count(8) == sum(
+    # the family measures one subspace (C = [I_p, 0]) in every mode, so the per-state form
+    # splits each lifted 2n cone into two of 2p and 2(n - p) (mjls.design._measured)
+    assert per_state.cones.count(8) == 0
+    assert per_state.cones.count(4) == 2 * sum(
         1 for a in range(K) for b in range(K) if Q[a, b] > 0 and (discrete or a != b))
 
 
@@ -235,7 +238,8 @@ def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
     shared = _clustered.hinf(*args, discrete=True, index=index, per_state=True)
     per_edge = _forward.hinf(*args, discrete=True, index=index)
     K = len(index)
-    assert shared.cones.count(8) == 3 * K < per_edge.cones.count(8) == K * K
+    # the per-edge form splits each lifted cone in the measured subspace's coordinates
+    assert shared.cones.count(8) == 3 * K < per_edge.cones.count(4) // 2 == K * K
     levels = []
     for f in (shared, per_edge):
         f.problem().solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
