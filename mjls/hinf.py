@@ -160,6 +160,14 @@ GRAMIAN_RTOL = 1e-7
 #: which is faster there (measured on random stable loops).
 GRAMIAN_DENSE_LIMIT = 1000
 
+#: Unknowns up to which a matrix-free Gramian of the lower value that does not converge is
+#: solved densely instead.  Near the stability boundary of the worst-case loop, where the
+#: tight lower value lives, GMRES on the regular splitting may not reach
+#: GRAMIAN_RESIDUAL at all: on a platoon loop with N = 16, n = 8 (1024 unknowns) every
+#: excitation was skipped so, the bracket stayed at [1.03, 1.72] (scaled) and hinf_norm
+#: raised SolverError; the dense LU there costs about 0.1 s.
+GRAMIAN_FALLBACK_LIMIT = 2500
+
 #: GMRES restarts (of 60 iterations) for one matrix-free Gramian of the lower value.
 GRAMIAN_RESTARTS = 20
 
@@ -189,32 +197,46 @@ def _gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool,
     its Gramian for the weight I is positive definite, so that weight rides along.  Up to
     ``GRAMIAN_DENSE_LIMIT`` unknowns all weights share one dense LU; beyond, each is one
     matrix-free solve (``mjls.riccati``), started from ``guess`` (one stack or None per
-    weight) if given.  A zero weight has the Gramian 0.
+    weight) if given, and if one does not converge, the dense LU replaces them up to
+    ``GRAMIAN_FALLBACK_LIMIT`` unknowns.  A zero weight has the Gramian 0.
     """
     N, n = A.shape[0], A.shape[1]
     probe = [np.repeat(np.eye(n)[None], N, axis=0)] if check else []
+    out = None
     if N * n * n > GRAMIAN_DENSE_LIMIT:
         starts = [None] * (len(weights) + len(probe)) if guess is None else guess
         out = [_matrix_free(A, Q, discrete, R, Z0)
                for R, Z0 in zip([*weights, *probe], starts, strict=True)]
-        # an unconverged solve is no exact Gramian: the caller skips it
+        # an unconverged solve is no exact Gramian: the dense one replaces it where
+        # affordable, else the caller skips the weights
         if any(Z is None for Z in out):
+            out = None
+            if N * n * n > GRAMIAN_FALLBACK_LIMIT:
+                return None
+    if out is None:
+        out = _dense_gramians(A, Q, [*weights, *probe], discrete)
+        if out is None:
             return None
-    else:
-        # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i +
-        # sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix.
-        M = moment_matrix(A, Q, discrete).T
-        lhs = np.eye(M.shape[0]) - M if discrete else -M
-        rhs = np.stack([R.reshape(-1) for R in [*weights, *probe]], axis=1)
-        try:
-            with single_thread():
-                Z = _refined_solve(lhs, rhs)
-        except (np.linalg.LinAlgError, ValueError):
-            return None
-        out = [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
     if check and not _positive(out[-1]):
         return None
     return out[:len(weights)]
+
+
+def _dense_gramians(A: np.ndarray, Q: np.ndarray, weights: list, discrete: bool
+                    ) -> list | None:
+    """The Gramians of ``_gramians`` by one dense Kronecker LU (None if it fails)."""
+    N, n = A.shape[0], A.shape[1]
+    # The adjoint of the second-moment operator: Z -> (A_i^T Z_i + Z_i A_i +
+    # sum_j q_ij Z_j)_i or (A_i^T E_i(Z) A_i)_i, the transpose of its matrix.
+    M = moment_matrix(A, Q, discrete).T
+    lhs = np.eye(M.shape[0]) - M if discrete else -M
+    rhs = np.stack([R.reshape(-1) for R in weights], axis=1)
+    try:
+        with single_thread():
+            Z = _refined_solve(lhs, rhs)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return [sym(Z[:, k].reshape(N, n, n)) for k in range(rhs.shape[1])]
 
 
 def _refined_solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -635,10 +657,13 @@ def balancing(A, E, C, Q, discrete, floor=1e-8) -> np.ndarray:
     n = A.shape[1]
     reg = 1e-9 * np.eye(n)
     try:
-        Xc = sum(_gramians(np.swapaxes(A, 1, 2), Q.T,
-                           [E @ np.swapaxes(E, 1, 2) + reg], discrete, check=False)[0])
-        Yo = sum(_gramians(A, Q, [np.swapaxes(C, 1, 2) @ C + reg], discrete, check=False)[0])
-        Xc, Yo = sym(Xc), sym(Yo)
+        found = (_gramians(np.swapaxes(A, 1, 2), Q.T, [E @ np.swapaxes(E, 1, 2) + reg],
+                           discrete, check=False),
+                 _gramians(A, Q, [np.swapaxes(C, 1, 2) @ C + reg], discrete, check=False))
+        if any(f is None for f in found):
+            # no exact Gramian (an unconverged matrix-free solve): no balancing
+            return np.eye(n)
+        Xc, Yo = (sym(sum(f[0])) for f in found)
         # relative regularisation: unreachable or unobservable directions stay bounded
         Xc += floor * np.trace(Xc) * np.eye(n)
         Yo += floor * np.trace(Yo) * np.eye(n)

@@ -399,3 +399,36 @@ def test_platoon_public_names_are_documented(module):
             assert "Examples\n" in inspect.getdoc(obj), f"{module}.{name} has no Examples"
         else:
             assert f"``{name}``" in text, f"constant {module}.{name} is not named"
+
+
+@pytest.mark.slow
+def test_lower_value_falls_back_to_dense_gramians_where_gmres_fails(monkeypatch):
+    """Past GRAMIAN_DENSE_LIMIT the lower value's Gramians are GMRES solves, which near the
+    worst-case loop's stability boundary may not converge (the own-flag PGC loop with four
+    followers, 1024 unknowns, under the high misdetection rate): without an exact Gramian
+    no excitation is evaluated and the bracket cannot close.  Here every matrix-free
+    Gramian of a loop with less than half the given loop's mean-square margin fails: the
+    dense fallback certifies the same norm, and without it hinf_norm raises."""
+    import mjls.hinf
+    from mjls._lyapunov import perron_bracket
+
+    loop = platoon_model(2, 3).feedback(isolated_design(2).gains)
+    kwargs = dict(input="disturbance", output=gap_output(2, 2))
+    reference = mjls.hinf_norm(loop, **kwargs)
+    solve, first = mjls.hinf._matrix_free, []
+
+    def failing(A, Q, discrete, R, Z=None):
+        # the first solve is of the given loop (time-scaled; the ratio below is not)
+        estimate = perron_bracket(A, Q, discrete, True)[0]
+        first.append(first[0] if first else estimate)
+        return None if estimate > 0.5 * first[0] else solve(A, Q, discrete, R, Z)
+
+    monkeypatch.setattr(mjls.hinf, "GRAMIAN_DENSE_LIMIT", 0)
+    monkeypatch.setattr(mjls.hinf, "_matrix_free", failing)
+    fallback = mjls.hinf_norm(loop, **kwargs)
+    assert reference.verified and fallback.verified
+    assert fallback.bracket[0] <= reference.norm and reference.bracket[0] <= fallback.norm
+    monkeypatch.setattr(mjls.hinf, "GRAMIAN_FALLBACK_LIMIT", 0)
+    first.clear()
+    with pytest.raises(mjls.SolverError, match="rtol"):
+        mjls.hinf_norm(loop, **kwargs)

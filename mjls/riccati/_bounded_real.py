@@ -53,7 +53,7 @@ import scipy.optimize
 from .._linalg import readonly, sym
 from .._lyapunov import DENSE_LIMIT, balanced, decide_below, single_thread
 from ..exceptions import SolverError
-from ._game import COST_DENSE_LIMIT, GameProblem, GameSolution, solve_game
+from ._game import GameProblem, GameSolution, cost_dense_limit, solve_game
 from ._newton import solve_cost
 
 EPS = np.finfo(float).eps
@@ -356,7 +356,7 @@ def _newton_candidate(prob: GameProblem, g: float, X: np.ndarray, steps: int
                 return None
             K, L, _ = found
             X = sym(solve_cost(prob.loop(K, L), prob.G, prob.discrete, prob.stage(K, L, g),
-                               dense_limit=COST_DENSE_LIMIT))
+                               dense_limit=cost_dense_limit(prob.discrete)))
             if not np.all(np.isfinite(X)):
                 return None
         found = prob.policies(X, g)

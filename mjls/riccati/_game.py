@@ -105,8 +105,19 @@ GAME_STALL = 10
 #: discrete time (2.9 s against 1.7 s).
 COST_DENSE_LIMIT = 500
 
+#: The same limit in continuous time, where a loop near the stability boundary slows the
+#: regular splitting's GMRES most: the level tests of a platoon loop with N = 16, n = 8
+#: (1024 unknowns) took 0.4 to 3.6 s each with dense solves and 1.7 to 85 s matrix-free,
+#: where the last levels near the norm also failed that passed densely (``cost_dense_limit``).
+CT_COST_DENSE_LIMIT = 1100
+
 #: Policies kept in a trail (the last ones before a failure).
 TRAIL = 3
+
+
+def cost_dense_limit(discrete: bool) -> int:
+    """Unknowns up to which the game's cost solves are dense (COST_DENSE_LIMIT, CT_...)."""
+    return COST_DENSE_LIMIT if discrete else CT_COST_DENSE_LIMIT
 
 
 def mT(stack: np.ndarray) -> np.ndarray:
@@ -339,7 +350,8 @@ def _checked_cost(prob: GameProblem, Acl: np.ndarray, W: np.ndarray,
     """The cost of the loop Acl with stage weight W, or None if the solve does not reach
     a relative residual of 1e-9 within ``restarts`` (matrix-free: GMRES does not converge
     on an unstable loop, and one near the boundary is not worth the iterations)."""
-    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts, dense_limit=COST_DENSE_LIMIT)
+    Z = solve_cost(Acl, prob.G, prob.discrete, W, restarts,
+                   dense_limit=cost_dense_limit(prob.discrete))
     if not np.all(np.isfinite(Z)) or _lyapunov_residual(prob, Acl, Z, W) > 1e-9:
         return None
     return Z
