@@ -167,8 +167,15 @@ def noise_cov(sys: Any) -> np.ndarray:
 # -- the operator ----------------------------------------------------------------------------
 def _apply(A: np.ndarray, Q: np.ndarray, discrete: bool, X: np.ndarray) -> np.ndarray:
     if discrete:
-        return np.einsum("ij,iab->jab", Q, A @ X @ np.swapaxes(A, 1, 2))
-    return A @ X + X @ np.swapaxes(A, 1, 2) + np.einsum("ji,jab->iab", Q, X)
+        return _chain(Q, A @ X @ np.swapaxes(A, 1, 2))
+    return A @ X + X @ np.swapaxes(A, 1, 2) + _chain(Q, X)
+
+
+def _chain(Q: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``sum_j q_ji X_j`` for every i, as one matrix product: with 64 modes of 12 x 12 the
+    equivalent ``einsum`` took 0.5 ms a call, a quarter of the time of a matrix-free
+    analysis's operator applications."""
+    return (Q.T @ X.reshape(X.shape[0], -1)).reshape(X.shape)
 
 
 def apply_operator(sys: Any, X: np.ndarray) -> np.ndarray:
@@ -231,15 +238,18 @@ class LyapunovBlocks:
         shifted = A + 0.5 * (np.diag(Q) - shift)[:, None, None] * np.eye(n)
         self.schur = [scipy.linalg.schur(Ai, output="real") for Ai in shifted]
 
+        self.T = np.stack([T for T, _ in self.schur])
+        self.U = np.stack([U for _, U in self.schur])
+
     def solve(self, Y: np.ndarray) -> np.ndarray:
-        out = np.empty_like(Y)
-        for i, (T, U) in enumerate(self.schur):
-            F = U.T @ Y[i] @ U
-            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F, tranb="T")
+        # the basis changes as stacked products, the triangular solves mode by mode
+        F = np.swapaxes(self.U, 1, 2) @ Y @ self.U
+        for i, T in enumerate(self.T):
+            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F[i], tranb="T")
             if info < 0:
                 raise RuntimeError(f"LAPACK trsyl failed with info={info}")
-            out[i] = U @ (Z / scale) @ U.T
-        return out
+            F[i] = Z / scale
+        return self.U @ F @ np.swapaxes(self.U, 1, 2)
 
 
 def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
@@ -252,7 +262,7 @@ def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
     off = Q - np.diag(np.diag(Q))
 
     def coupled(X: np.ndarray) -> np.ndarray:
-        return blocks.solve(np.einsum("ji,jab->iab", off, X))
+        return blocks.solve(_chain(off, X))
 
     return blocks, coupled
 

@@ -432,3 +432,33 @@ def test_lower_value_falls_back_to_dense_gramians_where_gmres_fails(monkeypatch)
     first.clear()
     with pytest.raises(mjls.SolverError, match="rtol"):
         mjls.hinf_norm(loop, **kwargs)
+
+
+@pytest.mark.parametrize("K, scenario, sign", [(2, 1, 1.0), (3, 3, 1.0), (3, 3, -0.3),
+                                               (2, 3, 0.05)])
+def test_cascade_stability_is_that_of_the_whole_loop(K, scenario, sign):
+    """The largest of the followers' own abscissae is the whole loop's (mjls.platoon.cascade),
+    stable or not: the gains scaled by ``sign`` (negative: unstable followers)."""
+    from mjls.platoon.cascade import cascade_stability
+
+    loop = platoon_model(K, scenario).feedback(sign * np.asarray(isolated_design(K).gains))
+    fast, full = cascade_stability(loop, scenario), mjls.ms_stability(loop, method="dense")
+    assert fast.method == "cascade" and fast.certified and full.certified
+    assert fast.stable == full.stable
+    assert abs(fast.abscissa - full.abscissa) <= fast.tolerance + full.tolerance + 1e-12
+
+
+def test_cascade_stability_refuses_loops_without_the_structure():
+    from mjls.platoon.cascade import cascade_stability, own_loops
+
+    # the centralised design's gain of follower 2 reads follower 1's flag and states
+    gains = np.asarray(isolated_design(2).gains).copy()
+    loop = platoon_model(2, 3).feedback(gains)
+    assert own_loops(loop, 3) is not None
+    assert cascade_stability(loop, 1) is None  # another chain
+    coupled = gains.copy()
+    coupled[:, 0, 2] = 0.1  # follower 1 reads follower 2's gap
+    assert cascade_stability(platoon_model(2, 3).feedback(coupled), 3) is None
+    flagged = gains.copy()
+    flagged[1, 1, 2] += 0.1  # follower 2's gain depends on follower 1's flag
+    assert cascade_stability(platoon_model(2, 3).feedback(flagged), 3) is None

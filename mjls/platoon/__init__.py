@@ -11,6 +11,8 @@ Modules
     The error model as a :class:`~mjls.MarkovJumpSystem` on the
     :func:`~mjls.product_chain` of the followers' perception chains (K = 1 is the ACC
     model), optionally with V2V feedforward.
+:mod:`mjls.platoon.cascade`
+    Exact mean-square stability of an own-flag loop from its followers' own 2-state loops.
 :mod:`mjls.platoon.designs`
     The designs: the ACC study's single-car PGC on every follower, own-flag gains tuned on
     the platoon, centralised gains that know every flag; each verified before use.
@@ -19,7 +21,7 @@ Modules
 :mod:`mjls.platoon.study`, :mod:`mjls.platoon.report`, :mod:`mjls.platoon.figures`
     The study, its tables and verdicts, its figures.
 
-Imports go one way: model -> designs, baseline -> study -> report, figures.
+Imports go one way: model -> cascade -> designs, baseline -> study -> report, figures.
 """
 
 from __future__ import annotations

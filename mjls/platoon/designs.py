@@ -18,7 +18,8 @@ follower k may depend on:
     :func:`mjls.pgc_synthesis` on the platoon: the bound on what information buys.
 
 A design is returned only after the exact mean-square test of :func:`mjls.ms_stability`
-passed on its loop with the design model (the low-misdetection platoon, as in the ACC study:
+(for own-flag loops its equivalent on the followers' own loops,
+:func:`mjls.platoon.cascade.loop_stability`) passed on its loop with the design model (the low-misdetection platoon, as in the ACC study:
 the designer does not know the weather).
 """
 
@@ -33,7 +34,7 @@ from .._validation import check_int, check_option
 from ..acc.setting import LQ_WEIGHTS, PGC_GAMMAS, Setting, pgc_design
 from ..exceptions import InfeasibleError
 from ..model import MarkovJumpSystem
-from ..moments import ms_stability
+from .cascade import loop_stability
 from .model import gap_output, platoon_chain, platoon_model, scenario_of
 
 __all__ = [
@@ -116,7 +117,8 @@ class PlatoonDesign:
 def _verified(name: str, information: str, gains: np.ndarray, plant: MarkovJumpSystem
               ) -> PlatoonDesign:
     cl = plant.feedback(gains)
-    stability = ms_stability(cl)
+    # the own-flag loops' verdict from their followers' own loops (exact, mjls.platoon.cascade)
+    stability = loop_stability(cl, DESIGN_SCENARIO)
     if not stability.stable:
         raise InfeasibleError(f"the {name} gains do not stabilise the platoon in the mean-square "
                               f"sense (abscissa {stability.abscissa:.4g})")

@@ -5,7 +5,9 @@ the low misdetection rate, 3 = the same with the high rate) and design
 (:mod:`mjls.platoon.designs`; IDM as the perception-unaware baseline of the ACC study), the
 study computes
 
-* exact mean-square stability of the loop on the scenario's platoon (:func:`mjls.ms_stability`);
+* exact mean-square stability of the loop on the scenario's platoon (:func:`mjls.ms_stability`,
+  or for the own-flag loops the same from the followers' own loops,
+  :func:`mjls.platoon.cascade.loop_stability`);
 * the mean-square L2 gain from the leader's acceleration to follower k's gap error,
   :func:`mjls.hinf_norm` with the output selecting that gap, for every k: *string stability*
   is that gain non-increasing in k (within the certificate's relative accuracy
@@ -48,9 +50,10 @@ from ..acc.setting import time_grid
 from ..exceptions import InfeasibleError, SolverError
 from ..hinf import hinf_norm
 from ..model import MarkovJumpSystem
-from ..moments import moment_response, ms_stability, steady_state_moment
+from ..moments import moment_response, steady_state_moment
 from ..simulation import simulate
 from .baseline import PlatoonIDM
+from .cascade import loop_stability
 from .designs import (
     CRITERIA,
     PlatoonDesign,
@@ -329,8 +332,8 @@ def _gap_moments(x: np.ndarray) -> np.ndarray:
     return -x[..., 0::2, :]
 
 
-def _exact_part(loop: MarkovJumpSystem, t: np.ndarray, K: int, d: np.ndarray):
-    stability = ms_stability(loop)
+def _exact_part(loop: MarkovJumpSystem, scenario: Any, t: np.ndarray, K: int, d: np.ndarray):
+    stability = loop_stability(loop, scenario)
     rms = np.full(K, np.inf)
     if stability.stable:
         X = steady_state_moment(loop)
@@ -377,7 +380,7 @@ def _analyse(job: _Job) -> DesignRun:
     else:
         loop = plant.feedback(job.gains)
         sim = simulate(loop, t, initial_state(K), initial_mode(K), **common)
-        stability, rms, exact = _exact_part(loop, t, K, d)
+        stability, rms, exact = _exact_part(loop, scenario, t, K, d)
         l2 = follower_gains(job.gains, scenario) if stability.stable else np.full(K, np.inf)
         facts = dict(linear=True, stable=bool(stability.stable),
                      abscissa=float(stability.abscissa), l2_gain=l2, stationary_rms=rms,
