@@ -1,17 +1,19 @@
 """How far the exact analysis of the platoon scales: K followers, n = 2K, N = 2^K.
 
-Run: ``python benchmarks/bench_platoon.py [K ...]`` (default 3 4 6).  For the isolated
-design (every follower with the ACC study's single-car PGC gains) on the high-misdetection
+Run: ``python benchmarks/bench_platoon.py [K ...] [--hinf]`` (default 3 4 6).  For the
+isolated design (every follower with the ACC study's single-car PGC gains) on the high-misdetection
 platoon it times, in wall and process CPU seconds, with BLAS on one thread:
 
-1. the exact mean-square verdict (:func:`mjls.ms_stability`);
+1. the exact mean-square verdict, on the whole loop (:func:`mjls.ms_stability`) and from
+   the followers' own loops (:func:`mjls.platoon.cascade.cascade_stability`);
 2. the stationary second moment (:func:`mjls.steady_state_moment`) and the RMS gap error of
    every follower from it;
 3. the H2 norm of the gap errors of all followers (:func:`mjls.h2_norm`);
 4. the H-infinity norm from the leader's acceleration to the last follower's gap error on
    the whole loop (:func:`mjls.hinf_norm`, no reduction to a shorter platoon), and the same
    on the platoon of the last follower's predecessors and itself computed the study's way
-   (:func:`mjls.platoon.study.follower_gains`, every follower);
+   (:func:`mjls.platoon.study.follower_gains`, every follower), up to K = HINF_VEHICLES
+   (``--hinf`` for every K);
 5. the centralised PGC design (:func:`mjls.platoon.centralised_design`) up to K = 4.
 """
 
@@ -25,7 +27,13 @@ import numpy as np
 import mjls
 from mjls._threads import blas_threads
 from mjls.platoon import centralised_design, gap_errors, gap_output, isolated_design, platoon_model
+from mjls.platoon.cascade import cascade_stability
 from mjls.platoon.study import follower_gains
+
+#: Largest K whose H-infinity norms are timed by default: at K = 6 (9216 second-moment
+#: unknowns) the level tests' cost solves are matrix-free GMRES near the stability boundary,
+#: and one norm did not finish in 20 minutes.
+HINF_VEHICLES = 4
 
 
 def timed(label: str, compute):
@@ -36,16 +44,21 @@ def timed(label: str, compute):
     return value
 
 
-def bench(K: int) -> None:
+def bench(K: int, hinf: bool) -> None:
     print(f"K = {K}: n = {2 * K}, N = {2 ** K}", flush=True)
     design = isolated_design(K)
     loop = platoon_model(K, 3).feedback(design.gains)
-    stability = timed("ms_stability", lambda: mjls.ms_stability(loop))
-    print(f"    stable {stability.stable}, abscissa {stability.abscissa:.4f}")
+    for label, test in (("ms_stability", mjls.ms_stability),
+                        ("cascade_stability", lambda cl: cascade_stability(cl, 3))):
+        stability = timed(label, lambda test=test: test(loop))
+        print(f"    stable {stability.stable}, abscissa {stability.abscissa:.4f} "
+              f"(within {stability.tolerance:.2g}), certified {stability.certified}")
     X = timed("steady_state_moment", lambda: mjls.steady_state_moment(loop))
     print(f"    stationary RMS gap errors {np.sqrt(np.diag(X)[0::2]).round(3)}")
     h2 = timed("h2_norm (all gap errors)", lambda: mjls.h2_norm(loop, gap_errors(K)))
     print(f"    H2 {h2:.4f}")
+    if not (hinf or K <= HINF_VEHICLES):
+        return
     cert = timed("hinf_norm, last follower, whole loop", lambda: mjls.hinf_norm(
         loop, input="disturbance", output=gap_output(K, K)))
     print(f"    H-infinity {cert.norm:.4f}, bracket {np.round(cert.bracket, 4)}")
@@ -56,7 +69,8 @@ def bench(K: int) -> None:
 
 
 if __name__ == "__main__":
-    sizes = [int(a) for a in sys.argv[1:]] or [3, 4, 6]
+    hinf = "--hinf" in sys.argv[1:]
+    sizes = [int(a) for a in sys.argv[1:] if a != "--hinf"] or [3, 4, 6]
     with blas_threads(1):
         for K in sizes:
-            bench(K)
+            bench(K, hinf)

@@ -75,6 +75,14 @@ DENSE_LIMIT = 300
 #: Krylov subspace size of the matrix-free (ARPACK) spectrum estimate.
 ARNOLDI_NCV = 30
 
+#: Restarts of the one-eigenvalue ARPACK estimate before the wider search for several
+#: (:func:`_arnoldi_estimate`).  An abscissa of several eigenvalues at once (the own-flag
+#: platoon loop of four followers whose decay constraint is active for each) does not
+#: converge with one: 20 N n^2 restarts took 520 000 operator applications (75 s) where
+#: the wider search then took seconds; the isolated loop of six followers (9216 unknowns)
+#: converged in under 1000.
+ARNOLDI_FIRST_RESTARTS = 1500
+
 #: Relative residual that the iterative steady-state solver must reach.
 STEADY_RTOL = 1e-12
 
@@ -605,9 +613,10 @@ def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool
     eig, vec = np.array([]), None
     with single_thread():
         for k, ncv, rounds in ((1, ARNOLDI_NCV, 20), (min(6, dim - 2), 4 * ARNOLDI_NCV, 50)):
+            cap = ARNOLDI_FIRST_RESTARTS if k == 1 else rounds * dim
             try:
                 eig, vec = scipy.sparse.linalg.eigs(op, k=k, ncv=min(dim, ncv),
-                                                    maxiter=rounds * dim, **kwargs)
+                                                    maxiter=min(rounds * dim, cap), **kwargs)
                 break
             except scipy.sparse.linalg.ArpackNoConvergence as exc:
                 eig, vec = exc.eigenvalues, exc.eigenvectors
