@@ -19,8 +19,8 @@ follower k may depend on:
 
 A design is returned only after the exact mean-square test of :func:`mjls.ms_stability`
 (for own-flag loops its equivalent on the followers' own loops,
-:func:`mjls.platoon.cascade.loop_stability`) passed on its loop with the design model (the low-misdetection platoon, as in the ACC study:
-the designer does not know the weather).
+:func:`mjls.platoon.cascade.loop_stability`) passed on its loop with the design model (the
+low-misdetection platoon, as in the ACC study: the designer does not know the weather).
 """
 
 from __future__ import annotations

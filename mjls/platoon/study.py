@@ -99,10 +99,13 @@ SAMPLE_PERIOD = 0.05
 #: (:func:`follower_gains`).
 REACH_RTOL = 1e-10
 
-#: Largest platoon for which the study runs the H-infinity own-flag design: its certificate
-#: is :func:`mjls.hinf_norm` on the whole platoon with the measurement noise as disturbance
-#: inputs (n = 2K states, 2K + 1 inputs, 2^K modes), minutes at K = 3.
-MAX_HINF_VEHICLES = 3
+#: Largest platoon for which the study runs the H-infinity own-flag design: its polish and
+#: certificate are :func:`mjls.hinf_norm` level tests on the whole platoon with the
+#: measurement noise as disturbance inputs (n = 2K states, 2K + 1 inputs, 2^K modes).
+#: The design took 18 s at K = 3 and 125 s at K = 4 (N n^2 = 1024, dense coupled solves);
+#: from K = 5 (3200 unknowns) the level tests are matrix-free GMRES solves near the
+#: stability boundary, where one norm at K = 6 did not finish in 20 minutes.
+MAX_HINF_VEHICLES = 4
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
 #: gains (``mjls.hinf_norm``'s default ``rtol``).
@@ -479,7 +482,7 @@ def run_study(
         Write progress lines to standard error.
     designs : sequence of str, optional
         The linear designs to run, names from ``DESIGN_NAMES`` (default all of them;
-        the own-flag H-infinity design's certificate takes minutes at K = 3).  IDM
+        the own-flag H-infinity design takes about two minutes at K = 4).  IDM
         runs in any case.
 
     Returns
