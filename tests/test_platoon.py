@@ -401,7 +401,6 @@ def test_platoon_public_names_are_documented(module):
             assert f"``{name}``" in text, f"constant {module}.{name} is not named"
 
 
-@pytest.mark.slow
 def test_lower_value_falls_back_to_dense_gramians_where_gmres_fails(monkeypatch):
     """Past GRAMIAN_DENSE_LIMIT the lower value's Gramians are GMRES solves, which near the
     worst-case loop's stability boundary may not converge (the own-flag PGC loop with four
