@@ -32,7 +32,8 @@ from mjls.platoon.study import follower_gains
 
 #: Largest K whose H-infinity norms are timed by default: at K = 6 (9216 second-moment
 #: unknowns) the level tests' cost solves are matrix-free GMRES near the stability boundary,
-#: and one norm did not finish in 20 minutes.
+#: and one norm (the isolated loop, last follower) spent 8 minutes on 20 level tests, the
+#: last ones about a minute each, without reaching the lower value.
 HINF_VEHICLES = 4
 
 

@@ -104,7 +104,7 @@ REACH_RTOL = 1e-10
 #: measurement noise as disturbance inputs (n = 2K states, 2K + 1 inputs, 2^K modes).
 #: The design took 18 s at K = 3 and 125 s at K = 4 (N n^2 = 1024, dense coupled solves);
 #: from K = 5 (3200 unknowns) the level tests are matrix-free GMRES solves near the
-#: stability boundary, where one norm at K = 6 did not finish in 20 minutes.
+#: stability boundary: one norm at K = 6 spent 8 minutes on its upper value alone.
 MAX_HINF_VEHICLES = 4
 
 #: Relative slack of the string-stability verdict: the relative accuracy of the certified
