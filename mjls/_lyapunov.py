@@ -75,6 +75,14 @@ DENSE_LIMIT = 300
 #: Krylov subspace size of the matrix-free (ARPACK) spectrum estimate.
 ARNOLDI_NCV = 30
 
+#: Restarts of the one-eigenvalue ARPACK estimate before the wider search for several
+#: (:func:`_arnoldi_estimate`).  An abscissa of several eigenvalues at once (the own-flag
+#: platoon loop of four followers whose decay constraint is active for each) does not
+#: converge with one: 20 N n^2 restarts took 520 000 operator applications (75 s) where
+#: the wider search then took seconds; the isolated loop of six followers (9216 unknowns)
+#: converged in under 1000.
+ARNOLDI_FIRST_RESTARTS = 1500
+
 #: Relative residual that the iterative steady-state solver must reach.
 STEADY_RTOL = 1e-12
 
@@ -167,8 +175,15 @@ def noise_cov(sys: Any) -> np.ndarray:
 # -- the operator ----------------------------------------------------------------------------
 def _apply(A: np.ndarray, Q: np.ndarray, discrete: bool, X: np.ndarray) -> np.ndarray:
     if discrete:
-        return np.einsum("ij,iab->jab", Q, A @ X @ np.swapaxes(A, 1, 2))
-    return A @ X + X @ np.swapaxes(A, 1, 2) + np.einsum("ji,jab->iab", Q, X)
+        return _chain(Q, A @ X @ np.swapaxes(A, 1, 2))
+    return A @ X + X @ np.swapaxes(A, 1, 2) + _chain(Q, X)
+
+
+def _chain(Q: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``sum_j q_ji X_j`` for every i, as one matrix product: with 64 modes of 12 x 12 the
+    equivalent ``einsum`` took 0.5 ms a call, a quarter of the time of a matrix-free
+    analysis's operator applications."""
+    return (Q.T @ X.reshape(X.shape[0], -1)).reshape(X.shape)
 
 
 def apply_operator(sys: Any, X: np.ndarray) -> np.ndarray:
@@ -231,15 +246,18 @@ class LyapunovBlocks:
         shifted = A + 0.5 * (np.diag(Q) - shift)[:, None, None] * np.eye(n)
         self.schur = [scipy.linalg.schur(Ai, output="real") for Ai in shifted]
 
+        self.T = np.stack([T for T, _ in self.schur])
+        self.U = np.stack([U for _, U in self.schur])
+
     def solve(self, Y: np.ndarray) -> np.ndarray:
-        out = np.empty_like(Y)
-        for i, (T, U) in enumerate(self.schur):
-            F = U.T @ Y[i] @ U
-            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F, tranb="T")
+        # the basis changes as stacked products, the triangular solves mode by mode
+        F = np.swapaxes(self.U, 1, 2) @ Y @ self.U
+        for i, T in enumerate(self.T):
+            Z, scale, info = scipy.linalg.lapack.dtrsyl(T, T, F[i], tranb="T")
             if info < 0:
                 raise RuntimeError(f"LAPACK trsyl failed with info={info}")
-            out[i] = U @ (Z / scale) @ U.T
-        return out
+            F[i] = Z / scale
+        return self.U @ F @ np.swapaxes(self.U, 1, 2)
 
 
 def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
@@ -252,7 +270,7 @@ def _splitting(A: np.ndarray, Q: np.ndarray, shift: float
     off = Q - np.diag(np.diag(Q))
 
     def coupled(X: np.ndarray) -> np.ndarray:
-        return blocks.solve(np.einsum("ji,jab->iab", off, X))
+        return blocks.solve(_chain(off, X))
 
     return blocks, coupled
 
@@ -595,9 +613,10 @@ def _arnoldi_estimate(A: np.ndarray, Q: np.ndarray, discrete: bool
     eig, vec = np.array([]), None
     with single_thread():
         for k, ncv, rounds in ((1, ARNOLDI_NCV, 20), (min(6, dim - 2), 4 * ARNOLDI_NCV, 50)):
+            cap = ARNOLDI_FIRST_RESTARTS if k == 1 else rounds * dim
             try:
                 eig, vec = scipy.sparse.linalg.eigs(op, k=k, ncv=min(dim, ncv),
-                                                    maxiter=rounds * dim, **kwargs)
+                                                    maxiter=min(rounds * dim, cap), **kwargs)
                 break
             except scipy.sparse.linalg.ArpackNoConvergence as exc:
                 eig, vec = exc.eigenvalues, exc.eigenvectors
