@@ -40,3 +40,8 @@ def random_chain(rng, N, dt):
     np.fill_diagonal(Q, 0.0)
     np.fill_diagonal(Q, -Q.sum(axis=1))
     return Q
+
+
+def dense_chain(rng, N, discrete):
+    """Rates (or, normalised by row, transition weights) U(0.2, 2) between every two modes."""
+    return transition_matrix(rng, N, 0.2, 2.0) if discrete else rate_matrix(rng, N, 0.2, 2.0)

@@ -175,15 +175,7 @@ def _private_imports(path: pathlib.Path, root: pathlib.Path = PACKAGE) -> list[s
 
 
 #: Private imports in modules whose rework is pending elsewhere; each names why it stays.
-PRIVATE_IMPORTS_ALLOWED: dict[str, tuple[str, ...]] = {
-    # the shared-Lyapunov H-infinity form is the lifted form of _forward with other
-    # Lyapunov variables: it reuses its data, gain map and blocks, whose names become
-    # public when the pending rework of _forward (output feedback at size) has landed
-    "design/_clustered.py": tuple(
-        f"from mjls.design._forward import {name}"
-        for name in ("_Data", "_GainMap", "_hinf_ct_block", "_hinf_dt_block", "_neg",
-                     "_psd")),
-}
+PRIVATE_IMPORTS_ALLOWED: dict[str, tuple[str, ...]] = {}
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=_ids)

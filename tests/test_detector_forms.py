@@ -16,6 +16,7 @@ from functools import partial
 
 import numpy as np
 import pytest
+from _systems import dense_chain
 
 import mjls
 from mjls.design import _clustered, _forward
@@ -24,14 +25,6 @@ from mjls.design.forward import moment_weights
 from mjls.design.problem import DesignProblem, GainSharing
 
 cp = pytest.importorskip("cvxpy")
-
-
-def _generator(rng, N: int, discrete: bool) -> np.ndarray:
-    Q = rng.uniform(0.2, 2.0, size=(N, N))
-    if discrete:
-        return Q / Q.sum(axis=1, keepdims=True)
-    np.fill_diagonal(Q, 0.0)
-    return Q - np.diag(Q.sum(axis=1))
 
 
 def _common_lyapunov_family(seed: int, n: int, N: int, discrete: bool, m: int = 2):
@@ -49,7 +42,7 @@ def _common_lyapunov_family(seed: int, n: int, N: int, discrete: bool, m: int = 
         else:
             S = rng.normal(size=(n, n)) / math.sqrt(n)
             M[i] = (S - S.T) + T - 0.5 * np.eye(n)
-    Q = _generator(rng, N, discrete)
+    Q = dense_chain(rng, N, discrete)
     B = rng.normal(size=(N, n, m))
     dt = True if discrete else 0
     while True:

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 import scipy.stats
+from _systems import dense_chain
 
 import mjls
 from mjls.design import _forward as fw
@@ -21,21 +22,13 @@ from mjls.design._measured import measured_basis
 cp = pytest.importorskip("cvxpy")
 
 
-def _generator(rng, N: int, discrete: bool) -> np.ndarray:
-    Q = rng.uniform(0.2, 2.0, size=(N, N))
-    if discrete:
-        return Q / Q.sum(axis=1, keepdims=True)
-    np.fill_diagonal(Q, 0.0)
-    return Q - np.diag(Q.sum(axis=1))
-
-
 def _measured_plant(rng, N: int, n: int, m: int, p: int, discrete: bool):
     """Open-loop unstable modes that one static gain stabilises; every C_a has one row space.
 
     The row space is a random p-dimensional subspace (not a coordinate one): C_a = L_a V^T.
     """
     dt = True if discrete else 0
-    Q = _generator(rng, N, discrete)
+    Q = dense_chain(rng, N, discrete)
     V = scipy.stats.ortho_group.rvs(n, random_state=rng)[:, :p]
     C = rng.normal(size=(N, p, p)) @ V.T
     B = rng.normal(size=(N, n, m))
@@ -120,7 +113,7 @@ def _dissipative_plant(rng, N: int, n: int, m: int, p: int):
     B = rng.normal(size=(N, n, m))
     S = rng.normal(size=(N, n, n))
     M = (S - np.swapaxes(S, 1, 2)) / 2 - np.eye(n)
-    Q = _generator(rng, N, False)
+    Q = dense_chain(rng, N, False)
     while True:
         A = M - B @ (2 * rng.normal(size=(m, p)) / math.sqrt(p)) @ C
         if not mjls.ms_stability(mjls.MarkovJumpSystem(A, np.zeros((N, n, 0)),

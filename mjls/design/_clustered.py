@@ -48,17 +48,18 @@ from .._sdp import require_cvxpy
 from .._validation import check_positive
 from ._forward import (
     HINF_MARGIN,
+    FormData,
     Formulation,
-    _Data,
-    _GainMap,
-    _hinf_ct_block,
-    _hinf_dt_block,
-    _neg,
-    _psd,
+    GainMap,
+    hinf_ct_block,
+    hinf_data,
+    hinf_dt_block,
+    neg_cone,
+    psd_cone,
 )
 
 
-def _row_classes(d: _Data, h: np.ndarray) -> np.ndarray:
+def _row_classes(d: FormData, h: np.ndarray) -> np.ndarray:
     r"""Discrete time: the states whose rows to every Lyapunov index are equal share Phi.
 
     :math:`\mathcal{E}_a(P) = \sum_k \bar p_{ak} S_k^{-1}` with
@@ -72,7 +73,7 @@ def _row_classes(d: _Data, h: np.ndarray) -> np.ndarray:
     return np.unique(first, return_inverse=True)[1]
 
 
-def _coupling(cp, d: _Data, S: list, h: np.ndarray, cones: list
+def _coupling(cp, d: FormData, S: list, h: np.ndarray, cones: list
               ) -> tuple[list, dict, list, list]:
     r"""The lifted coupling with :math:`S_a = S_{h(a)}` (module docstring).
 
@@ -98,7 +99,7 @@ def _coupling(cp, d: _Data, S: list, h: np.ndarray, cones: list
             if key not in lifted:
                 lifted[key] = cp.Variable((n, n), symmetric=True, name=f"R{key[0]}_{key[1]}")
                 inner = Phi[source[a]] if d.discrete else S[h[a]]
-                cons.append(_psd(cp, cp.bmat([[lifted[key], inner], [inner, S[h[b]]]]),
+                cons.append(psd_cone(cp, cp.bmat([[lifted[key], inner], [inner, S[h[b]]]]),
                                  2 * n, cones))
             successors[a][b] = lifted[key]
         if d.discrete and successors[a] and source[a] not in source[:a]:
@@ -107,7 +108,7 @@ def _coupling(cp, d: _Data, S: list, h: np.ndarray, cones: list
     return cons, successors, list(lifted.values()), [Phi[c] for c in source] if Phi else []
 
 
-def _symmetric(M, size: int, d: _Data, g):
+def _symmetric(M, size: int, d: FormData, g):
     """A bounded real block of :mod:`._forward` at level g with -g I on the output rows."""
     out = d.Cz.shape[1] + d.Du.shape[1]
     J = np.zeros((size, size))
@@ -137,29 +138,24 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     ((1, 1, 1), True)
     """
     cp = require_cvxpy("design")
-    d = _Data(A, B, C, Q, discrete, index, inputs=E, Cz=np.eye(np.shape(A)[-1]) if Cz is None
-              else Cz, Du=Du, white=False)
-    margin = check_positive(margin, "margin")
-    if centred and gamma is None:
-        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
-    s = cp.Variable(name="s") if centred else None
-    margin = margin if s is None else s
+    d, margin, s = hinf_data(cp, A, B, Q, E, C, Cz, Du, discrete, index, gamma, margin,
+                             centred)
     n, cones = d.n, []
     h = np.arange(d.N) if per_state else d.index
     S = [cp.Variable((n, n), symmetric=True, name=f"S{k}") for k in range(int(h.max()) + 1)]
     S_of = [S[k] for k in h]
-    gm = _GainMap(cp, d, S_of)
-    cons = list(gm.constraints) + [_psd(cp, Sg, n, cones, margin) for Sg in S]
+    gm = GainMap(cp, d, S_of)
+    cons = list(gm.constraints) + [psd_cone(cp, Sg, n, cones, margin) for Sg in S]
     unit = d.wscale * d.zscale
     g = cp.Variable(name="gamma") if gamma is None else check_positive(gamma, "gamma") / unit
     more, successors, lifted, Phi = _coupling(cp, d, S, h, cones)
     cons += more
     for a in range(d.N):
         if d.discrete:
-            M, size = _hinf_dt_block(cp, d, S_of, gm.Z, Phi, a, g)
+            M, size = hinf_dt_block(cp, d, S_of, gm.Z, Phi, a, g)
         else:
-            M, size = _hinf_ct_block(cp, d, S_of, gm.Z, successors[a], a, g)
-        cons.append(_neg(cp, _symmetric(M, size, d, g), size, cones, margin))
+            M, size = hinf_ct_block(cp, d, S_of, gm.Z, successors[a], a, g)
+        cons.append(neg_cone(cp, _symmetric(M, size, d, g), size, cones, margin))
     objective = cp.square(g) if gamma is None else None
     if s is not None:
         cons.append(s <= 1)

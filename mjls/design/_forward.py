@@ -164,7 +164,7 @@ def _max_norm(M: np.ndarray, axis: int) -> np.ndarray:
     return np.linalg.norm(M, axis=axis).max(axis=0) if M.size else np.zeros(M.shape[3 - axis])
 
 
-class _Data:
+class FormData:
     """Checked stacks, their balanced copies and the maps back (module docstring)."""
 
     def __init__(self, A, B, C, Q, discrete, index, inputs=None, Cz=None, Du=None,
@@ -254,14 +254,14 @@ def _gain_index(index, N: int) -> np.ndarray:
 
 
 # -- the gains: Z_a = K_g C_a W_a --------------------------------------------------------------
-class _GainMap:
+class GainMap:
     """The products Z_a = K_{g(a)} C_a W_a, their constraints and the gain recovery.
 
     A gain of one loop state with injective C_a has Z_a free; every other gain has the
     output structure of :func:`mjls.design.congruence.shared_output`.
     """
 
-    def __init__(self, cp, d: _Data, W: list, blocks: Blocks | None = None,
+    def __init__(self, cp, d: FormData, W: list, blocks: Blocks | None = None,
                  weights: np.ndarray | None = None):
         self.Z, self.constraints, self.free, self._parts = [None] * d.N, [], [], []
         self.W, self.m, self.p, self.weights = W, d.m, d.p, weights
@@ -271,7 +271,7 @@ class _GainMap:
             members = np.flatnonzero(d.index == g)
             self._parts.append(self._group(cp, d, members))
 
-    def _group(self, cp, d: _Data, members: np.ndarray):
+    def _group(self, cp, d: FormData, members: np.ndarray):
         n, m = d.n, d.m
         if len(members) == 0:
             return None
@@ -307,14 +307,14 @@ class _GainMap:
         return K
 
 
-def _psd(cp, M, size: int, cones: list, margin: float = 0.0):
+def psd_cone(cp, M, size: int, cones: list, margin: float = 0.0):
     """M >= margin I as a cvxpy constraint; record the cone size."""
     cones.append(size)
     # the margin may be a cvxpy variable (the centred H-infinity problem)
     return M >> 0 if isinstance(margin, float) and margin == 0 else M >> margin * np.eye(size)
 
 
-def _neg(cp, M, size: int, cones: list, margin: float):
+def neg_cone(cp, M, size: int, cones: list, margin: float):
     cones.append(size)
     return M << -margin * np.eye(size)
 
@@ -323,7 +323,7 @@ def _neg(cp, M, size: int, cones: list, margin: float):
 class _Forward:
     """W_a, the products H_a = A_cl,a V_a (V_a = W_a, or the slack V_g of the dilated form)."""
 
-    def __init__(self, cp, d: _Data, dilation: float | None, weights: np.ndarray | None):
+    def __init__(self, cp, d: FormData, dilation: float | None, weights: np.ndarray | None):
         n = d.n
         self.d, self.dilation = d, dilation
         self.W = [cp.Variable((n, n), symmetric=True, name=f"W{a}") for a in range(d.N)]
@@ -334,7 +334,7 @@ class _Forward:
             w = np.ones(d.N) if weights is None else weights
             # the slack of state a is w_a V_g: C V_g = Y_g C is the structure of every member
             self.V = [w[a] * self.slack[g] for a, g in enumerate(d.index)]
-        self.gm = _GainMap(cp, d, self.V, weights=weights)
+        self.gm = GainMap(cp, d, self.V, weights=weights)
         self.Z = self.gm.Z
         self.H = [d.A[a] @ self.V[a] + d.B[a] @ self.Z[a] for a in range(d.N)]
 
@@ -356,11 +356,11 @@ class _Forward:
         d, W, H = self.d, self.W, self.H[a]
         R = sum(d.P[b, a] * W[b] for b in range(d.N) if d.P[b, a] != 0) + extra
         if self.dilation is None:
-            return _neg(cp, H + H.T + R, d.n, cones, margin)
+            return neg_cone(cp, H + H.T + R, d.n, cones, margin)
         eps, V = self.dilation, self.V[a]
         cross = W[a] - V.T + eps * H
         block = cp.bmat([[H + H.T + R, cross], [cross.T, -eps * (V + V.T)]])
-        return _neg(cp, self.symmetric(block), 2 * d.n, cones, margin)
+        return neg_cone(cp, self.symmetric(block), 2 * d.n, cones, margin)
 
     def dt_constraints(self, cp, extra: list, margin: float, coupling: str, cones: list,
                        scale: float = 1.0) -> tuple[list, dict]:
@@ -372,10 +372,10 @@ class _Forward:
             M = [cp.Variable((n, n), symmetric=True, name=f"M{b}") for b in range(d.N)]
             for b in range(d.N):
                 block = self.symmetric(cp.bmat([[M[b], H[b]], [H[b].T, D[b]]]))
-                cons.append(_psd(cp, block, 2 * n, cones))
+                cons.append(psd_cone(cp, block, 2 * n, cones))
             for a in range(d.N):
                 rhs = sum(d.P[b, a] * (M[b] + extra[b]) for b in range(d.N) if d.P[b, a] > 0)
-                cons.append(_psd(cp, scale * W[a] - rhs, n, cones, margin))
+                cons.append(psd_cone(cp, scale * W[a] - rhs, n, cones, margin))
             return cons, {"M": M}
         for a in range(d.N):
             pred = [b for b in range(d.N) if d.P[b, a] > 0]
@@ -384,7 +384,7 @@ class _Forward:
             rows = [[corner, *row]] + [
                 [row[k].T] + [D[pred[c]] if c == k else np.zeros((n, n))
                               for c in range(len(pred))] for k in range(len(pred))]
-            cons.append(_psd(cp, self.symmetric(cp.bmat(rows)), n * (1 + len(pred)), cones))
+            cons.append(psd_cone(cp, self.symmetric(cp.bmat(rows)), n * (1 + len(pred)), cones))
         return cons, {}
 
 
@@ -467,7 +467,7 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
     True
     """
     cp = require_cvxpy("design")
-    d = _Data(A, B, C, Q, discrete, index)
+    d = FormData(A, B, C, Q, discrete, index)
     alpha = check_positive(alpha, "alpha", allow_zero=True)
     coupling, margin, dilation = _check_forward(coupling, margin, dilation)
     weights = _check_weights(weights, d.N)
@@ -478,7 +478,7 @@ def stabilisation(A: Any, B: Any, Q: Any, C: Any = None, *, discrete: bool = Fal
     w = np.ones(d.N) if weights is None else weights
     s = cp.Variable(name="s")
     cons = list(form.gm.constraints)
-    cons += [_psd(cp, Wa - wa * np.eye(n), n, cones) for Wa, wa in zip(form.W, w, strict=True)]
+    cons += [psd_cone(cp, Wa - wa * np.eye(n), n, cones) for Wa, wa in zip(form.W, w, strict=True)]
     cons += [Wa << s * wa * np.eye(n) for Wa, wa in zip(form.W, w, strict=True)]
     cons += [cp.norm(V, "fro") <= s for V in form.gm.free + form.slack]
     extra_vars = {}
@@ -532,7 +532,7 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
     -0.4142 0.6436
     """
     cp = require_cvxpy("design")
-    d = _Data(A, B, C, Q, discrete, index, inputs=G, Cz=np.eye(np.shape(A)[-1]) if Cz is None
+    d = FormData(A, B, C, Q, discrete, index, inputs=G, Cz=np.eye(np.shape(A)[-1]) if Cz is None
               else Cz, Du=Du)
     coupling, margin, dilation = _check_forward(coupling, margin, dilation)
     pi = stationary_distribution(d.Q)
@@ -544,7 +544,7 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
     for a in range(d.N):
         U = d.Du[a] @ form.Z[a]
         block = form.symmetric(cp.bmat([[X[a], U], [U.T, form.inverse_bound(a)]]))
-        cons.append(_psd(cp, block, n + k, cones))
+        cons.append(psd_cone(cp, block, n + k, cones))
     extra_vars = {}
     if d.discrete:
         more, extra_vars = form.dt_constraints(cp, noise, margin, coupling, cones)
@@ -562,7 +562,7 @@ def h2(A: Any, B: Any, Q: Any, G: Any, C: Any = None, *, Cz: Any = None, Du: Any
 
 
 # -- H-infinity: the congruence form with a lifted coupling ------------------------------------
-def _hinf_ct_block(cp, d: _Data, S, Z, R: dict, a: int, t):
+def hinf_ct_block(cp, d: FormData, S, Z, R: dict, a: int, t):
     """The bounded real lemma of mode a after congruence by S_a; R: successor b -> R_ab."""
     n, l = d.n, d.In.shape[2]
     r, k = d.Cz.shape[1], d.Du.shape[1]
@@ -577,7 +577,7 @@ def _hinf_ct_block(cp, d: _Data, S, Z, R: dict, a: int, t):
         [Dz, zero((k, l)), zero((k, r)), -np.eye(k)]]), n + l + r + k
 
 
-def _hinf_dt_block(cp, d: _Data, S, Z, Phi, a: int, t):
+def hinf_dt_block(cp, d: FormData, S, Z, Phi, a: int, t):
     """Schur form of the discrete bounded real lemma with Phi_a in place of E_a(P)^-1."""
     n, l = d.n, d.In.shape[2]
     r, k = d.Cz.shape[1], d.Du.shape[1]
@@ -592,7 +592,7 @@ def _hinf_dt_block(cp, d: _Data, S, Z, Phi, a: int, t):
         [Dz, zero((k, l)), zero((k, n)), zero((k, r)), -np.eye(k)]]), 2 * n + l + r + k
 
 
-def _edges(d: _Data) -> dict:
+def _edges(d: FormData) -> dict:
     """Successors b of every mode a with q_ab > 0 (b != a in continuous time)."""
     out: dict = {}
     for a in range(d.N):
@@ -600,6 +600,21 @@ def _edges(d: _Data) -> dict:
         if succ:
             out[a] = succ
     return out
+
+
+def hinf_data(cp, A, B, Q, E, C, Cz, Du, discrete: bool, index, gamma, margin: float,
+              centred: bool):
+    """The data of an H-infinity form, its margin and the centring variable (or None).
+
+    Centred, the margin is the variable s that the problem maximises.
+    """
+    d = FormData(A, B, C, Q, discrete, index, inputs=E,
+                 Cz=np.eye(np.shape(A)[-1]) if Cz is None else Cz, Du=Du, white=False)
+    margin = check_positive(margin, "margin")
+    if centred and gamma is None:
+        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
+    s = cp.Variable(name="s") if centred else None
+    return d, margin if s is None else s, s
 
 
 def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: Any = None,
@@ -644,17 +659,12 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     0.7071
     """
     cp = require_cvxpy("design")
-    d = _Data(A, B, C, Q, discrete, index, inputs=E, Cz=np.eye(np.shape(A)[-1]) if Cz is None
-              else Cz, Du=Du, white=False)
-    margin = check_positive(margin, "margin")
-    if centred and gamma is None:
-        raise ValueError("centred=True needs a level gamma (the point is centred at it)")
-    s = cp.Variable(name="s") if centred else None
-    margin = margin if s is None else s
+    d, margin, s = hinf_data(cp, A, B, Q, E, C, Cz, Du, discrete, index, gamma, margin,
+                             centred)
     n, cones, edges = d.n, [], _edges(d)
     blocks = Blocks(cp, n, d.measured_coordinates())
     S = [blocks.variable(f"S{a}") for a in range(d.N)]
-    gm = _GainMap(cp, d, S, blocks)
+    gm = GainMap(cp, d, S, blocks)
     cons = list(gm.constraints) + [c for Sa in S for c in blocks.psd([[Sa]], cones, margin)]
     unit = d.wscale * d.zscale
     t = cp.Variable(name="gamma2") if gamma is None else (
@@ -670,10 +680,10 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     Rmap = {a: {b: R[a, b] for b in succ} for a, succ in edges.items()}
     for a in range(d.N):
         if d.discrete:
-            M, size = _hinf_dt_block(cp, d, S, gm.Z, Phi, a, t)
+            M, size = hinf_dt_block(cp, d, S, gm.Z, Phi, a, t)
         else:
-            M, size = _hinf_ct_block(cp, d, S, gm.Z, Rmap.get(a, {}), a, t)
-        cons.append(_neg(cp, M, size, cones, margin))
+            M, size = hinf_ct_block(cp, d, S, gm.Z, Rmap.get(a, {}), a, t)
+        cons.append(neg_cone(cp, M, size, cones, margin))
     objective = t if gamma is None else None
     if s is not None:
         cons.append(s <= 1)
