@@ -27,6 +27,11 @@ whose transition rows are equal have one :math:`\mathcal{E}_a(P)`, so one :math:
 and one :math:`R` per successor (a detector that draws its output afresh at every step
 gives all the joint states of a mode one row: N K cones instead of K^2).
 
+When every joint state measures the same subspace, both variants are built in a basis
+adapted to it (:mod:`mjls.design._measured`, as :func:`mjls.design._forward.hinf`): the
+:math:`S`, :math:`R` and :math:`\Phi` are block diagonal and each lifted 2n cone splits
+into cones of 2r and 2(n - r), the same LMI with fewer unknowns.
+
 The level enters linearly: the blocks of :mod:`mjls.design._forward` with :math:`-\gamma I`
 on both the disturbance and the performance rows (instead of :math:`-\gamma^2 I` and
 :math:`-I`), the same condition after the congruence :math:`S \to \gamma S` (de Souza and
@@ -55,8 +60,8 @@ from ._forward import (
     hinf_data,
     hinf_dt_block,
     neg_cone,
-    psd_cone,
 )
+from ._measured import Blocks
 
 
 def _row_classes(d: FormData, h: np.ndarray) -> np.ndarray:
@@ -73,20 +78,21 @@ def _row_classes(d: FormData, h: np.ndarray) -> np.ndarray:
     return np.unique(first, return_inverse=True)[1]
 
 
-def _coupling(cp, d: FormData, S: list, h: np.ndarray, cones: list
+def _coupling(d: FormData, S: list, h: np.ndarray, blocks: Blocks, cones: list
               ) -> tuple[list, dict, list, list]:
     r"""The lifted coupling with :math:`S_a = S_{h(a)}` (module docstring).
 
     Returns the constraints, for every state a the map ``b -> X`` of its successors
     (:math:`S_h` or the shared :math:`R`) as the bounded real blocks of
     :mod:`mjls.design._forward` take it, the lifting variables and, discrete time, the
-    :math:`\Phi` of every state (one per :func:`_row_classes` class).
+    :math:`\Phi` of every state (one per :func:`_row_classes` class).  The lifting
+    variables are ``blocks``' unknowns and their cones ``blocks``' cones (split in the
+    coordinates of a common measured subspace).
     """
-    n = d.n
     cons, lifted, successors = [], {}, {}
     source = _row_classes(d, h) if d.discrete else h
-    Phi = [cp.Variable((n, n), symmetric=True, name=f"Phi{c}")
-           for c in range(int(source.max()) + 1)] if d.discrete else []
+    Phi = [blocks.variable(f"Phi{c}") for c in range(int(source.max()) + 1)] \
+        if d.discrete else []
     for a in range(d.N):
         successors[a] = {}
         for b in range(d.N):
@@ -97,14 +103,13 @@ def _coupling(cp, d: FormData, S: list, h: np.ndarray, cones: list
                 continue
             key = (source[a], h[b])
             if key not in lifted:
-                lifted[key] = cp.Variable((n, n), symmetric=True, name=f"R{key[0]}_{key[1]}")
+                lifted[key] = blocks.variable(f"R{key[0]}_{key[1]}")
                 inner = Phi[source[a]] if d.discrete else S[h[a]]
-                cons.append(psd_cone(cp, cp.bmat([[lifted[key], inner], [inner, S[h[b]]]]),
-                                 2 * n, cones))
+                cons += blocks.psd([[lifted[key], inner], [inner, S[h[b]]]], cones)
             successors[a][b] = lifted[key]
         if d.discrete and successors[a] and source[a] not in source[:a]:
-            cons.append(Phi[source[a]] >> sum(d.P[a, b] * X
-                                              for b, X in successors[a].items()))
+            cons += blocks.psd([[Phi[source[a]] - sum(d.P[a, b] * X
+                                                      for b, X in successors[a].items())]], [])
     return cons, successors, list(lifted.values()), [Phi[c] for c in source] if Phi else []
 
 
@@ -140,15 +145,16 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     cp = require_cvxpy("design")
     d, margin, s = hinf_data(cp, A, B, Q, E, C, Cz, Du, discrete, index, gamma, margin,
                              centred)
-    n, cones = d.n, []
+    cones = []
+    blocks = Blocks(cp, d.n, d.measured_coordinates())
     h = np.arange(d.N) if per_state else d.index
-    S = [cp.Variable((n, n), symmetric=True, name=f"S{k}") for k in range(int(h.max()) + 1)]
+    S = [blocks.variable(f"S{k}") for k in range(int(h.max()) + 1)]
     S_of = [S[k] for k in h]
-    gm = GainMap(cp, d, S_of)
-    cons = list(gm.constraints) + [psd_cone(cp, Sg, n, cones, margin) for Sg in S]
+    gm = GainMap(cp, d, S_of, blocks)
+    cons = list(gm.constraints) + [c for Sg in S for c in blocks.psd([[Sg]], cones, margin)]
     unit = d.wscale * d.zscale
     g = cp.Variable(name="gamma") if gamma is None else check_positive(gamma, "gamma") / unit
-    more, successors, lifted, Phi = _coupling(cp, d, S, h, cones)
+    more, successors, lifted, Phi = _coupling(d, S, h, blocks, cones)
     cons += more
     for a in range(d.N):
         if d.discrete:
