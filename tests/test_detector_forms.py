@@ -190,10 +190,14 @@ def test_shared_lyapunov_hinf_needs_fewer_cones(discrete):
     # continuous time one R per ordered pair of outputs; discrete time one per mode (the
     # outputs of a mode share a transition row) and output
     lifted = M * (M - 1) if not discrete else sys.nmodes * M
-    # the family measures one subspace (C = [I_p, 0]) in every mode, so both forms split
-    # each lifted 2n cone into two of 2p and 2(n - p) (mjls.design._measured)
-    assert shared.cones.count(8) == per_state.cones.count(8) == 0
-    assert shared.cones.count(4) == 2 * lifted
+    # the family measures one subspace (C = [I_p, 0]) in every mode, so the per-state form,
+    # and in discrete time the shared one, split each lifted 2n cone into two of 2p and
+    # 2(n - p) (mjls.design._measured)
+    assert per_state.cones.count(8) == 0
+    if discrete:
+        assert shared.cones.count(8) == 0 and shared.cones.count(4) == 2 * lifted
+    else:
+        assert shared.cones.count(8) == lifted
     assert per_state.cones.count(4) == 2 * sum(
         1 for a in range(K) for b in range(K) if Q[a, b] > 0 and (discrete or a != b))
 
@@ -241,15 +245,15 @@ def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
     assert levels[0] == pytest.approx(levels[1], rel=1e-5)
 
 
-@pytest.mark.parametrize("discrete,per_state", [(False, False), (True, False), (True, True)])
-def test_split_shared_lyapunov_hinf_is_the_unsplit_form(discrete, per_state, monkeypatch):
+@pytest.mark.parametrize("per_state", [False, True])
+def test_split_shared_lyapunov_hinf_is_the_unsplit_form(per_state, monkeypatch):
     # the measured subspace's coordinates (mjls.design._measured) change the unknowns, not
     # the LMI: the same optimum as the form built with full variables and cones
-    sys, _ = _common_lyapunov_family(3, 4, 2, discrete)
+    sys, _ = _common_lyapunov_family(3, 4, 2, True)
     problem = _problem(sys)
     args = (problem.A, problem.B, problem.sharing.generator,
             sys.stacked.disturbance[problem.sharing.modes], problem.C)
-    kwargs = {"discrete": discrete, "index": problem.sharing.index, "per_state": per_state}
+    kwargs = {"discrete": True, "index": problem.sharing.index, "per_state": per_state}
     levels = []
     for split in (True, False):
         with monkeypatch.context() as m:

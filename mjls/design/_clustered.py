@@ -27,10 +27,15 @@ whose transition rows are equal have one :math:`\mathcal{E}_a(P)`, so one :math:
 and one :math:`R` per successor (a detector that draws its output afresh at every step
 gives all the joint states of a mode one row: N K cones instead of K^2).
 
-When every joint state measures the same subspace, both variants are built in a basis
-adapted to it (:mod:`mjls.design._measured`, as :func:`mjls.design._forward.hinf`): the
-:math:`S`, :math:`R` and :math:`\Phi` are block diagonal and each lifted 2n cone splits
-into cones of 2r and 2(n - r), the same LMI with fewer unknowns.
+In discrete time, when every joint state measures the same subspace, both variants are
+built in a basis adapted to it (:mod:`mjls.design._measured`, as
+:func:`mjls.design._forward.hinf`): the :math:`S`, :math:`R` and :math:`\Phi` are block
+diagonal and each lifted 2n cone splits into cones of 2r and 2(n - r), the same LMI with
+fewer unknowns (at n = 10 on a 4 x 4 joint chain about half the unknowns and several
+times less solver time).  In continuous time the same split LMI minimised in
+:math:`\gamma^2` ended in Clarabel's "NumericalError" on that chain where the full form
+ends "optimal" (the split problem is feasible at the level; minimising :math:`\gamma`
+itself converges), so the continuous-time form keeps full variables.
 
 The level enters linearly: the blocks of :mod:`mjls.design._forward` with :math:`-\gamma I`
 on both the disturbance and the performance rows (instead of :math:`-\gamma^2 I` and
@@ -146,7 +151,8 @@ def hinf(A: Any, B: Any, Q: Any, E: Any, C: Any = None, *, Cz: Any = None, Du: A
     d, margin, s = hinf_data(cp, A, B, Q, E, C, Cz, Du, discrete, index, gamma, margin,
                              centred)
     cones = []
-    blocks = Blocks(cp, d.n, d.measured_coordinates())
+    # continuous time: full variables (module docstring)
+    blocks = Blocks(cp, d.n, d.measured_coordinates() if d.discrete else None)
     h = np.arange(d.N) if per_state else d.index
     S = [blocks.variable(f"S{k}") for k in range(int(h.max()) + 1)]
     S_of = [S[k] for k in h]
