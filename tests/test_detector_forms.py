@@ -224,6 +224,15 @@ def test_detector_designs_at_n10_on_a_4x4_joint_chain():
         assert len(res.gains) == 4
 
 
+@pytest.mark.slow
+def test_discrete_time_detector_hinf_at_n10_on_a_4x4_joint_chain():
+    # the per-state form with its lifted cones split in the measured subspace's coordinates
+    sys, _ = _common_lyapunov_family(0, 10, 4, True, m=3)
+    res = mjls.detector_hinf_synthesis(sys, _detector(sys), form="forward")
+    _verified(res)
+    assert len(res.gains) == 4
+
+
 def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
     # discrete time, a detector that draws its output afresh: the joint states of a mode
     # have one transition row, one Phi and one R per successor, and the same optimum
