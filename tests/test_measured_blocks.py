@@ -131,3 +131,21 @@ def test_default_output_feedback_hinf_at_n12_is_certified():
     assert res.method == "lmi-forward"
     assert mjls.ms_stability(res.closed_loop).stable
     assert res.norm <= res.level * (1 + res.rtol)
+
+
+def test_blocks_parts_are_the_block_unknowns_and_agree_with_slices():
+    from mjls.design._measured import Blocks
+    blocks = Blocks(cp, 5, 2)
+    X, Y = blocks.variable("X"), blocks.variable("Y")
+    X1, X2 = blocks.parts(X)
+    # an unknown's blocks are its own variables (no slicing for cvxpy to compile)
+    assert isinstance(X1, cp.Variable) and isinstance(X2, cp.Variable)
+    assert blocks.measured(X) is X1
+    rng = np.random.default_rng(3)
+    for V in X.variables() + Y.variables():
+        V.value = (lambda M: M + M.T)(rng.normal(size=V.shape))
+    Z = X - 0.5 * Y                       # a compound expression: its blocks are slices
+    for whole in (X, Z):
+        for part, block in zip(blocks.parts(whole), (slice(0, 2), slice(2, 5)), strict=True):
+            np.testing.assert_array_equal(part.value, whole.value[block, block])
+        np.testing.assert_array_equal(whole.value[:2, 2:], 0.0)

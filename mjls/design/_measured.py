@@ -59,6 +59,10 @@ class Blocks:
 
     def __init__(self, cp, n: int, r: int | None) -> None:
         self.cp, self.n, self.r = cp, n, r
+        # id of each split unknown -> (the unknown, its block variables): the cones and the
+        # structure then use the blocks themselves, not slices of the assembled matrix
+        # (which cvxpy compiles more slowly)
+        self._blocks: dict[int, tuple] = {}
 
     def variable(self, name: str):
         """An n x n symmetric unknown: block diagonal (r, n - r) when the form is split."""
@@ -67,18 +71,23 @@ class Blocks:
             return cp.Variable((n, n), symmetric=True, name=name)
         X1 = cp.Variable((r, r), symmetric=True, name=f"{name}_1")
         X2 = cp.Variable((n - r, n - r), symmetric=True, name=f"{name}_2")
-        return cp.bmat([[X1, np.zeros((r, n - r))], [np.zeros((n - r, r)), X2]])
+        X = cp.bmat([[X1, np.zeros((r, n - r))], [np.zeros((n - r, r)), X2]])
+        self._blocks[id(X)] = (X, [X1, X2])
+        return X
 
     def parts(self, X) -> list:
         """The diagonal blocks of a block-diagonal expression (the whole one if unsplit)."""
         if self.r is None:
             return [X]
+        known = self._blocks.get(id(X))
+        if known is not None and known[0] is X:
+            return known[1]
         r = self.r
         return [X[:r, :r], X[r:, r:]]
 
     def measured(self, X):
         """The block of X on the measured subspace (X itself when unsplit)."""
-        return X if self.r is None else X[:self.r, :self.r]
+        return X if self.r is None else self.parts(X)[0]
 
     def psd(self, rows: list, cones: list, margin=0.0) -> list:
         """``bmat(rows) >= margin I`` for a square array of n x n block-diagonal terms.
