@@ -171,8 +171,9 @@ def test_shared_lyapunov_hinf_with_a_perfect_detector_is_the_per_mode_form(discr
     levels = []
     for build in (_clustered.hinf, _forward.hinf):
         f = build(*args, discrete=discrete, index=[0, 1, 2])
-        f.problem().solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
-                          tol_feas=1e-10)
+        compiled = f.problem()
+        compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8)
+        assert compiled.status == "optimal"
         levels.append(f.level())
     assert levels[0] == pytest.approx(levels[1], rel=1e-5)
 
@@ -248,8 +249,9 @@ def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
     assert shared.cones.count(4) // 2 == 3 * K < per_edge.cones.count(4) // 2 == K * K
     levels = []
     for f in (shared, per_edge):
-        f.problem().solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10,
-                          tol_feas=1e-10)
+        compiled = f.problem()
+        compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8)
+        assert compiled.status == "optimal"
         levels.append(f.level())
     assert levels[0] == pytest.approx(levels[1], rel=1e-5)
 
