@@ -852,7 +852,9 @@ def hinf_norm(
         either method raises :class:`mjls.SolverError` (status ``'rtol not met'``) if the
         bracket it reaches is wider, except for a norm that is zero to rounding, whose
         bracket is ``(0, upper)`` with ``verified`` False.  The upper value itself is
-        refined to ``min(rtol, UPPER_RTOL)``.
+        refined to about ``min(rtol / 8, 1e-8)`` relative, ``min(rtol / 8, 1e-6)`` where
+        the level tests' cost solves are matrix-free (``N n^2`` above 1100 unknowns in
+        continuous time, 500 in discrete time; ``mjls.riccati._bounded_real``).
     backoff : float
         ``method='lmi'``: first relative step :math:`\eta` above the optimum :math:`t^*`
         (default ``HINF_BACKOFF`` = 1e-8); doubled until the floating-point check passes.

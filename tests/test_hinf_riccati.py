@@ -20,8 +20,16 @@ from hypothesis import strategies as st
 
 import mjls
 from mjls.hinf import brl_blocks
-from mjls.riccati._bounded_real import _wide_blocks, next_level, strictly_feasible
-from mjls.riccati._game import GameProblem, solve_game
+from mjls.norm_synthesis import NORM_RTOL
+from mjls.riccati._bounded_real import (
+    MATRIX_FREE_UPPER_RTOL,
+    UPPER_RTOL,
+    _wide_blocks,
+    next_level,
+    strictly_feasible,
+    upper_target,
+)
+from mjls.riccati._game import GameProblem, cost_dense_limit, solve_game
 from mjls.riccati._hinf_feedback import _sign_level, hinf_state_feedback
 
 #: The subject of this file: hinf_norm by coupled Riccati level tests.
@@ -513,3 +521,41 @@ def test_next_level_fits_the_linear_term_with_four_levels():
     assert next_level(0.5, 0.92, four, 1e-8) == pytest.approx(0.902, rel=1e-9)
     three = next_level(0.5, 0.92, four[1:], 1e-8)
     assert 0.9025 < three < 0.92
+
+
+def test_upper_target_is_looser_only_where_the_cost_solves_are_matrix_free():
+    """The upper value is refined past rtol to UPPER_RTOL while the level tests are dense,
+    to MATRIX_FREE_UPPER_RTOL above the dense limit of the cost solves, never past rtol/8
+    loosened."""
+    for discrete in (False, True):
+        limit = cost_dense_limit(discrete)
+        n = 10
+        dense, free = limit // n**2, limit // n**2 + 1
+        assert upper_target(1e-3, dense, n, discrete) == UPPER_RTOL
+        assert upper_target(1e-3, free, n, discrete) == MATRIX_FREE_UPPER_RTOL
+        assert upper_target(1e-8, free, n, discrete) == upper_target(1e-8, dense, n,
+                                                                     discrete) == 1.25e-9
+    assert UPPER_RTOL < MATRIX_FREE_UPPER_RTOL <= NORM_RTOL / 10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dt", [0.0, 1.0])
+def test_matrix_free_norm_is_accurate_to_the_matrix_free_target(dt):
+    """Above the dense limit (N n^2 = 1152 unknowns) the default call stops refining at
+    MATRIX_FREE_UPPER_RTOL: its bracket still meets rtol and overlaps the one refined to
+    1.25e-8 (rtol = 1e-7), and its norm is within 2e-6 of that bracket's, in fewer levels."""
+    rng = np.random.default_rng(7)
+    N, n = 8, 12
+    cl = mjls.MarkovJumpSystem(stable(rng, N, n, dt), rng.normal(size=(N, n, 2)),
+                               rng.normal(size=(N, 2, n)), chain(rng, N, dt), dt=dt)
+    assert N * n**2 > cost_dense_limit(bool(dt))
+    fast, fine = riccati_norm(cl), riccati_norm(cl, rtol=1e-7)
+    assert fast.verified and fast.bracket[1] - fast.bracket[0] <= 1e-3 * fast.norm
+    assert fine.bracket[1] - fine.bracket[0] <= 1e-7 * fine.norm
+    assert fast.bracket[0] <= fine.bracket[1] and fine.bracket[0] <= fast.bracket[1]
+    assert fine.norm <= fast.norm <= fine.bracket[0] * (1 + 2e-6)
+
+    def levels(cert):
+        return int(cert.status.split("(")[1].split()[0])
+
+    assert levels(fast) < levels(fine)

@@ -23,8 +23,11 @@ solution still fails the check, it is refined by one Newton step, then the level
 repeated with a larger :math:`\epsilon`.
 
 The upper value is refined between the highest failed and the lowest passing level,
-each solved from the solution at the lowest passing one.  Geometric bisection needs
-about 27 levels to reach ``UPPER_RTOL``; the refinement instead uses the shape of the
+each solved from the solution at the lowest passing one, until these are
+``upper_target`` apart: closer than ``rtol`` requires, so that ``norm`` is accurate
+beyond the certified bracket (``UPPER_RTOL``; ``MATRIX_FREE_UPPER_RTOL`` where the levels
+near the norm are expensive).  Geometric bisection needs about 27 levels to reach
+``UPPER_RTOL``; the refinement instead uses the shape of the
 solution near the norm: as :math:`\gamma \downarrow \gamma^*` the worst-case loop
 approaches the stability boundary and :math:`P(\gamma)` has a square-root branch point,
 :math:`\|P(\gamma)\| \approx a - b \sqrt{\gamma - \gamma^*}` (measured: its
@@ -77,6 +80,15 @@ REGULARISATION_STEP = 10.0
 #: down to which the upper value is refined whatever ``rtol``: ``norm`` is then accurate
 #: to about this, and the certified bracket need only meet ``rtol``.
 UPPER_RTOL = 1e-8
+
+#: ``UPPER_RTOL`` where the level tests' cost solves are matrix-free (N n^2 above
+#: ``_game.cost_dense_limit``).  The levels within about 1e-6 of the norm drive a loop
+#: so near the stability boundary that each of their GMRES solves takes thousands of
+#: matvecs: on the ``lqr`` loop of ``benchmarks/bench_design.py`` at n = 40, N = 8
+#: (continuous time) the four levels below 3e-7 took 14 of the 26 s of level tests.
+#: 1e-6 still leaves ``norm`` ten times inside the verification tolerance of the
+#: syntheses (``mjls.norm_synthesis.NORM_RTOL``).
+MATRIX_FREE_UPPER_RTOL = 1e-6
 
 #: Smallest relative width of the bisection's own bracket tried before giving up.
 BISECTION_FLOOR = 1e-15
@@ -311,7 +323,7 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                           "stabilising solution was found", solver="riccati",
                           status="no upper level")
     upper, passes = gamma, [(gamma, float(np.linalg.norm(best.X)))]
-    target = min(rtol / 8, UPPER_RTOL)
+    target = upper_target(rtol, A.shape[0], A.shape[1], discrete)
     # far above the norm the scaled gains of the lower value gain little: not tried
     direction = lower_value(best.L, 0.0)
     trail, gap = [], math.inf
@@ -346,6 +358,14 @@ def bounded_real_bracket(A, E, C, F, G, discrete: bool, rtol: float, lower: floa
                 "enough here); pass a larger rtol, or method='lmi'", solver="riccati",
                 status="rtol not met")
         target /= 64
+
+
+def upper_target(rtol: float, N: int, n: int, discrete: bool) -> float:
+    """Relative width of the bisection's own bracket to which the upper value is refined
+    first: rtol / 8, at most ``UPPER_RTOL``, or ``MATRIX_FREE_UPPER_RTOL`` where the cost
+    solves of the level tests are matrix-free."""
+    matrix_free = N * n**2 > cost_dense_limit(discrete)
+    return min(rtol / 8, MATRIX_FREE_UPPER_RTOL if matrix_free else UPPER_RTOL)
 
 
 def _newton_candidate(prob: GameProblem, g: float, X: np.ndarray, steps: int
