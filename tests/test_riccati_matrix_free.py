@@ -236,3 +236,45 @@ def test_dense_cost_solve_of_the_game_is_the_matrix_free_one(discrete):
     At = np.swapaxes(A, 1, 2)
     residual = (At @ EY @ A - dense + W) if discrete else (At @ dense + dense @ A + EY + W)
     assert np.abs(residual).max() <= 1e-10 * np.abs(W).max()
+
+
+def _ct_loop(rng, N, n):
+    A = rng.standard_normal((N, n, n)) / np.sqrt(n) - 1.5 * np.eye(n)
+    Q = rng.uniform(0.5, 2.0, (N, N))
+    np.fill_diagonal(Q, 0.0)
+    np.fill_diagonal(Q, -Q.sum(axis=1))
+    W = rng.standard_normal((N, n, n))
+    return A, Q, W @ np.swapaxes(W, 1, 2)
+
+
+def test_eigenvector_preconditioned_cost_solve_is_the_bartels_stewart_one():
+    """Continuous time, well-conditioned eigenvectors: the right-preconditioned GMRES
+    (EigenLyapunov) gives the Kronecker solve's cost and the splitting GMRES's, from zero
+    and from a guess, with the equation's residual at the rounding level."""
+    rng = np.random.default_rng(12)
+    N, n = 4, 12
+    A, Q, W = _ct_loop(rng, N, n)
+    assert _newton.EigenLyapunov.of(np.swapaxes(A, 1, 2)) is not None
+    dense = _newton.solve_cost(A, Q, False, W, dense_limit=N * n**2)
+    cold = _newton.solve_cost(A, Q, False, W, dense_limit=0)
+    split = _lyapunov.gmres_shifted(np.swapaxes(A, 1, 2), Q.T, False, 0.0, -W, rtol=1e-12)[0]
+    guess = dense + 1e-3 * np.abs(dense).max() * rng.standard_normal(dense.shape)
+    warm = _newton.solve_cost(A, Q, False, W, x0=guess, dense_limit=0)
+    for X in (cold, split, warm):
+        np.testing.assert_allclose(X, dense, rtol=0, atol=1e-11 * np.abs(dense).max())
+    EY = np.einsum("ij,jab->iab", Q, cold)
+    residual = np.swapaxes(A, 1, 2) @ cold + cold @ A + EY + W
+    assert np.abs(residual).max() <= 1e-10 * np.abs(W).max()
+
+
+def test_ill_conditioned_eigenvectors_keep_the_bartels_stewart_splitting():
+    """A mode with a near-Jordan block has eigenvectors of condition about 1e8: no
+    EigenLyapunov, and the cost solve (the splitting's GMRES) is still the dense one."""
+    rng = np.random.default_rng(13)
+    N, n = 3, 6
+    A, Q, W = _ct_loop(rng, N, n)
+    A[0] = -np.eye(n) + np.diag(np.ones(n - 1), 1) + 1e-8 * np.diag(np.arange(n))
+    assert _newton.EigenLyapunov.of(np.swapaxes(A, 1, 2)) is None
+    dense = _newton.solve_cost(A, Q, False, W, dense_limit=N * n**2)
+    iterative = _newton.solve_cost(A, Q, False, W, dense_limit=0)
+    np.testing.assert_allclose(iterative, dense, rtol=0, atol=1e-10 * np.abs(dense).max())

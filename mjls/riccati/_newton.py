@@ -163,6 +163,10 @@ def _cost_solve_iterative(Acl: np.ndarray, G: np.ndarray, discrete: bool, rhs: n
     GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
     if not discrete:
+        blocks = EigenLyapunov.of(mT(Acl) + 0.5 * np.diag(G)[:, None, None] * np.eye(
+            Acl.shape[1]))
+        if blocks is not None:
+            return _gmres_right(mT(Acl), G, blocks, rhs, restarts, rtol, x0)
         return gmres_shifted(mT(Acl), G.T, False, 0.0, rhs, rtol=rtol,
                              maxiter=restarts, x0=x0)[0]
     shape, dim = rhs.shape, rhs.size
@@ -177,3 +181,64 @@ def _cost_solve_iterative(Acl: np.ndarray, G: np.ndarray, discrete: bool, rhs: n
                                          None if x0 is None else x0.reshape(-1), rtol=rtol,
                                          atol=0.0, restart=60, maxiter=restarts)
     return x.reshape(shape)
+
+
+#: Largest condition number of the eigenvectors of a mode for which ``EigenLyapunov``
+#: solves its Lyapunov equations: its rounding grows like the square of it, and with
+#: 1e2 it stays near 1e-12 relative, the residual GMRES is asked for.
+EIGEN_CONDITION = 1e2
+
+
+class EigenLyapunov:
+    """Solves B_i Z + Z B_i^T = F_i through the eigenvectors of B_i (batched products).
+
+    Bartels-Stewart (``mjls._lyapunov.LyapunovBlocks``) spends most of a matrix-free
+    continuous-time cost solve in LAPACK's unblocked triangular Sylvester solves, one
+    mode at a time: at n = 40, N = 8 a call took 1.2 ms, this one 0.5 ms.  It is only
+    used where every mode's eigenvectors are well conditioned (``EIGEN_CONDITION``), and
+    only as a right preconditioner, so that GMRES still minimises the residual of the
+    equation itself (``_gmres_right``).
+    """
+
+    def __init__(self, B: np.ndarray, w: np.ndarray, V: np.ndarray, Vi: np.ndarray) -> None:
+        self.B, self.V, self.Vi = B, V, Vi
+        self.VT, self.ViT = mT(V), mT(Vi)
+        self.denominator = w[:, :, None] + w[:, None, :]
+
+    @classmethod
+    def of(cls, B: np.ndarray) -> EigenLyapunov | None:
+        """The solver for the stack B, or None if an eigenbasis is ill conditioned."""
+        with np.errstate(all="ignore"):
+            w, V = np.linalg.eig(B)
+            if not np.all(np.isfinite(V)) or not np.all(np.linalg.cond(V) <= EIGEN_CONDITION):
+                return None
+            return cls(B, w, V, np.linalg.inv(V))
+
+    def solve(self, F: np.ndarray) -> np.ndarray:
+        return (self.V @ ((self.Vi @ F @ self.ViT) / self.denominator) @ self.VT).real
+
+    def apply(self, Z: np.ndarray) -> np.ndarray:
+        """B Z + Z B^T: the inverse of ``solve``."""
+        return self.B @ Z + Z @ mT(self.B)
+
+
+def _gmres_right(At: np.ndarray, G: np.ndarray, blocks: EigenLyapunov, rhs: np.ndarray,
+                 restarts: int, rtol: float, x0: np.ndarray | None) -> np.ndarray:
+    """GMRES for At_i Y_i + Y_i At_i^T + sum_j q_ij Y_j = rhs_i, right-preconditioned by
+    the modes' own Lyapunov operators (with q_ii): Y = D^-1(u), (I + O D^-1)(u) = rhs,
+    O the coupling between modes.  The same splitting as ``gmres_shifted``, so the same
+    iterations; its residual is the equation's own."""
+    shape, dim = rhs.shape, rhs.size
+    off = G - np.diag(np.diag(G))
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        U = v.reshape(shape)
+        Y = blocks.solve(U)
+        return (U + (off @ Y.reshape(shape[0], -1)).reshape(shape)).reshape(-1)
+
+    u0 = None if x0 is None else blocks.apply(x0).reshape(-1)
+    op = scipy.sparse.linalg.LinearOperator((dim, dim), matvec=matvec, dtype=float)
+    with single_thread(), np.errstate(all="ignore"):
+        u, _ = scipy.sparse.linalg.gmres(op, rhs.reshape(-1), u0, rtol=rtol, atol=0.0,
+                                         restart=60, maxiter=restarts)
+    return blocks.solve(u.reshape(shape))
