@@ -109,6 +109,10 @@ COST_DENSE_LIMIT = 500
 #: regular splitting's GMRES most: the level tests of a platoon loop with N = 16, n = 8
 #: (1024 unknowns) took 0.4 to 3.6 s each with dense solves and 1.7 to 85 s matrix-free,
 #: where the last levels near the norm also failed that passed densely (``cost_dense_limit``).
+#: Above it GMRES won on the ``lqr`` loop of ``benchmarks/bench_design.py`` at n = 20,
+#: N = 4 (1600 unknowns): hinf_norm took 9.6 s with dense solves, 3.7 s matrix-free, and
+#: each level near the norm 0.46 s against 0.17 to 0.38 s; a dense LU of N n^2 = 12800
+#: unknowns (n = 40, N = 8) would cost 8^3 times that of 1600.
 CT_COST_DENSE_LIMIT = 1100
 
 #: Policies kept in a trail (the last ones before a failure).

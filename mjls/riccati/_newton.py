@@ -157,9 +157,11 @@ def _cost_solve_iterative(Acl: np.ndarray, G: np.ndarray, discrete: bool, rhs: n
     """GMRES for L*(Y) = rhs (continuous) or Y - T*(Y) = rhs (discrete), matrix-free.
 
     Continuous time: L* is the second-moment operator of the mT loop with the
-    mT generator (``sum_j q_ij Y_j``), solved by ``mjls._lyapunov.gmres_shifted``
-    on its regular splitting (one Lyapunov operator per mode; for a mean-square stable
-    loop the splitting's iteration operator has spectral radius < 1).  Discrete time:
+    mT generator (``sum_j q_ij Y_j``), solved on its regular splitting (one Lyapunov
+    operator per mode; for a mean-square stable loop the splitting's iteration operator
+    has spectral radius < 1): right-preconditioned by those operators through the modes'
+    eigenvectors (``_gmres_right``) where these are well conditioned, else by
+    ``mjls._lyapunov.gmres_shifted`` (Bartels-Stewart).  Discrete time:
     GMRES on I - T*, whose spectrum lies in the disc of radius rho(T) < 1 around 1.
     """
     if not discrete:
