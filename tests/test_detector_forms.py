@@ -162,6 +162,14 @@ def test_detector_designs_certify_on_the_common_lyapunov_family(design, discrete
     assert len(res.gains) == 3
 
 
+def _optimum(f) -> float:
+    """The level of a formulation solved to 1e-8; the solve must end optimal."""
+    compiled = f.problem()
+    compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8)
+    assert compiled.status == "optimal"
+    return f.level()
+
+
 @pytest.mark.parametrize("discrete", [False, True])
 def test_shared_lyapunov_hinf_with_a_perfect_detector_is_the_per_mode_form(discrete):
     # one loop state per gain index: S_a = S_g(a) is no restriction
@@ -171,10 +179,7 @@ def test_shared_lyapunov_hinf_with_a_perfect_detector_is_the_per_mode_form(discr
     levels = []
     for build in (_clustered.hinf, _forward.hinf):
         f = build(*args, discrete=discrete, index=[0, 1, 2])
-        compiled = f.problem()
-        compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8)
-        assert compiled.status == "optimal"
-        levels.append(f.level())
+        levels.append(_optimum(f))
     assert levels[0] == pytest.approx(levels[1], rel=1e-5)
 
 
@@ -249,10 +254,7 @@ def test_per_state_lifting_shared_by_equal_rows_is_the_per_state_form():
     assert shared.cones.count(4) // 2 == 3 * K < per_edge.cones.count(4) // 2 == K * K
     levels = []
     for f in (shared, per_edge):
-        compiled = f.problem()
-        compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8, tol_feas=1e-8)
-        assert compiled.status == "optimal"
-        levels.append(f.level())
+        levels.append(_optimum(f))
     assert levels[0] == pytest.approx(levels[1], rel=1e-5)
 
 
@@ -272,9 +274,5 @@ def test_split_shared_lyapunov_hinf_is_the_unsplit_form(per_state, monkeypatch):
                 m.setattr(_forward, "measured_basis", lambda C: None)
             f = _clustered.hinf(*args, **kwargs)
             assert (8 in f.cones) is not split
-            compiled = f.problem()
-            compiled.solve(solver="CLARABEL", tol_gap_abs=1e-8, tol_gap_rel=1e-8,
-                           tol_feas=1e-8)
-            assert compiled.status == "optimal"
-            levels.append(f.level())
+            levels.append(_optimum(f))
     assert levels[0] == pytest.approx(levels[1], rel=1e-6)
