@@ -105,6 +105,7 @@ from .._markov import stationary_distribution
 from .._sdp import require_cvxpy
 from .._validation import (
     as_mode_stack,
+    as_vector,
     check_generator,
     check_option,
     check_positive,
@@ -399,10 +400,9 @@ def _check_forward(coupling: str, margin: float, dilation: Any) -> tuple[str, fl
 def _check_weights(weights: Any, N: int) -> np.ndarray | None:
     if weights is None:
         return None
-    w = real_array(weights, "weights")
-    if w.shape != (N,) or not np.all(np.isfinite(w)) or not np.all(w > 0):
-        raise ValueError(f"weights must hold {N} positive finite numbers (one per mode), got "
-                         f"{weights!r}")
+    w = as_vector(weights, "weights", N)
+    if not np.all(w > 0):
+        raise ValueError(f"weights must be positive (one per mode), got {weights!r}")
     return w
 
 
